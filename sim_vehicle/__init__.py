@@ -1,0 +1,1 @@
+"""sim_vehicle: the simulated world and a SITL-style multi-vehicle MAVLink simulator."""

@@ -1,0 +1,132 @@
+"""Linearized quadrotor with velocity, tilt and tilt-rate limits, vectorized over N vehicles.
+
+Horizontal motion: a PI velocity loop asks for an acceleration, which the vehicle realizes by
+tilting (a = g·tan θ per axis); the tilt vector is limited in magnitude (``max_tilt_deg``) and in
+rate (``max_tilt_rate_deg_s``); linear drag acts on the air-relative velocity (so wind pushes the
+vehicle and the integrator leans into it). Vertical motion: first-order tracking of a climb-rate
+command, limited in both directions; the ground is z = 0. The function :func:`step_quad` is pure:
+``update(state, input, params, dt)`` in the python-control sense.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["QuadParams", "QuadState", "step_quad", "initial_state"]
+
+GRAVITY_M_S2 = 9.80665
+
+
+@dataclass(frozen=True)
+class QuadParams:
+    """Limits and gains of the linearized quadrotor (paper Table 1 defaults)."""
+
+    max_speed_m_s: float = 5.0
+    """Horizontal speed limit (m/s)."""
+    max_tilt_deg: float = 10.0
+    """Tilt limit (degrees from level)."""
+    max_tilt_rate_deg_s: float = 30.0
+    """Tilt rate limit (degrees per second)."""
+    max_climb_m_s: float = 3.0
+    """Climb rate limit (m/s)."""
+    max_descent_m_s: float = 1.5
+    """Descent rate limit (m/s)."""
+    vel_kp_1_s: float = 2.5
+    """Proportional gain of the horizontal velocity loop (1/s)."""
+    vel_ki_1_s2: float = 0.8
+    """Integral gain of the horizontal velocity loop (1/s²)."""
+    drag_1_s: float = 0.15
+    """Linear drag coefficient on air-relative velocity (1/s)."""
+    climb_tau_s: float = 0.4
+    """Time constant of the climb-rate response (s)."""
+    substep_s: float = 0.02
+    """Internal integration step (s); every call is split into steps no longer than this."""
+
+
+@dataclass(frozen=True)
+class QuadState:
+    """State of N vehicles (arrays are never mutated in place)."""
+
+    pos_m: np.ndarray
+    """(N, 3) east, north, up position (m)."""
+    vel_m_s: np.ndarray
+    """(N, 3) east, north, up velocity (m/s)."""
+    tilt_rad: np.ndarray
+    """(N, 2) tilt producing east / north acceleration (rad)."""
+    vel_int_m_s: np.ndarray
+    """(N, 2) integral of the horizontal velocity error (m)."""
+
+    @property
+    def n(self) -> int:
+        return self.pos_m.shape[0]
+
+
+def initial_state(pos_m: np.ndarray) -> QuadState:
+    """Vehicles at rest at the given (N, 2) or (N, 3) positions."""
+    p = np.asarray(pos_m, dtype=float)
+    if p.ndim == 1:
+        p = p[None, :]
+    if p.shape[1] == 2:
+        p = np.column_stack([p, np.zeros(len(p))])
+    n = len(p)
+    return QuadState(p.copy(), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 2)))
+
+
+def _clip_norm(v: np.ndarray, limit: float | np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    lim = np.asarray(limit, dtype=float)
+    if lim.ndim == 1:
+        lim = lim[:, None]
+    scale = np.where(n > lim, lim / np.maximum(n, 1e-12), 1.0)
+    return v * scale
+
+
+def step_quad(state: QuadState, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_s: float,
+              wind_m_s: np.ndarray | None = None, airborne: np.ndarray | None = None) -> QuadState:
+    """Advance N vehicles by ``dt_s`` under velocity commands (N, 3) east/north/up.
+
+    ``airborne`` (N,) bool, when given, freezes the horizontal motion of vehicles on the ground.
+    Non-finite commands are treated as zero (a physics model must never produce NaN).
+    """
+    if dt_s < 0 or not np.isfinite(dt_s):
+        raise ValueError(f"dt_s must be finite and non-negative, got {dt_s}")
+    cmd = np.asarray(cmd_vel_m_s, dtype=float).reshape(state.n, 3)
+    cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+    cmd_h = _clip_norm(cmd[:, :2], params.max_speed_m_s)
+    cmd_z = np.clip(cmd[:, 2], -params.max_descent_m_s, params.max_climb_m_s)
+    wind = np.zeros((state.n, 2)) if wind_m_s is None else np.broadcast_to(
+        np.asarray(wind_m_s, dtype=float), (state.n, 2))
+    fly = np.ones(state.n, bool) if airborne is None else np.asarray(airborne, bool)
+    max_tilt = np.deg2rad(params.max_tilt_deg)
+    max_rate = np.deg2rad(params.max_tilt_rate_deg_s)
+    max_acc = GRAVITY_M_S2 * np.tan(max_tilt)
+    pos, vel = state.pos_m.copy(), state.vel_m_s.copy()
+    tilt, vint = state.tilt_rad.copy(), state.vel_int_m_s.copy()
+    n_sub = max(1, int(np.ceil(dt_s / params.substep_s - 1e-9)))
+    h = dt_s / n_sub
+    for _ in range(n_sub):
+        err = cmd_h - vel[:, :2]
+        a_des = params.vel_kp_1_s * err + params.vel_ki_1_s2 * vint
+        a_des = _clip_norm(a_des, max_acc)
+        # anti-windup: integrate only while not saturated in tilt
+        sat = np.linalg.norm(a_des, axis=1) >= max_acc * 0.999
+        vint = vint + np.where(sat[:, None], 0.0, err * h)
+        tilt_des = np.arctan(a_des / GRAVITY_M_S2)
+        tilt_des = _clip_norm(tilt_des, max_tilt)
+        dtilt = _clip_norm(tilt_des - tilt, max_rate * h)
+        tilt = _clip_norm(tilt + dtilt, max_tilt)
+        acc = GRAVITY_M_S2 * np.tan(tilt) - params.drag_1_s * (vel[:, :2] - wind)
+        v_new = vel[:, :2] + acc * h
+        v_new = np.where(fly[:, None], v_new, 0.0)
+        pos[:, :2] += 0.5 * (vel[:, :2] + v_new) * h
+        vel[:, :2] = v_new
+        vz = vel[:, 2] + (cmd_z - vel[:, 2]) * (h / params.climb_tau_s)
+        vz = np.clip(vz, -params.max_descent_m_s, params.max_climb_m_s)
+        z = pos[:, 2] + vz * h
+        grounded = z <= 0.0
+        pos[:, 2] = np.where(grounded, 0.0, z)
+        vel[:, 2] = np.where(grounded & (vz < 0), 0.0, vz)
+    tilt = np.where(fly[:, None], tilt, 0.0)
+    vint = np.where(fly[:, None], vint, 0.0)
+    return QuadState(pos, vel, tilt, vint)
