@@ -1,0 +1,705 @@
+"""The per-vehicle MAVLink state machine (no I/O): messages in, messages and a velocity command out.
+
+The server feeds every decoded message with ``handle(msg, link, now_s)``, asks for the velocity
+command with ``control(now_s)`` before each physics step, and reports the true state back with
+``after_step(now_s, pos, vel, tilt, dt_s)``. Everything the vehicle wants to send accumulates in
+``outbox`` as ``Out(link, msg)`` (``link`` None = every link) and is drained with ``take()``.
+Personalities (PX4, ArduPilot) subclass this and override the mode rules.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from comms.dialect import footprint_messages, load_mavlink
+
+from .config import VehicleConfig
+from .errors import ParamError, RejectedMessage
+from .flight import Battery, clip_velocity, track
+from .modes import FlightMode
+from .params import ParamTable
+from .setpoints import Setpoint, parse_local_ned
+from .telemetry import (BUILDERS, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF,
+                        StreamSchedule, estimate_noise_step)
+
+log = logging.getLogger(__name__)
+mavlink = load_mavlink()
+
+LINKS = ("api", "gcs")
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+SEV_EMERGENCY, SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 4, 5, 6
+GROUND_Z_M = 0.02
+FORCE_MAGIC = 21196
+
+# message-id -> telemetry stream name (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
+STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in BUILDERS}
+GAS_FOOTPRINT_STREAM = "GAS_FOOTPRINT"
+STREAM_IDS[mavlink.MAVLINK_MSG_ID_GAS_FOOTPRINT] = GAS_FOOTPRINT_STREAM
+
+
+@dataclass(frozen=True)
+class Out:
+    """A message the vehicle wants to send; ``link`` None means every link."""
+
+    link: str | None
+    msg: Any
+
+
+SensorFn = Callable[[np.ndarray], Any]
+"""Reads the gas sensor at a TRUE position (3,); returns an object with offsets_m and values."""
+
+
+class VehicleEndpoint:
+    """Shared machinery: dispatch, parameters, streams, flight behaviours, failsafes."""
+
+    autopilot_type = 12  # MAV_AUTOPILOT_PX4
+    bytewise_params = True
+
+    def __init__(self, cfg: VehicleConfig, params: ParamTable, sensor_fn: SensorFn | None,
+                 rng: np.random.Generator, stream_defaults: dict[str, dict[str, float]]):
+        self.cfg = cfg
+        self.sysid = cfg.sysid
+        self.params = params
+        self.rng = rng
+        self.sensor_fn = sensor_fn
+        self.enc = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=1)
+        self.outbox: list[Out] = []
+        self._after_ack: list[Out] = []
+        self.now_s = 0.0
+        self.home_m = (float(cfg.start_pos_m[0]), float(cfg.start_pos_m[1]))
+        self.truth_pos = np.array([self.home_m[0], self.home_m[1], 0.0])
+        self.truth_vel = np.zeros(3)
+        self.truth_tilt = np.zeros(2)
+        self.est_err = np.zeros(3)
+        self.yaw_rad = 0.0
+        self.yaw_rate_rad_s = 0.0
+        self.armed = False
+        self.armed_since_s = 0.0
+        self.flown_since_arm = False
+        self.landed = True
+        self.landed_since_s = 0.0
+        self.mode = FlightMode.HOLD
+        self.hold_target = self.truth_pos.copy()
+        self.takeoff_z_m = 0.0
+        self.rtl_phase = "climb"
+        self.setpoint: Setpoint | None = None
+        self.setpoint_time_s = -math.inf
+        self.failsafe_critical = False
+        self.fence_breached = False
+        self.prearm_fail_reason: str | None = None  # test hook
+        self.battery = Battery(capacity_mah=cfg.battery_capacity_mah)
+        self.streams = {link: StreamSchedule(stream_defaults.get(link, {})) for link in LINKS}
+        self.next_heartbeat_s = 0.0
+        self.next_sense_s = 0.0
+        self.frame_seq = 0
+        self.counters: dict[str, int] = {
+            "rx": 0, "wrong_target": 0, "rejected_setpoint": 0, "unknown_command": 0,
+            "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0,
+        }
+
+    # ------------------------------------------------------------------ small helpers
+    def take(self) -> list[Out]:
+        out, self.outbox = self.outbox, []
+        return out
+
+    def send(self, msg, link: str | None = None) -> None:
+        self.outbox.append(Out(link, msg))
+
+    def statustext(self, severity: int, text: str) -> None:
+        log.info("sysid %d: %s", self.sysid, text)
+        self.send(self.enc.statustext_encode(severity, text.encode("ascii", "replace")[:50]))
+
+    def time_boot_ms(self) -> int:
+        return int(self.now_s * 1000) & 0xFFFFFFFF
+
+    @property
+    def est_pos(self) -> np.ndarray:
+        return self.truth_pos + self.est_err
+
+    @property
+    def est_vel(self) -> np.ndarray:
+        return self.truth_vel
+
+    def geodetic(self) -> tuple[float, float, float]:
+        p = self.est_pos
+        return self.cfg.origin.to_geodetic(float(p[0]), float(p[1]), float(p[2]))
+
+    def in_air(self) -> bool:
+        return not self.landed
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return LANDED_ON_GROUND
+        if self.mode == FlightMode.TAKEOFF:
+            return LANDED_TAKEOFF
+        if self.mode == FlightMode.LAND or (self.mode == FlightMode.RTL and self.rtl_phase == "land"):
+            return LANDED_LANDING
+        return LANDED_IN_AIR
+
+    def setpoint_fresh(self, now_s: float | None = None) -> bool:
+        t = self.now_s if now_s is None else now_s
+        return self.setpoint is not None and t - self.setpoint_time_s <= self.offboard_timeout_s()
+
+    # ------------------------------------------------------------------ personality hooks
+    def custom_mode(self) -> int:
+        raise NotImplementedError
+
+    def mode_name(self, mode: FlightMode) -> str:
+        return mode.value
+
+    def offboard_timeout_s(self) -> float:
+        raise NotImplementedError
+
+    def on_offboard_timeout(self) -> None:
+        raise NotImplementedError
+
+    def prearm_failure(self) -> str | None:
+        """Reason arming must be refused now, or None."""
+        if self.prearm_fail_reason:
+            return self.prearm_fail_reason
+        if not self.landed:
+            return "not landed"
+        if self.battery.warning_level >= 2:
+            return "battery critically low"
+        if not self.inside_fence(self.truth_pos):
+            return "outside geofence"
+        return None
+
+    def prearm_ok(self) -> bool:
+        return self.prearm_failure() is None
+
+    def limits(self) -> tuple[float, float, float]:
+        """(max horizontal, max up, max down) speeds in m/s."""
+        raise NotImplementedError
+
+    def speeds(self) -> dict[str, float]:
+        """takeoff / land / cruise speeds (m/s) and RTL altitude (m)."""
+        raise NotImplementedError
+
+    def fence_action(self) -> str:
+        """'none' | 'warn' | 'hold' | 'rtl' | 'land' | 'terminate'."""
+        raise NotImplementedError
+
+    def battery_action(self, level: int) -> str:
+        """Action for reaching warning level 1/2/3: 'warn' | 'rtl' | 'land'."""
+        raise NotImplementedError
+
+    def handle_command(self, cmd: int, p: list[float], frame: int | None, link: str, src: tuple[int, int]) -> int | None:
+        """Personality commands; return a MAV_RESULT or None if unknown."""
+        return None
+
+    # ------------------------------------------------------------------ mode changes
+    def set_mode(self, mode: FlightMode, reason: str = "") -> None:
+        if mode == self.mode:
+            return
+        old = self.mode
+        self.mode = mode
+        p = self.truth_pos
+        if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL,
+                    FlightMode.BRAKE, FlightMode.READY, FlightMode.MISSION):
+            self.hold_target = p.copy()
+            if self.landed:
+                self.hold_target[2] = 0.0
+        elif mode == FlightMode.RTL:
+            self.rtl_phase = "climb"
+        elif mode == FlightMode.LAND:
+            self.hold_target = p.copy()
+        elif mode == FlightMode.TAKEOFF:
+            self.hold_target = p.copy()
+            if self.takeoff_z_m <= 0:
+                self.takeoff_z_m = self.default_takeoff_alt_m()
+        text = f"{self.mode_name(old)} -> {self.mode_name(mode)}"
+        self.statustext(SEV_INFO if not reason else SEV_WARNING, f"{reason}: {text}" if reason else f"Mode {text}")
+        self.send(BUILDERS["HEARTBEAT"](self))  # announce at once, not only at the next 1 Hz beat
+
+    def default_takeoff_alt_m(self) -> float:
+        raise NotImplementedError
+
+    def arm(self, force: bool = False) -> int:
+        if self.armed:
+            return MAV_RESULT_ACCEPTED
+        reason = None if force else self.prearm_failure()
+        if reason:
+            self.statustext(SEV_CRITICAL, f"Arming denied: {reason}")
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        self.armed = True
+        self.armed_since_s = self.now_s
+        self.flown_since_arm = False
+        self.statustext(SEV_INFO, "Armed")
+        self.send(BUILDERS["HEARTBEAT"](self))
+        return MAV_RESULT_ACCEPTED
+
+    def disarm(self, reason: str = "", force: bool = False) -> int:
+        if not self.armed:
+            return MAV_RESULT_ACCEPTED
+        if self.in_air() and not force:
+            self.statustext(SEV_CRITICAL, "Disarming denied: not landed")
+            return MAV_RESULT_DENIED
+        self.armed = False
+        self.failsafe_critical = False
+        self.statustext(SEV_INFO, f"Disarmed{(' (' + reason + ')') if reason else ''}")
+        self.send(BUILDERS["HEARTBEAT"](self))
+        return MAV_RESULT_ACCEPTED
+
+    # ------------------------------------------------------------------ incoming messages
+    def handle(self, msg, link: str, now_s: float) -> None:
+        """Process one decoded message that arrived on ``link`` at sim time ``now_s``."""
+        self.now_s = max(self.now_s, now_s)
+        self.counters["rx"] += 1
+        kind = msg.get_type()
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            return
+        try:
+            getattr(self, handler)(msg, link)
+        except RejectedMessage as exc:
+            log.warning("sysid %d: rejected %s from %d/%d on %s: %s", self.sysid, kind,
+                        msg.get_srcSystem(), msg.get_srcComponent(), link, exc)
+
+    def _target_ok(self, msg, allow_broadcast: bool = True) -> bool:
+        ts = getattr(msg, "target_system", self.sysid)
+        tc = getattr(msg, "target_component", 1)
+        ok_sys = ts == self.sysid or (allow_broadcast and ts == 0)
+        if ok_sys and tc in (0, 1):
+            return True
+        self.counters["wrong_target"] += 1
+        log.debug("sysid %d: %s for %d/%d ignored", self.sysid, msg.get_type(), ts, tc)
+        return False
+
+    def _ack(self, cmd: int, result: int, link: str, msg) -> None:
+        self.send(self.enc.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent()), link)
+
+    def _on_command_long(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._command(msg, int(msg.command), p, None, link)
+
+    def _on_command_int(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        p = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        self._command(msg, int(msg.command), p, int(msg.frame), link)
+
+    def _command(self, msg, cmd: int, p: list[float], frame: int | None, link: str) -> None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        result = self.common_command(cmd, p, frame, link, src)
+        if result is None:
+            result = self.handle_command(cmd, p, frame, link, src)
+        if result is None:
+            self.counters["unknown_command"] += 1
+            log.info("sysid %d: unsupported command %d from %d/%d", self.sysid, cmd, *src)
+            result = MAV_RESULT_UNSUPPORTED
+        elif result != MAV_RESULT_ACCEPTED:
+            self.counters["rejected_command"] += 1
+        # the ACK goes first; requested messages queued by the handler follow it
+        ack = Out(link, self.enc.command_ack_encode(cmd, result, 0, 0, src[0], src[1]))
+        pending = self._after_ack
+        self._after_ack = []
+        self.outbox.append(ack)
+        self.outbox.extend(pending)
+
+    def _reply_after_ack(self, msg, link: str) -> None:
+        self._after_ack = self._after_ack + [Out(link, msg)]
+
+    def common_command(self, cmd: int, p: list[float], frame: int | None, link: str, src) -> int | None:
+        if cmd == 400:  # COMPONENT_ARM_DISARM
+            force = abs(p[1] - FORCE_MAGIC) < 0.5
+            if p[0] == 1.0:
+                return self.arm(force=force)
+            if p[0] == 0.0:
+                return self.disarm(force=force)
+            return MAV_RESULT_DENIED
+        if cmd == 511:  # SET_MESSAGE_INTERVAL
+            name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+            if name is None or name == "HEARTBEAT" or not math.isfinite(p[1]):
+                return MAV_RESULT_DENIED
+            self.streams[link].set_interval_us(name, p[1], self.now_s)
+            return MAV_RESULT_ACCEPTED
+        if cmd == 510:  # GET_MESSAGE_INTERVAL
+            name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+            if name is None:
+                return MAV_RESULT_DENIED
+            self._reply_after_ack(self.enc.message_interval_encode(
+                int(p[0]), self.streams[link].interval_us(name) if name != "HEARTBEAT" else 1000000), link)
+            return MAV_RESULT_ACCEPTED
+        if cmd == 512:  # REQUEST_MESSAGE
+            msg = self.build_requested(int(p[0]) if math.isfinite(p[0]) else -1)
+            if msg is None:
+                return MAV_RESULT_DENIED
+            self._reply_after_ack(msg, link)
+            return MAV_RESULT_ACCEPTED
+        if cmd == 520:  # REQUEST_AUTOPILOT_CAPABILITIES
+            self._reply_after_ack(self.build_autopilot_version(), link)
+            return MAV_RESULT_ACCEPTED
+        if cmd == 410:  # GET_HOME_POSITION
+            self._reply_after_ack(BUILDERS["HOME_POSITION"](self), link)
+            return MAV_RESULT_ACCEPTED
+        return None
+
+    def build_requested(self, msg_id: int):
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self.build_autopilot_version()
+        if msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return self.enc.protocol_version_encode(200, 100, 200, [0] * 8, [0] * 8)
+        name = STREAM_IDS.get(msg_id)
+        if name in BUILDERS:
+            return BUILDERS[name](self)
+        return None
+
+    def build_autopilot_version(self):
+        caps = (0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x80 | 0x100 | 0x400 | 0x2000 | 0x10000)
+        if self.bytewise_params:
+            caps |= 0x800  # PARAM_ENCODE_BYTEWISE
+        else:
+            caps |= 0x1000  # PARAM_ENCODE_C_CAST
+        uid2 = list(int(self.cfg.uid).to_bytes(8, "little")) + [self.sysid] + [0] * 9
+        return self.enc.autopilot_version_encode(
+            caps, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0001,
+            int(self.cfg.uid), uid2)
+
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+
+    # --- offboard setpoints
+    def _on_set_position_target_local_ned(self, msg, link: str) -> None:
+        if not self._target_ok(msg, allow_broadcast=False):
+            return
+        try:
+            sp = parse_local_ned(msg, self.est_pos, self.yaw_rad)
+        except RejectedMessage:
+            self.counters["rejected_setpoint"] += 1
+            raise
+        self.setpoint = sp
+        self.setpoint_time_s = self.now_s
+        self.counters["accepted_setpoint"] += 1
+
+    # --- modes by message
+    def _on_set_mode(self, msg, link: str) -> None:
+        if msg.target_system != self.sysid:
+            self.counters["wrong_target"] += 1
+            return
+        if msg.base_mode & 1:
+            self.request_custom_mode(int(msg.custom_mode), 0.0, link)
+
+    def request_custom_mode(self, main_or_number: int, sub: float, link: str) -> int:
+        raise NotImplementedError
+
+    # --- parameters
+    def _param_value(self, name: str):
+        return self.enc.param_value_encode(name.encode(), self.params.encode(name),
+                                           self.params.wire_type(name), len(self.params),
+                                           self.params.index_of(name))
+
+    def _on_param_request_list(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        for name in self.params.names():
+            self.send(self._param_value(name), link)
+
+    @staticmethod
+    def _param_id(msg) -> str:
+        pid = msg.param_id
+        if isinstance(pid, bytes):
+            pid = pid.decode("ascii", "replace")
+        return pid.split("\x00", 1)[0]
+
+    def _on_param_request_read(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else self._param_id(msg)
+        if name is None or name not in self.params:
+            self.counters["bad_param"] += 1
+            raise RejectedMessage(f"PARAM_REQUEST_READ of unknown parameter {self._param_id(msg)!r} / index {msg.param_index}")
+        self.send(self._param_value(name), link)
+
+    def _on_param_set(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        name = self._param_id(msg)
+        if name not in self.params:
+            self.counters["bad_param"] += 1
+            raise RejectedMessage(f"PARAM_SET of unknown parameter {name!r}")
+        try:
+            value = self.params.decode(name, msg.param_value, msg.param_type)
+            self.params.set(name, value)
+            self.on_param_changed(name)
+        except ParamError as exc:
+            self.counters["bad_param"] += 1
+            self.statustext(SEV_WARNING, f"Param {name} rejected")
+            self.send(self._param_value(name), link)  # the unchanged value
+            raise RejectedMessage(str(exc)) from exc
+        self.send(self._param_value(name))  # PX4 broadcasts a changed value on every link
+
+    def on_param_changed(self, name: str) -> None:
+        pass
+
+    # --- missions (empty lists)
+    def _on_mission_request_list(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        self.send(self.enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                getattr(msg, "mission_type", 0)), link)
+
+    def _on_mission_clear_all(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        self.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                              getattr(msg, "mission_type", 0)), link)
+
+    def _on_mission_count(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        result = 0 if msg.count == 0 else 3  # ACCEPTED for an empty upload, else UNSUPPORTED
+        self.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
+                                              getattr(msg, "mission_type", 0)), link)
+
+    def _on_timesync(self, msg, link: str) -> None:
+        if msg.tc1 == 0:
+            self.send(self.enc.timesync_encode(int(self.now_s * 1e9), msg.ts1), link)
+
+    def _on_ping(self, msg, link: str) -> None:
+        if msg.target_system == 0:
+            self.send(self.enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                           msg.get_srcComponent()), link)
+
+    # ------------------------------------------------------------------ physics interface
+    def control(self, now_s: float) -> tuple[np.ndarray, bool]:
+        """Velocity command (3,) in the field frame for the next physics step, and whether the
+        vehicle is airborne (horizontal motion allowed)."""
+        self.now_s = max(self.now_s, now_s)
+        pos = self.truth_pos
+        max_xy, max_up, max_dn = self.limits()
+        if not self.armed:
+            return np.zeros(3), not self.landed
+        m = self.mode
+        sp = self.speeds()
+        if m == FlightMode.OFFBOARD:
+            if self.setpoint is None or not self.setpoint_fresh():
+                cmd = np.zeros(3)
+            else:
+                cmd = track(self.setpoint.pos_m, self.setpoint.vel_m_s, pos)
+        elif m == FlightMode.TAKEOFF:
+            tgt = np.array([self.hold_target[0], self.hold_target[1], self.takeoff_z_m])
+            cmd = track(tgt, np.full(3, np.nan), pos)
+            cmd[2] = min(cmd[2], sp["takeoff"]) if cmd[2] > 0 else cmd[2]
+            if self.landed:
+                cmd[2] = sp["takeoff"]
+        elif m == FlightMode.LAND or (m == FlightMode.RTL and self.rtl_phase == "land"):
+            cmd = track(np.array([self.hold_target[0], self.hold_target[1], np.nan]),
+                        np.full(3, np.nan), pos)
+            cmd[2] = -(sp["land"] if pos[2] < 10.0 else max_dn)
+            if self.landed:
+                cmd = np.zeros(3)
+        elif m == FlightMode.RTL:
+            cmd = self._rtl_command(pos, sp)
+            max_xy = min(max_xy, sp["cruise"])
+        else:  # HOLD and friends
+            if self.landed:
+                cmd = np.zeros(3)
+            else:
+                cmd = track(self.hold_target, np.full(3, np.nan), pos)
+        cmd = clip_velocity(cmd, max_xy, max_up, max_dn)
+        if self.landed and cmd[2] <= 0:
+            cmd = np.zeros(3)
+        return cmd, (not self.landed) or cmd[2] > 0
+
+    def _rtl_command(self, pos: np.ndarray, sp: dict[str, float]) -> np.ndarray:
+        home = np.array([self.home_m[0], self.home_m[1]])
+        if self.rtl_phase == "climb":
+            alt = max(sp["rtl_alt"], self.hold_target[2] if self.hold_target[2] > 0 else 0.0)
+            if pos[2] >= sp["rtl_alt"] - 0.3:
+                self.rtl_phase = "cruise"
+            else:
+                return track(np.array([self.hold_target[0], self.hold_target[1], alt]), np.full(3, np.nan), pos)
+        if self.rtl_phase == "cruise":
+            z = max(pos[2], 0.0)
+            if math.hypot(*(pos[:2] - home)) < 0.5:
+                self.rtl_phase = "land"
+                self.hold_target = np.array([home[0], home[1], z])
+            return track(np.array([home[0], home[1], max(z, sp["rtl_alt"])]), np.full(3, np.nan), pos)
+        return np.zeros(3)
+
+    def after_step(self, now_s: float, pos: np.ndarray, vel: np.ndarray, tilt: np.ndarray, dt_s: float) -> None:
+        """Take the true state after a physics step; run timers, failsafes and telemetry."""
+        self.now_s = now_s
+        self.truth_pos = np.asarray(pos, dtype=float)
+        self.truth_vel = np.asarray(vel, dtype=float)
+        self.truth_tilt = np.asarray(tilt, dtype=float)
+        self.est_err = estimate_noise_step(self.est_err, self.cfg.gps_noise_m, self.cfg.gps_noise_tau_s,
+                                           dt_s, self.rng)
+        self._update_yaw(dt_s)
+        self._update_landed()
+        self._update_battery(dt_s)
+        self._update_fence()
+        if self.mode == FlightMode.OFFBOARD and not self.setpoint_fresh():
+            self.on_offboard_timeout()
+        if self.mode == FlightMode.TAKEOFF and not self.landed and self.truth_pos[2] >= self.takeoff_z_m - 0.15:
+            self.statustext(SEV_INFO, f"Takeoff to {self.takeoff_z_m:.1f} m complete")
+            self.takeoff_done()
+        self._auto_disarm()
+        self._telemetry()
+
+    def takeoff_done(self) -> None:
+        self.set_mode(FlightMode.HOLD)
+        self.hold_target[2] = self.takeoff_z_m
+
+    def _update_yaw(self, dt_s: float) -> None:
+        rate = 0.0
+        sp = self.setpoint
+        if self.mode == FlightMode.OFFBOARD and sp is not None and self.setpoint_fresh():
+            max_rate = math.radians(45.0)
+            if math.isfinite(sp.yaw_rad):
+                err = math.atan2(math.sin(sp.yaw_rad - self.yaw_rad), math.cos(sp.yaw_rad - self.yaw_rad))
+                rate = max(-max_rate, min(max_rate, 2.0 * err))
+            elif math.isfinite(sp.yaw_rate_rad_s):
+                rate = max(-max_rate, min(max_rate, sp.yaw_rate_rad_s))
+        if self.landed:
+            rate = 0.0
+        self.yaw_rate_rad_s = rate
+        self.yaw_rad = (self.yaw_rad + rate * dt_s) % (2 * math.pi)
+
+    def _update_landed(self) -> None:
+        on_ground = self.truth_pos[2] <= GROUND_Z_M and self.truth_vel[2] <= 0.05
+        if self.landed and not on_ground:
+            self.landed = False
+            self.flown_since_arm = True
+        elif not self.landed and on_ground and self.truth_pos[2] <= GROUND_Z_M:
+            self.landed = True
+            self.landed_since_s = self.now_s
+            self.statustext(SEV_INFO, "Landing detected")
+            self.hold_target = self.truth_pos.copy()
+            self.hold_target[2] = 0.0
+
+    def _auto_disarm(self) -> None:
+        raise NotImplementedError
+
+    def _update_battery(self, dt_s: float) -> None:
+        bat = self.battery
+        if self.armed and not self.landed:
+            cur = self.params["SIM_BAT_HOVER_A"]
+        else:
+            cur = self.params["SIM_BAT_IDLE_A"] * (1.0 if self.armed else 0.5)
+        bat.drain(cur, dt_s)
+        level = self.battery_level()
+        if level > bat.warning_level:
+            bat.warning_level = level
+            names = {1: "Low battery", 2: "Critical battery", 3: "Emergency battery"}
+            action = self.battery_action(level) if (self.armed and not self.landed) else "warn"
+            sev = SEV_WARNING if level == 1 else SEV_CRITICAL
+            self.statustext(sev, f"{names[level]} {bat.remaining * 100:.0f}% remaining")
+            if action == "rtl" and self.mode not in (FlightMode.RTL, FlightMode.LAND):
+                self.failsafe_critical = True
+                self.set_mode(FlightMode.RTL, "Battery failsafe")
+            elif action == "land" and self.mode != FlightMode.LAND:
+                self.failsafe_critical = True
+                self.set_mode(FlightMode.LAND, "Battery failsafe")
+
+    def battery_level(self) -> int:
+        raise NotImplementedError
+
+    def inside_fence(self, p: np.ndarray) -> bool:
+        x0, x1, y0, y1 = self.cfg.fence_extent_m
+        return x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and p[2] <= self.max_alt_m()
+
+    def max_alt_m(self) -> float:
+        return math.inf
+
+    def _update_fence(self) -> None:
+        p = self.truth_pos
+        if self.landed or not self.armed:
+            self.fence_breached = False
+            return
+        inside = self.inside_fence(p)
+        if inside:
+            x0, x1, y0, y1 = self.cfg.fence_extent_m
+            margin = 1.0
+            if x0 + margin <= p[0] <= x1 - margin and y0 + margin <= p[1] <= y1 - margin:
+                self.fence_breached = False
+            return
+        if self.fence_breached:
+            return
+        self.fence_breached = True
+        action = self.fence_action()
+        if action == "none":
+            return
+        self.statustext(SEV_CRITICAL, "Geofence breached (field extent)")
+        if action == "hold":
+            self.set_mode(FlightMode.HOLD if self.autopilot_type == 12 else FlightMode.BRAKE, "Geofence")
+            self.hold_target = self.clamp_to_fence(p)
+        elif action == "rtl":
+            self.set_mode(FlightMode.RTL, "Geofence")
+        elif action == "land":
+            self.set_mode(FlightMode.LAND, "Geofence")
+        elif action == "terminate":
+            self.disarm("geofence termination", force=True)
+
+    def clamp_to_fence(self, p: np.ndarray, margin_m: float = 1.0) -> np.ndarray:
+        x0, x1, y0, y1 = self.cfg.fence_extent_m
+        q = p.copy()
+        q[0] = min(max(q[0], x0 + margin_m), x1 - margin_m)
+        q[1] = min(max(q[1], y0 + margin_m), y1 - margin_m)
+        q[2] = min(q[2], self.max_alt_m() - margin_m)
+        return q
+
+    # ------------------------------------------------------------------ telemetry
+    def _telemetry(self) -> None:
+        now = self.now_s
+        if now + 1e-9 >= self.next_heartbeat_s:
+            self.send(BUILDERS["HEARTBEAT"](self))
+            self.next_heartbeat_s = max(self.next_heartbeat_s + 1.0, now - 1.0)
+        built: dict[str, Any] = {}
+        for link in LINKS:
+            for name in self.streams[link].due(now):
+                if name == GAS_FOOTPRINT_STREAM:
+                    continue
+                msg = built.get(name)
+                if msg is None:
+                    msg = built[name] = BUILDERS[name](self)
+                self.send(msg, link)
+        self._sense()
+
+    def _sense(self) -> None:
+        if self.sensor_fn is None or self.now_s + 1e-9 < self.next_sense_s:
+            return
+        period = self.params["SIM_GAS_DT"]
+        self.next_sense_s = max(self.next_sense_s + period, self.now_s - period)
+        links = [l for l in LINKS if GAS_FOOTPRINT_STREAM in self.streams[l].interval_s]
+        if not links:
+            return
+        frame = self.sensor_fn(self.truth_pos.copy())
+        msgs = footprint_messages(mavlink, int(self.now_s * 1e6), self.frame_seq, frame.offsets_m,
+                                  frame.values, self.cfg.sensor_radius_m)
+        self.frame_seq += 1
+        for link in links:
+            for m in msgs:
+                self.send(m, link)
+
+    # ------------------------------------------------------------------ test hooks
+    def force_mode(self, mode: FlightMode, reason: str = "Forced by test hook") -> None:
+        self.set_mode(mode, reason)
+
+
+_HANDLERS: dict[str, str] = {
+    "COMMAND_LONG": "_on_command_long",
+    "COMMAND_INT": "_on_command_int",
+    "SET_POSITION_TARGET_LOCAL_NED": "_on_set_position_target_local_ned",
+    "SET_MODE": "_on_set_mode",
+    "PARAM_REQUEST_LIST": "_on_param_request_list",
+    "PARAM_REQUEST_READ": "_on_param_request_read",
+    "PARAM_SET": "_on_param_set",
+    "MISSION_REQUEST_LIST": "_on_mission_request_list",
+    "MISSION_CLEAR_ALL": "_on_mission_clear_all",
+    "MISSION_COUNT": "_on_mission_count",
+    "TIMESYNC": "_on_timesync",
+    "PING": "_on_ping",
+}

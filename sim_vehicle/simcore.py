@@ -1,0 +1,102 @@
+"""The pure simulation core: N vehicle endpoints + the world's physics on one fixed-step clock.
+
+No sockets and no wall clock: ``step()`` advances sim time by one physics tick. The server
+drives it in real time (x speedup); tests drive it directly (virtual time).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_vehicle.world import FootprintSensor, QuadParams, SensorConfig, initial_state, step_quad
+from sim_vehicle.world.field import Field
+
+from .config import VehicleConfig
+from .endpoint import Out, VehicleEndpoint
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """World-level settings of one simulation."""
+
+    physics_rate_hz: float = 50.0
+    """Fixed physics/state-machine rate (Hz of sim time)."""
+    wind_m_s: tuple[float, float] = (0.0, 0.0)
+    """Steady wind (east, north) in m/s."""
+    quad: QuadParams = QuadParams()
+    """Quadrotor limits and gains (world.quadrotor)."""
+    sensor: SensorConfig = SensorConfig()
+    """Footprint sensor model (world.sensor)."""
+    seed: int = 0
+    """Seed of every random stream (sensor noise, position-estimate noise)."""
+    autopilot: str = "px4"
+    """Personality: 'px4' or 'ardupilot'."""
+
+
+class SimCore:
+    """N vehicles sharing one field and one clock."""
+
+    def __init__(self, cfg: SimConfig, field: Field, vehicle_cfgs: list[VehicleConfig]):
+        self.cfg = cfg
+        self.field = field
+        self.dt_s = 1.0 / cfg.physics_rate_hz
+        self.now_s = 0.0
+        self.ticks = 0
+        self.sensor = FootprintSensor(cfg.sensor)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(2 * len(vehicle_cfgs))
+        self.vehicles: list[VehicleEndpoint] = []
+        for i, vc in enumerate(vehicle_cfgs):
+            sensor_rng = np.random.default_rng(seeds[2 * i])
+            self.vehicles.append(self._make_vehicle(vc, self._sensor_fn(sensor_rng),
+                                                    np.random.default_rng(seeds[2 * i + 1])))
+        starts = np.array([vc.start_pos_m for vc in vehicle_cfgs], dtype=float).reshape(-1, 2)
+        self.state = initial_state(starts)
+        self.wind = np.asarray(cfg.wind_m_s, dtype=float)
+        for v in self.vehicles:
+            v.after_step(0.0, v.truth_pos, v.truth_vel, v.truth_tilt, 0.0)
+
+    def _make_vehicle(self, vc: VehicleConfig, sensor_fn, rng) -> VehicleEndpoint:
+        if self.cfg.autopilot == "px4":
+            from .px4 import Px4Vehicle
+            return Px4Vehicle(vc, sensor_fn, rng)
+        if self.cfg.autopilot == "ardupilot":
+            from .ardupilot import ArduVehicle
+            return ArduVehicle(vc, sensor_fn, rng)
+        raise ValueError(f"unknown autopilot {self.cfg.autopilot!r}")
+
+    def _sensor_fn(self, rng: np.random.Generator):
+        sensor, field = self.sensor, self.field
+
+        def read(true_pos_m: np.ndarray):
+            return sensor.read(true_pos_m[:2], field, rng)
+        return read
+
+    def step(self) -> None:
+        """Advance every vehicle by one physics tick."""
+        n = len(self.vehicles)
+        cmd = np.zeros((n, 3))
+        airborne = np.zeros(n, dtype=bool)
+        for i, v in enumerate(self.vehicles):
+            cmd[i], airborne[i] = v.control(self.now_s)
+        self.state = step_quad(self.state, cmd, self.cfg.quad, self.dt_s, self.wind, airborne)
+        self.ticks += 1
+        self.now_s = self.ticks * self.dt_s
+        s = self.state
+        for i, v in enumerate(self.vehicles):
+            v.after_step(self.now_s, s.pos_m[i], s.vel_m_s[i], s.tilt_rad[i], self.dt_s)
+
+    def run_for(self, duration_s: float) -> None:
+        """Advance by ``duration_s`` (rounded to whole ticks) — for tests and offline use."""
+        for _ in range(int(round(duration_s / self.dt_s))):
+            self.step()
+
+    def take_outgoing(self) -> list[tuple[int, Out]]:
+        out = []
+        for i, v in enumerate(self.vehicles):
+            out.extend((i, o) for o in v.take())
+        return out

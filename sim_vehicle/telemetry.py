@@ -1,0 +1,209 @@
+"""Build telemetry messages from an endpoint's state, and schedule streams per link (sim time)."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .endpoint import VehicleEndpoint
+
+# MAV_SYS_STATUS_SENSOR bits the simulated autopilot reports present, enabled and healthy.
+SENSOR_BITS = (
+    0x1        # 3D gyro
+    | 0x2      # 3D accel
+    | 0x4      # 3D mag
+    | 0x8      # absolute pressure
+    | 0x20     # GPS
+    | 0x400    # angular rate control
+    | 0x800    # attitude stabilization
+    | 0x1000   # yaw position
+    | 0x2000   # z/altitude control
+    | 0x4000   # x/y position control
+    | 0x8000   # motor outputs
+    | 0x200000  # AHRS
+    | 0x2000000  # battery
+)
+SENSOR_PREARM_CHECK = 0x10000000
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+
+def _wrap_2pi(a: float) -> float:
+    return a % (2 * math.pi)
+
+
+def build_heartbeat(ep: "VehicleEndpoint"):
+    base = 1 | (128 if ep.armed else 0)  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | SAFETY_ARMED
+    if ep.failsafe_critical:
+        status = 5  # MAV_STATE_CRITICAL
+    else:
+        status = 4 if ep.armed else 3  # ACTIVE / STANDBY
+    return ep.enc.heartbeat_encode(2, ep.autopilot_type, base, ep.custom_mode(), status, 3)
+
+
+def build_sys_status(ep: "VehicleEndpoint"):
+    health = SENSOR_BITS | (SENSOR_PREARM_CHECK if ep.prearm_ok() else 0)
+    present = SENSOR_BITS | SENSOR_PREARM_CHECK
+    bat = ep.battery
+    return ep.enc.sys_status_encode(
+        present, present, health, 200, int(bat.voltage_v * 1000), int(bat.current_a * 100),
+        int(round(bat.remaining * 100)), 0, 0, 0, 0, 0, 0)
+
+
+def build_battery_status(ep: "VehicleEndpoint"):
+    bat = ep.battery
+    cells = [65535] * 10
+    for k in range(min(10, bat.n_cells)):
+        cells[k] = int(bat.voltage_v / bat.n_cells * 1000)
+    charge_state = {0: 1, 1: 2, 2: 3, 3: 4}[bat.warning_level]
+    time_left = int(bat.time_remaining_s()) if math.isfinite(bat.time_remaining_s()) else 0
+    return ep.enc.battery_status_encode(
+        0, 0, 1, 32767, cells, int(bat.current_a * 100), int(bat.used_mah), -1,
+        int(round(bat.remaining * 100)), time_left, charge_state)
+
+
+def build_gps_raw_int(ep: "VehicleEndpoint"):
+    lat, lon, alt = ep.geodetic()
+    vel = ep.est_vel
+    gs = math.hypot(vel[0], vel[1])
+    cog = int(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if gs > 0.2 else 65535
+    return ep.enc.gps_raw_int_encode(
+        int(ep.now_s * 1e6), 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 80, 120,
+        int(gs * 100), cog, 12, int(alt * 1000), 500, 800, 300, 0, 0)
+
+
+def build_global_position_int(ep: "VehicleEndpoint"):
+    lat, lon, alt = ep.geodetic()
+    v = ep.est_vel
+    hdg = int(math.degrees(_wrap_2pi(ep.yaw_rad)) * 100) % 36000
+    return ep.enc.global_position_int_encode(
+        ep.time_boot_ms(), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+        int(ep.est_pos[2] * 1000), int(v[1] * 100), int(v[0] * 100), int(-v[2] * 100), hdg)
+
+
+def build_local_position_ned(ep: "VehicleEndpoint"):
+    p, v = ep.est_pos, ep.est_vel
+    return ep.enc.local_position_ned_encode(
+        ep.time_boot_ms(), float(p[1]), float(p[0]), float(-p[2]), float(v[1]), float(v[0]), float(-v[2]))
+
+
+def _roll_pitch(ep: "VehicleEndpoint") -> tuple[float, float]:
+    te, tn = float(ep.truth_tilt[0]), float(ep.truth_tilt[1])
+    c, s = math.cos(ep.yaw_rad), math.sin(ep.yaw_rad)
+    pitch = -(tn * c + te * s)  # nose down to accelerate forward
+    roll = te * c - tn * s
+    return roll, pitch
+
+
+def build_attitude(ep: "VehicleEndpoint"):
+    roll, pitch = _roll_pitch(ep)
+    yaw = math.atan2(math.sin(ep.yaw_rad), math.cos(ep.yaw_rad))
+    return ep.enc.attitude_encode(ep.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, ep.yaw_rate_rad_s)
+
+
+def build_attitude_quaternion(ep: "VehicleEndpoint"):
+    roll, pitch = _roll_pitch(ep)
+    yaw = ep.yaw_rad
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return ep.enc.attitude_quaternion_encode(ep.time_boot_ms(), *q, 0.0, 0.0, ep.yaw_rate_rad_s,
+                                             [0.0, 0.0, 0.0, 0.0])
+
+
+def build_extended_sys_state(ep: "VehicleEndpoint"):
+    return ep.enc.extended_sys_state_encode(0, ep.landed_state())
+
+
+def build_home_position(ep: "VehicleEndpoint"):
+    hx, hy = ep.home_m
+    lat, lon, alt = ep.cfg.origin.to_geodetic(hx, hy, 0.0)
+    return ep.enc.home_position_encode(
+        int(lat * 1e7), int(lon * 1e7), int(alt * 1000), float(hy), float(hx), 0.0,
+        [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(ep.now_s * 1e6))
+
+
+def build_system_time(ep: "VehicleEndpoint"):
+    return ep.enc.system_time_encode(int((ep.cfg.epoch_unix_s + ep.now_s) * 1e6), ep.time_boot_ms())
+
+
+def build_vfr_hud(ep: "VehicleEndpoint"):
+    v = ep.est_vel
+    gs = math.hypot(v[0], v[1])
+    hdg = int(math.degrees(_wrap_2pi(ep.yaw_rad))) % 360
+    throttle = 50 if ep.armed and ep.est_pos[2] > 0.05 else 0
+    return ep.enc.vfr_hud_encode(gs, gs, hdg, throttle, float(ep.geodetic()[2]), float(v[2]))
+
+
+BUILDERS: dict[str, Callable] = {
+    "HEARTBEAT": build_heartbeat,
+    "SYS_STATUS": build_sys_status,
+    "BATTERY_STATUS": build_battery_status,
+    "GPS_RAW_INT": build_gps_raw_int,
+    "GLOBAL_POSITION_INT": build_global_position_int,
+    "LOCAL_POSITION_NED": build_local_position_ned,
+    "ATTITUDE": build_attitude,
+    "ATTITUDE_QUATERNION": build_attitude_quaternion,
+    "EXTENDED_SYS_STATE": build_extended_sys_state,
+    "HOME_POSITION": build_home_position,
+    "SYSTEM_TIME": build_system_time,
+    "VFR_HUD": build_vfr_hud,
+}
+
+
+class StreamSchedule:
+    """Per-link message intervals in sim time (SET_MESSAGE_INTERVAL applies to one link)."""
+
+    def __init__(self, defaults_hz: dict[str, float], now_s: float = 0.0):
+        self.defaults_hz = dict(defaults_hz)
+        self.interval_s: dict[str, float] = {}
+        self.next_due_s: dict[str, float] = {}
+        for name, hz in defaults_hz.items():
+            self.set_rate(name, hz, now_s)
+
+    def set_rate(self, name: str, hz: float, now_s: float) -> None:
+        if hz <= 0 or not math.isfinite(hz):
+            self.interval_s.pop(name, None)
+            self.next_due_s.pop(name, None)
+            return
+        self.interval_s[name] = 1.0 / hz
+        self.next_due_s[name] = now_s
+
+    def set_interval_us(self, name: str, interval_us: float, now_s: float) -> None:
+        """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in microseconds."""
+        if interval_us == 0:
+            self.set_rate(name, self.defaults_hz.get(name, 0.0), now_s)
+        elif interval_us < 0:
+            self.set_rate(name, 0.0, now_s)
+        else:
+            self.set_rate(name, 1e6 / interval_us, now_s)
+
+    def interval_us(self, name: str) -> int:
+        iv = self.interval_s.get(name)
+        return -1 if iv is None else int(iv * 1e6)
+
+    def due(self, now_s: float) -> list[str]:
+        out = []
+        eps = 1e-9
+        for name, t in self.next_due_s.items():
+            if now_s + eps >= t:
+                out.append(name)
+                iv = self.interval_s[name]
+                t += iv
+                if t < now_s - iv:  # fell far behind (e.g. after a link outage): no burst
+                    t = now_s + iv
+                self.next_due_s[name] = t
+        return out
+
+
+def estimate_noise_step(err: np.ndarray, std_m: float, tau_s: float, dt_s: float,
+                        rng: np.random.Generator) -> np.ndarray:
+    """One step of a first-order Gauss-Markov position error with stationary std ``std_m``."""
+    if std_m <= 0:
+        return err
+    a = math.exp(-dt_s / tau_s)
+    return a * err + std_m * math.sqrt(1 - a * a) * rng.standard_normal(3) * np.array([1.0, 1.0, 0.5])
