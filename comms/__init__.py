@@ -17,9 +17,11 @@ from .schema import (HEADER_SIZE, SCHEMA_VERSION, AgentStatusMsg, CommandCode, D
                      encode_sample_set, encode_status, peek_header)
 from .transport import MemoryBus, MemoryTransport, Subscription, Transport
 
+from .presence import Presence, PresenceEvent, PresenceMonitor, PresenceTable, declare_presence
+
 _LAZY = {
     "ZenohConfig": "session", "ZenohTransport": "session", "open_seed": "session",
-    "open_session": "session", "PresenceMonitor": "presence", "Presence": "presence",
+    "open_session": "session", "SeedSession": "session", "DEFAULT_SEED_ENDPOINT": "session",
 }
 
 __all__ = [
@@ -27,9 +29,10 @@ __all__ = [
     "DecodeLimits", "DropCounter", "DropReason", "EncodeError", "FlightState", "HEADER_SIZE",
     "Header", "Inbox", "KeyExprError", "Keys", "LatencyTransport", "LossyTransport", "ManualClock",
     "MemoryBus", "MemoryTransport", "Message", "MonotonicClock", "MsgType", "OperatorCommandMsg",
-    "ParsedKey", "RangeGate", "SCHEMA_VERSION", "SampleSetMsg", "SequenceTracker", "Subscription",
+    "ParsedKey", "Presence", "PresenceEvent", "PresenceMonitor", "PresenceTable", "RangeGate", "SCHEMA_VERSION", "SampleSetMsg", "SequenceTracker", "Subscription",
     "Transport", "TransportError", "decode", "decode_command", "decode_sample_set", "decode_status",
     "encode", "encode_command", "encode_sample_set", "encode_status", "key_matches", "peek_header",
+    "declare_presence", *_LAZY,
 
 ]
 

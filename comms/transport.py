@@ -64,6 +64,31 @@ class _MemorySub:
             self._bus._remove(self)
 
 
+class _MemoryToken:
+    def __init__(self, bus: "MemoryBus", key: str) -> None:
+        self.key = key
+        self._bus = bus
+        self.closed = False
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._bus._drop_token(self)
+
+
+class _LivelinessSub:
+    def __init__(self, bus: "MemoryBus", key_expr: str, handler: Callable[[str, bool], None]) -> None:
+        self.key_expr = key_expr
+        self.handler = handler
+        self._bus = bus
+        self.closed = False
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._bus._drop_liveliness_sub(self)
+
+
 class MemoryBus:
     """An in-process message bus shared by MemoryTransports.
 
@@ -71,11 +96,14 @@ class MemoryBus:
     subscription order, in the caller's thread, before it returns. There is no queue and no
     thread, so a single-threaded harness sees each message at its receivers immediately; add a
     LatencyTransport to defer delivery to an explicit ``pump()``. Like zenoh, a transport also
-    receives its own publications when it subscribes to a matching key.
+    receives its own publications when it subscribes to a matching key. Liveliness tokens work
+    the same way (synchronous join/leave callbacks), so presence code runs on either transport.
     """
 
     def __init__(self) -> None:
         self._subs: list[_MemorySub] = []
+        self._tokens: list[_MemoryToken] = []
+        self._live_subs: list[_LivelinessSub] = []
         self._lock = threading.Lock()
         self.delivered = 0  # handler calls made
         self.handler_errors = 0  # handlers that raised
@@ -101,12 +129,52 @@ class MemoryBus:
                 self.handler_errors += 0 if ok else 1
 
 
+    # liveliness
+    def _notify_liveliness(self, key: str, alive: bool, only: "_LivelinessSub | None" = None) -> None:
+        with self._lock:
+            targets = [only] if only is not None else [s for s in self._live_subs if key_matches(s.key_expr, key)]
+        for sub in targets:
+            if not sub.closed:
+                try:
+                    sub.handler(key, alive)
+                except Exception:
+                    log.exception("liveliness handler failed on %s", key)
+
+    def _add_token(self, token: _MemoryToken) -> None:
+        with self._lock:
+            first = all(t.key != token.key for t in self._tokens)
+            self._tokens.append(token)
+        if first:
+            self._notify_liveliness(token.key, True)
+
+    def _drop_token(self, token: _MemoryToken) -> None:
+        with self._lock:
+            if token in self._tokens:
+                self._tokens.remove(token)
+            last = all(t.key != token.key for t in self._tokens)
+        if last:
+            self._notify_liveliness(token.key, False)
+
+    def _add_liveliness_sub(self, sub: _LivelinessSub, history: bool) -> None:
+        with self._lock:
+            self._live_subs.append(sub)
+            existing = sorted({t.key for t in self._tokens if key_matches(sub.key_expr, t.key)})
+        if history:
+            for key in existing:
+                self._notify_liveliness(key, True, only=sub)
+
+    def _drop_liveliness_sub(self, sub: _LivelinessSub) -> None:
+        with self._lock:
+            if sub in self._live_subs:
+                self._live_subs.remove(sub)
+
+
 class MemoryTransport:
     """One participant on a MemoryBus (the in-process twin of ZenohTransport)."""
 
     def __init__(self, bus: MemoryBus) -> None:
         self._bus = bus
-        self._subs: list[_MemorySub] = []
+        self._subs: list = []
         self._closed = False
 
     def put(self, key: str, payload: bytes) -> None:
@@ -124,7 +192,27 @@ class MemoryTransport:
         self._bus._add(sub)
         return sub
 
+    def declare_token(self, key: str) -> _MemoryToken:
+        """A liveliness token on ``key``, alive until closed or until this transport closes."""
+        if self._closed:
+            raise TransportError("declare_token on a closed MemoryTransport")
+        token = _MemoryToken(self._bus, key)
+        self._subs.append(token)
+        self._bus._add_token(token)
+        return token
+
+    def subscribe_liveliness(self, key_expr: str, handler: Callable[[str, bool], None],
+                             history: bool = True) -> _LivelinessSub:
+        """Call ``handler(key, alive)`` on token joins/leaves (existing ones first when history)."""
+        if self._closed:
+            raise TransportError("subscribe_liveliness on a closed MemoryTransport")
+        sub = _LivelinessSub(self._bus, key_expr, handler)
+        self._subs.append(sub)
+        self._bus._add_liveliness_sub(sub, history)
+        return sub
+
     def close(self) -> None:
+        """Close every subscription and token (peers see this transport's tokens leave)."""
         self._closed = True
         for sub in self._subs:
             sub.close()
