@@ -51,6 +51,8 @@ class ZenohConfig:
     gossip_scouting: bool = True  # learn peers through peers (needed for a mesh from one seed)
     link_lease_ms: int = 2000  # link lease: a silent peer (and its liveliness) drops after ~lease
     swarm: str = "sim"  # key namespace d2oc/<swarm>/
+    congestion_control: str = "drop"  # zenoh congestion control: "drop" (a congested link loses
+    # the payload, others unaffected) or "block" (the publish thread waits; our queue then drops)
     publish_queue_len: int = 256  # bounded publish queue; the oldest payload is dropped when full
     drop_log_every: int = 100  # log one line per this many queue drops
     history: bool = True  # late joiners get the latest payload of every cached key
@@ -74,6 +76,8 @@ class ZenohConfig:
                 log.warning("listening on %s: a wildcard address slows discovery; prefer an explicit IP", ep)
         if not 100 <= self.link_lease_ms <= 600_000:
             raise ConfigError(f"link_lease_ms {self.link_lease_ms} not in 100..600000")
+        if self.congestion_control not in ("drop", "block"):
+            raise ConfigError(f"congestion_control {self.congestion_control!r} not 'drop' or 'block'")
         if self.publish_queue_len < 1 or self.drop_log_every < 1:
             raise ConfigError("publish_queue_len and drop_log_every must be >= 1")
         if not (self.open_retry_s > 0 and self.close_timeout_s > 0):
@@ -302,7 +306,8 @@ class ZenohTransport:
             import zenoh.ext as zext
 
             topic = key.rsplit("/", 1)[-1]
-            cc = zenoh.CongestionControl.DROP
+            cc = zenoh.CongestionControl.DROP if self.config.congestion_control == "drop" \
+                else zenoh.CongestionControl.BLOCK
             if self.config.history and topic in self.config.cached_topics:
                 pub = zext.declare_advanced_publisher(
                     self._session, key, congestion_control=cc,

@@ -225,3 +225,28 @@ def test_decoded_arrays_do_not_alias_the_payload():
     payload = bytearray(encode_sample_set(make_sample_set(n=5)))
     msg = decode_sample_set(bytes(payload), LIM)
     assert msg.mu.flags.writeable and msg.mu.flags.owndata
+
+
+# ---------------------------------------------------------------------------------- fuzz
+
+_VALID = encode_sample_set(make_sample_set(n=12, a=3, sender=2, seq=5))
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=st.one_of(
+    st.binary(max_size=600),
+    st.tuples(st.integers(0, len(_VALID) - 1), st.integers(0, 255)).map(
+        lambda t: _VALID[: t[0]] + bytes([_VALID[t[0]] ^ (t[1] or 1)]) + _VALID[t[0] + 1:]),
+    st.integers(0, len(_VALID)).map(lambda n: _VALID[:n]),
+))
+def test_decoder_only_ever_raises_decode_error(data):
+    from comms.inbox import Inbox
+    from comms.keys import Keys
+
+    try:
+        decode(data, LIM)
+    except DecodeError as exc:
+        assert isinstance(exc.reason, DropReason)
+    inbox = Inbox(LIM, Keys("sim"))
+    out = inbox.receive(Keys("sim").samples(2), data)
+    assert (out is None) == (inbox.drops.total == 1)
