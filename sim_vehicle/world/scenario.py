@@ -148,11 +148,12 @@ LANDFILL_WIND_FROM_DEG = 235.0
 
 
 def build_landfill_scenario(seed: int = 7) -> Scenario:
-    """The shipped scenario: three landfill vents under a south-westerly wind; the prior
-    believes in two vents displaced by ~28 m and misses the third (cf. the paper's Fig. 2(a))."""
+    """The shipped scenario: three landfill vents under a south-westerly wind; the prior (an old
+    survey) believes in two of them displaced by ~18 m under a wind 20° off, misses the third,
+    and spreads a quarter of its samples uniformly (cf. the paper's Fig. 2(a))."""
     cfg = PlumeConfig(wind_from_deg=LANDFILL_WIND_FROM_DEG)
     field = generate_plume_field(list(LANDFILL_SOURCES), cfg)
-    wrong = [PlumeSource(s.x_m + 22.0, s.y_m - 18.0, s.rate) for s in LANDFILL_SOURCES[:2]]
-    wrong_field = generate_plume_field(wrong, PlumeConfig(wind_from_deg=LANDFILL_WIND_FROM_DEG + 40.0))
+    wrong = [PlumeSource(s.x_m + 14.0, s.y_m - 12.0, s.rate) for s in LANDFILL_SOURCES[:2]]
+    wrong_field = generate_plume_field(wrong, PlumeConfig(wind_from_deg=LANDFILL_WIND_FROM_DEG + 20.0))
     prior = biased_prior(wrong_field, np.random.default_rng(seed))
     return Scenario("landfill", field, prior, default_start_positions(field, 16))

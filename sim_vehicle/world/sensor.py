@@ -24,9 +24,9 @@ class SensorConfig:
     """Sensing radius r_s (m)."""
     points_per_frame: int = 16
     """Readings per frame (locations drawn uniformly in the footprint disc)."""
-    noise_rel: float = 0.5
+    noise_rel: float = 0.15
     """Additive noise std as a multiple of the uniform density (σ_sensor / ρ_uniform)."""
-    noise_mult: float = 0.05
+    noise_mult: float = 0.1
     """Multiplicative noise std (fraction of the true value)."""
 
 

@@ -1,0 +1,166 @@
+"""The per-agent sample state: the map and the coverage ledger, kept apart (DESIGN.md §4).
+
+Per sample j:
+- ``pos_m`` q_j, ``mu`` / ``var`` / ``n_obs``: measured mean, variance of readings and count
+  (relative intensity units: density / uniform density); ``n_obs == 0`` marks a prior sample whose
+  ``mu`` is the prior's belief and ``var`` the prior variance;
+- ``sigma_v``: virtual standard deviation (MLP-AdaptiveStd; 0 without the AI module);
+- ``last_visit_s``: sim time the sample was last inside the footprint (−1 = never);
+- ``provenance``: sysid of the agent that created it (0 = prior);
+- ``consumed`` (N, A): coverage mass the team has consumed at this sample, one column per agent
+  (a grow-only counter: merges take the per-agent maximum, so exchanges are idempotent);
+- derived and cached: ``area_m2`` (support area estimate), ``map_w`` (map weights m_j ∝ μ_j A_j,
+  sum 1) and ``ledger`` (remaining coverage mass ℓ_j ≥ 0, Σℓ = 1 − Σ consumed).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .config import D2ocConfig
+from .errors import SampleSetError
+
+__all__ = ["SampleSet", "from_prior", "derive", "support_areas", "check_invariants",
+           "empty_like", "take"]
+
+_ARRAYS = ("pos_m", "mu", "var", "n_obs", "sigma_v", "last_visit_s", "provenance", "consumed",
+           "area_m2", "map_w", "ledger")
+
+
+@dataclass(frozen=True)
+class SampleSet:
+    pos_m: np.ndarray
+    mu: np.ndarray
+    var: np.ndarray
+    n_obs: np.ndarray
+    sigma_v: np.ndarray
+    last_visit_s: np.ndarray
+    provenance: np.ndarray
+    consumed: np.ndarray
+    area_m2: np.ndarray
+    map_w: np.ndarray
+    ledger: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.pos_m.shape[0])
+
+    @property
+    def remaining(self) -> float:
+        """Team coverage mass not yet consumed, as this agent knows it."""
+        return float(max(0.0, 1.0 - self.consumed.sum()))
+
+    def belief_var(self, cfg: D2ocConfig) -> np.ndarray:
+        """Variance of the estimate of μ_j: reading variance / count, prior variance if unmeasured."""
+        return np.where(self.n_obs > 0, self.var / np.maximum(self.n_obs, 1), cfg.prior_var_rel)
+
+
+def take(s: SampleSet, idx: np.ndarray) -> SampleSet:
+    """Sub-select samples (derived fields are carried along and must be re-derived by the caller)."""
+    return SampleSet(**{k: getattr(s, k)[idx] for k in _ARRAYS})
+
+
+def empty_like(cfg: D2ocConfig) -> SampleSet:
+    z = np.zeros(0)
+    return SampleSet(np.zeros((0, 2)), z, z, np.zeros(0, np.int64), z, z, np.zeros(0, np.int64),
+                     np.zeros((0, cfg.n_agents)), z, z, z)
+
+
+def _area_grid(cfg: D2ocConfig) -> np.ndarray:
+    x0, x1, y0, y1 = cfg.domain_m
+    c = cfg.area_cell_m
+    nx, ny = max(1, int(round((x1 - x0) / c))), max(1, int(round((y1 - y0) / c)))
+    xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
+    ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
+    gx, gy = np.meshgrid(xs, ys)
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+_GRID_CACHE: dict[tuple, tuple[np.ndarray, float]] = {}
+
+
+def support_areas(pos_m: np.ndarray, cfg: D2ocConfig) -> np.ndarray:
+    """Area (m²) each sample represents: the grid cells whose nearest sample it is, counting only
+    cells within ``support_radius_m`` (a Voronoi area clipped to the domain and to the radius)."""
+    key = (cfg.domain_m, cfg.area_cell_m)
+    if key not in _GRID_CACHE:
+        g = _area_grid(cfg)
+        _GRID_CACHE[key] = (g, cfg.area_m2 / len(g))
+    grid, cell_area = _GRID_CACHE[key]
+    n = len(pos_m)
+    if n == 0:
+        return np.zeros(0)
+    _, idx = cKDTree(pos_m).query(grid, distance_upper_bound=cfg.support_radius_m)
+    idx = idx[idx < n]
+    area = np.bincount(idx, minlength=n).astype(float) * cell_area
+    # a sample squeezed between others still represents at least a small disc of cell size
+    return np.maximum(area, 0.25 * cell_area)
+
+
+def derive(s: SampleSet, cfg: D2ocConfig, mu_est: np.ndarray | None = None,
+           positions_changed: bool = True) -> SampleSet:
+    """Recompute map weights and ledger from the state (and the areas if positions changed).
+
+    map_w ∝ max(μ, 0)·A (normalized to 1; uniform if no sample holds positive mass);
+    ledger ℓ = R · normalize(max(map_w − c, 0)), R = 1 − Σc, with c_j = Σ_a consumed[j, a]
+    (ℓ = R · map_w when every sample is already covered beyond its share).
+    """
+    n = s.n
+    if n == 0:
+        return s
+    area = support_areas(s.pos_m, cfg) if positions_changed or len(s.area_m2) != n else s.area_m2
+    mu = s.mu if mu_est is None else mu_est
+    mass = np.maximum(mu, 0.0) * area
+    tot = mass.sum()
+    map_w = mass / tot if tot > 0 else np.full(n, 1.0 / n)
+    c = s.consumed.sum(axis=1)
+    rem = max(0.0, 1.0 - float(c.sum()))
+    deficit = np.maximum(map_w - c, 0.0)
+    dsum = deficit.sum()
+    ledger = rem * (deficit / dsum if dsum > 0 else map_w)
+    return replace(s, area_m2=area, map_w=map_w, ledger=ledger)
+
+
+def from_prior(points_m: np.ndarray, weights: np.ndarray, cfg: D2ocConfig) -> SampleSet:
+    """Initial sample set from a prior map: μ_j = w_j / (A_j · ρ_uniform), so map_w = w."""
+    pts = np.asarray(points_m, float).reshape(-1, 2)
+    w = np.asarray(weights, float).ravel()
+    if len(w) != len(pts) or len(w) == 0:
+        raise SampleSetError(f"prior needs matching non-empty points and weights, got {len(pts)} and {len(w)}")
+    if not (np.all(np.isfinite(pts)) and np.all(np.isfinite(w))) or np.any(w < 0) or not w.sum() > 0:
+        raise SampleSetError("prior weights must be finite, non-negative and sum to a positive value")
+    x0, x1, y0, y1 = cfg.domain_m
+    pts = np.column_stack([np.clip(pts[:, 0], x0, x1), np.clip(pts[:, 1], y0, y1)])
+    w = w / w.sum()
+    area = support_areas(pts, cfg)
+    mu = w / (area * cfg.uniform_density)
+    n = len(pts)
+    s = SampleSet(pos_m=pts, mu=mu, var=np.full(n, cfg.prior_var_rel), n_obs=np.zeros(n, np.int64),
+                  sigma_v=np.zeros(n), last_visit_s=np.full(n, -1.0),
+                  provenance=np.zeros(n, np.int64), consumed=np.zeros((n, cfg.n_agents)),
+                  area_m2=area, map_w=w.copy(), ledger=w.copy())
+    return derive(s, cfg, positions_changed=False)
+
+
+def check_invariants(s: SampleSet, cfg: D2ocConfig, tol: float = 1e-9) -> None:
+    """Raise SampleSetError unless the set is a valid map + ledger."""
+    n = s.n
+    for k in _ARRAYS:
+        a = getattr(s, k)
+        want = (n, 2) if k == "pos_m" else (n, cfg.n_agents) if k == "consumed" else (n,)
+        if a.shape != want:
+            raise SampleSetError(f"{k} has shape {a.shape}, expected {want}")
+        if not np.all(np.isfinite(a)):
+            raise SampleSetError(f"{k} holds non-finite values")
+    if n == 0:
+        return
+    for k in ("map_w", "ledger", "consumed", "var", "sigma_v", "area_m2"):
+        if np.any(getattr(s, k) < 0):
+            raise SampleSetError(f"{k} holds negative values (min {getattr(s, k).min():.3g})")
+    if abs(s.map_w.sum() - 1.0) > tol:
+        raise SampleSetError(f"map weights sum to {s.map_w.sum():.12f}, not 1")
+    total = s.ledger.sum() + s.consumed.sum()
+    if abs(total - 1.0) > tol and s.consumed.sum() <= 1.0:
+        raise SampleSetError(f"ledger + consumed = {total:.12f}, not 1")

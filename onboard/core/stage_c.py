@@ -1,0 +1,126 @@
+"""Stage C: merge neighbours' sample sets, unify duplicates, farthest-point downsample, project.
+
+- Only sets from peers within r_c reach this function (the range gate sits in ``comms``; the
+  in-process harness and the networked agent both pass gated sets here).
+- Unification: a peer's sample closer than ``dedupe_radius_m`` to one of ours is the same sample.
+  Its statistics are those of the member with the most readings (a "most-observed wins" rule, so
+  re-receiving one's own data through a peer never double counts it); its consumed coverage is
+  the per-agent maximum (grow-only counters), and each agent's column is then rescaled to the
+  largest total any of the merged sets reports for it (so no coverage is counted twice);
+  ``last_visit_s`` is the latest; ``sigma_v`` comes
+  from the most recently visited member.
+- Downsampling: farthest-point selection (seeded at the sample of largest map mass) keeps N_s
+  spatially diverse samples; a dropped sample's consumed coverage moves to its nearest kept one.
+- Projection: map weights and ledger are re-derived (non-negative, Σ map = 1, Σ ledger = 1 − Σ c).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .config import D2ocConfig
+from .samples import SampleSet, derive, take
+
+__all__ = ["merge", "downsample", "farthest_point_indices"]
+
+
+def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np.ndarray:
+    """Indices of k points chosen by greedy farthest-point selection starting at ``seed_index``."""
+    n = len(pos_m)
+    if k >= n:
+        return np.arange(n)
+    x = np.ascontiguousarray(pos_m[:, 0], dtype=float)
+    y = np.ascontiguousarray(pos_m[:, 1], dtype=float)
+    chosen = np.empty(k, np.intp)
+    chosen[0] = seed_index
+    d = (x - x[seed_index]) ** 2 + (y - y[seed_index]) ** 2
+    tx, ty = np.empty_like(d), np.empty_like(d)
+    for i in range(1, k):
+        j = int(d.argmax())
+        chosen[i] = j
+        np.subtract(x, x[j], out=tx)
+        np.multiply(tx, tx, out=tx)
+        np.subtract(y, y[j], out=ty)
+        np.multiply(ty, ty, out=ty)
+        tx += ty
+        np.minimum(d, tx, out=d)
+    return np.sort(chosen)
+
+
+def downsample(s: SampleSet, k: int) -> SampleSet:
+    """Farthest-point downsampling to k samples; consumed coverage of the dropped samples moves to
+    their nearest kept sample. Derived fields must be refreshed by the caller."""
+    if s.n <= k:
+        return s
+    mass = np.maximum(s.mu, 0.0)
+    keep_idx = farthest_point_indices(s.pos_m, k, int(np.argmax(mass)))
+    keep = np.zeros(s.n, bool)
+    keep[keep_idx] = True
+    kept = take(s, keep_idx)
+    gone = np.flatnonzero(~keep)
+    if s.consumed[gone].sum() > 0:
+        _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
+        consumed = kept.consumed.copy()
+        np.add.at(consumed, tgt, s.consumed[gone])
+        kept = replace(kept, consumed=consumed)
+    return kept
+
+
+def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
+    """Merge gated peer sets into ``own`` and return a valid, derived set of at most N_s samples.
+
+    Peer sets are folded in one after another: a peer sample within ``dedupe_radius_m`` of a
+    sample already in the accumulated set is unified with it; any other peer sample is appended.
+    Samples of one set are never unified with each other (their own renewal keeps them apart).
+    """
+    from .renewal import concat
+    peers = [p for p in peers if p.n > 0]
+    if not peers:
+        return own
+    # the best-known coverage total of each agent's column: counters only grow, so the largest
+    # report is the freshest one
+    col_target = np.max(np.stack([own.consumed.sum(axis=0)] + [p.consumed.sum(axis=0) for p in peers]), axis=0)
+    acc = own
+    for peer in peers:
+        if acc.n == 0:
+            acc = peer
+            continue
+        dist, near = cKDTree(acc.pos_m).query(peer.pos_m, distance_upper_bound=cfg.dedupe_radius_m)
+        hit = np.isfinite(dist)
+        if hit.any():
+            acc = _unify(acc, peer, np.flatnonzero(hit), near[hit])
+        if (~hit).any():
+            acc = concat([acc, take(peer, np.flatnonzero(~hit))])
+    if acc.n > cfg.n_samples:
+        acc = downsample(acc, cfg.n_samples)
+    acc = _rescale_columns(acc, col_target)
+    return derive(acc, cfg)
+
+
+def _rescale_columns(s: SampleSet, target: np.ndarray) -> SampleSet:
+    """Scale each agent's column of ``consumed`` to its best-known total. Appending a peer's
+    sample next to one that already absorbed the peer's coverage (after a downsample) would
+    otherwise count that coverage twice; unifying different lineages by max would lose some."""
+    cur = s.consumed.sum(axis=0)
+    scale = np.where(cur > 0, target / np.where(cur > 0, cur, 1.0), 1.0)
+    return replace(s, consumed=s.consumed * scale[None, :])
+
+
+def _unify(acc: SampleSet, peer: SampleSet, pi: np.ndarray, ai: np.ndarray) -> SampleSet:
+    """Unify peer samples ``pi`` with accumulated samples ``ai`` (several may map to one)."""
+    consumed = acc.consumed.copy()
+    np.maximum.at(consumed, ai, peer.consumed[pi])
+    last_visit = acc.last_visit_s.copy()
+    newer = peer.last_visit_s[pi] > last_visit[ai]
+    sigma_v = acc.sigma_v.copy()
+    sigma_v[ai[newer]] = peer.sigma_v[pi[newer]]
+    np.maximum.at(last_visit, ai, peer.last_visit_s[pi])
+    mu, var, n_obs = acc.mu.copy(), acc.var.copy(), acc.n_obs.copy()
+    better = peer.n_obs[pi] > n_obs[ai]  # most-observed wins (idempotent under re-exchange)
+    for j, k in zip(ai[better], pi[better]):
+        if peer.n_obs[k] > n_obs[j]:
+            mu[j], var[j], n_obs[j] = peer.mu[k], peer.var[k], peer.n_obs[k]
+    return replace(acc, consumed=consumed, last_visit_s=last_visit, sigma_v=sigma_v, mu=mu,
+                   var=var, n_obs=n_obs)

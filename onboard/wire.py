@@ -1,0 +1,101 @@
+"""Adapter between the core's SampleSet and the wire's SampleSetMsg, and the peer exchange that
+both harnesses use for Stage C: publish own set, receive gated peer sets, hand them to the core.
+
+The range gate itself is ``comms.RangeGate`` (the sender's tagged position vs. our own), so the
+in-process harness (over ``comms.MemoryBus``) and the networked agent (over Zenoh) run the same
+gate, decoder and replay checks.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Callable
+
+import numpy as np
+
+from comms import DecodeLimits, Inbox, Keys, RangeGate, SampleSetMsg, Transport, encode_sample_set
+
+from .core import D2ocConfig, SampleSet, derive
+
+__all__ = ["to_msg", "from_msg", "PeerExchange"]
+
+log = logging.getLogger(__name__)
+
+
+def to_msg(s: SampleSet, sysid: int, seq: int, t_s: float, pos_m) -> SampleSetMsg:
+    return SampleSetMsg(
+        sender_sysid=int(sysid), seq=int(seq), sim_time_s=float(t_s),
+        sender_pos_m=(float(pos_m[0]), float(pos_m[1])),
+        positions_m=np.ascontiguousarray(s.pos_m, dtype=np.float64),
+        mu=s.mu.astype(np.float64), var=s.var.astype(np.float64),
+        sigma_v=s.sigma_v.astype(np.float64), n_obs=s.n_obs.astype(np.uint32),
+        last_visit_s=s.last_visit_s.astype(np.float64),
+        provenance=s.provenance.astype(np.uint16), map_weights=s.map_w.astype(np.float64),
+        consumed=np.ascontiguousarray(s.consumed, dtype=np.float64))
+
+
+def from_msg(m: SampleSetMsg, cfg: D2ocConfig) -> SampleSet:
+    """A received set as a core SampleSet (ledger columns padded/cut to this team's size)."""
+    n = m.n_samples
+    a = cfg.n_agents
+    consumed = np.zeros((n, a))
+    k = min(a, m.consumed.shape[1]) if m.consumed.ndim == 2 else 0
+    if k:
+        consumed[:, :k] = m.consumed[:, :k]
+    s = SampleSet(pos_m=np.array(m.positions_m, float), mu=np.array(m.mu, float),
+                  var=np.array(m.var, float), n_obs=m.n_obs.astype(np.int64),
+                  sigma_v=np.array(m.sigma_v, float), last_visit_s=np.array(m.last_visit_s, float),
+                  provenance=m.provenance.astype(np.int64), consumed=consumed,
+                  area_m2=np.zeros(n), map_w=np.array(m.map_weights, float), ledger=np.zeros(n))
+    return derive(s, cfg)
+
+
+class PeerExchange:
+    """Publishes this agent's sample set and keeps the latest gated set of each peer.
+
+    ``publish`` encodes and puts (the transport never blocks); ``take_fresh`` returns the sets
+    received since the last call, newest per peer, as core SampleSets. Bad payloads are dropped and
+    counted by the Inbox, never raised.
+    """
+
+    def __init__(self, transport: Transport, sysid: int, cfg: D2ocConfig, keys: Keys,
+                 own_pos_fn: Callable[[], np.ndarray | None], limits: DecodeLimits | None = None):
+        self.sysid = sysid
+        self.cfg = cfg
+        self.keys = keys
+        self.limits = limits or DecodeLimits(extent_m=cfg.domain_m, max_agents=max(64, cfg.n_agents))
+        self.gate = RangeGate(transport, own_pos_fn, cfg.comm_radius_m)
+        self.inbox = Inbox(self.limits, keys)
+        self._transport = transport
+        self._fresh: dict[int, SampleSetMsg] = {}
+        self._lock = threading.Lock()
+        self.seq = 0
+        self.received = 0
+        self._sub = self.gate.subscribe(keys.all_samples(), self._on_payload)
+
+    def _on_payload(self, key: str, payload: bytes) -> None:
+        msg = self.inbox.receive(key, payload)
+        if not isinstance(msg, SampleSetMsg) or msg.sender_sysid == self.sysid:
+            return
+        with self._lock:
+            self._fresh[msg.sender_sysid] = msg
+            self.received += 1
+
+    def publish(self, s: SampleSet, t_s: float, pos_m) -> None:
+        self.seq += 1
+        payload = encode_sample_set(to_msg(s, self.sysid, self.seq, t_s, pos_m), validate=False)
+        self._transport.put(self.keys.samples(self.sysid), payload)
+
+    def take_fresh(self) -> list[SampleSet]:
+        with self._lock:
+            msgs, self._fresh = list(self._fresh.values()), {}
+        out = []
+        for m in msgs:
+            try:
+                out.append(from_msg(m, self.cfg))
+            except Exception:  # a validated message that still cannot be used: count, never raise
+                log.exception("agent %d: unusable sample set from %d", self.sysid, m.sender_sysid)
+        return out
+
+    def close(self) -> None:
+        self._sub.close()
