@@ -90,6 +90,7 @@ class VehicleEndpoint:
         self.mode = FlightMode.HOLD
         self.hold_target = self.truth_pos.copy()
         self.takeoff_z_m = 0.0
+        self.hold_brake = False
         self.rtl_phase = "climb"
         self.setpoint: Setpoint | None = None
         self.setpoint_time_s = -math.inf
@@ -207,6 +208,7 @@ class VehicleEndpoint:
         if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL,
                     FlightMode.BRAKE, FlightMode.READY, FlightMode.MISSION):
             self.hold_target = p.copy()
+            self.hold_brake = not self.landed  # brake first, then hold where it stopped
             if self.landed:
                 self.hold_target[2] = 0.0
         elif mode == FlightMode.RTL:
@@ -506,6 +508,11 @@ class VehicleEndpoint:
         else:  # HOLD and friends
             if self.landed:
                 cmd = np.zeros(3)
+            elif self.hold_brake:
+                cmd = track(np.array([np.nan, np.nan, self.hold_target[2]]), np.full(3, np.nan), pos)
+                if math.hypot(self.truth_vel[0], self.truth_vel[1]) < 0.2:
+                    self.hold_brake = False
+                    self.hold_target[:2] = pos[:2]
             else:
                 cmd = track(self.hold_target, np.full(3, np.nan), pos)
         cmd = clip_velocity(cmd, max_xy, max_up, max_dn)
@@ -636,6 +643,7 @@ class VehicleEndpoint:
         if action == "hold":
             self.set_mode(FlightMode.HOLD if self.autopilot_type == 12 else FlightMode.BRAKE, "Geofence")
             self.hold_target = self.clamp_to_fence(p)
+            self.hold_brake = False
         elif action == "rtl":
             self.set_mode(FlightMode.RTL, "Geofence")
         elif action == "land":

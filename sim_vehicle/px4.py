@@ -200,4 +200,5 @@ class Px4Vehicle(VehicleEndpoint):
             return MAV_RESULT_DENIED
         self.set_mode(FlightMode.HOLD)
         self.hold_target = tgt
+        self.hold_brake = False
         return MAV_RESULT_ACCEPTED
