@@ -1,7 +1,10 @@
 """Stage B: coverage-tracking update of the ledger (eq. priority r_j and eq. weight_update).
 
-Priority r_j = d_ij / (1 + β (σ_j² + σ_v,j²)); samples are drained in ascending r_j until
-exactly the agent's budget α (or what remains) has been removed from the ledger. The removed mass
+The paper writes the priority as r_j = d_ij / (1 + β (σ_j² + σ_v,j²)) drained in ascending order,
+but states twice that uncertain and long-unvisited samples should *retain* their mass longer
+("reduced removal priority"); with that formula they would be drained first. We follow the stated
+intent: r_j = d_ij · (1 + β (σ_j² + σ_v,j²)), drained in ascending r_j, until exactly the agent's
+budget α (or what remains) has been removed from the ledger (docs/ALGORITHM.md). The removed mass
 is added to this agent's column of ``consumed`` so Σ ledger + Σ consumed stays 1 exactly.
 """
 from __future__ import annotations
@@ -26,7 +29,7 @@ def coverage_update(s: SampleSet, agent_pos_m: np.ndarray, var: np.ndarray, sysi
     if len(avail) == 0:
         return s, 0.0
     d = np.sqrt(((s.pos_m[avail] - np.asarray(agent_pos_m)[:2]) ** 2).sum(axis=1))
-    r = d / (1.0 + cfg.beta * (var[avail] + s.sigma_v[avail] ** 2))
+    r = d * (1.0 + cfg.beta * (var[avail] + s.sigma_v[avail] ** 2))
     l_av = s.ledger[avail]
     k = min(len(avail), 8)
     while True:
