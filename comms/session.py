@@ -132,7 +132,12 @@ def open_session(config: ZenohConfig):
     except ConfigError:
         raise
     except Exception as exc:
-        raise TransportError(f"zenoh.open failed (listen {list(config.listen_endpoints)}): {exc}") from exc
+        raise TransportError(f"zenoh.open failed (listen {list(config.listen_endpoints)}): {_clean(exc)}") from exc
+
+
+def _clean(exc: Exception) -> str:
+    """zenoh's error text without the Rust source locations."""
+    return re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", str(exc)).strip()
 
 
 def _close_bounded(session, timeout_s: float) -> None:

@@ -1,0 +1,110 @@
+"""Command line: ``python -m comms listen`` (traffic monitor) and ``python -m comms seed``.
+
+    python -m comms listen [--connect ENDPOINT ...] [--swarm NAME] [--summary-s 5] [--quiet]
+    python -m comms seed [--listen tcp/127.0.0.1:7447] [--mode peer|router] [--multicast]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from .errors import CommsError
+from .schema import DecodeLimits
+
+DEFAULT_SEED = "tcp/127.0.0.1:7447"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m comms", description="d2oc swarm comms tools (Zenoh)")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    li = sub.add_parser("listen", help="print every payload of a swarm and periodic summaries")
+    li.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help=f"endpoint to connect to (repeatable; default {DEFAULT_SEED})")
+    li.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help="endpoint to listen on (default tcp/127.0.0.1:0, a free port)")
+    li.add_argument("--swarm", default="sim", help="swarm name: keys d2oc/<swarm>/... (default sim)")
+    li.add_argument("--mode", default="peer", choices=("peer", "client"), help="zenoh mode (default peer)")
+    li.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
+    li.add_argument("--summary-s", type=float, default=5.0, help="seconds between summaries (default 5)")
+    li.add_argument("--quiet", action="store_true", help="summaries and presence only")
+    li.add_argument("--key-expr", default=None, help="subscribe to this key expression instead of d2oc/<swarm>/**")
+    li.add_argument("--extent", type=float, nargs=4, default=(0.0, 200.0, 0.0, 200.0),
+                    metavar=("XMIN", "XMAX", "YMIN", "YMAX"), help="domain used to validate positions (m)")
+    li.add_argument("--margin-m", type=float, default=50.0, help="slack around the domain (m, default 50)")
+    li.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+
+    se = sub.add_parser("seed", help="open the seed zenoh peer/router the swarm connects to")
+    se.add_argument("--listen", default=DEFAULT_SEED, metavar="ENDPOINT", help=f"default {DEFAULT_SEED}")
+    se.add_argument("--mode", default="peer", choices=("peer", "router"), help="zenoh mode (default peer)")
+    se.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
+    se.add_argument("--lease-ms", type=int, default=2000, help="link lease (ms, default 2000)")
+    se.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("-v", "--verbose", action="store_true", help="log comms internals to stderr")
+    return p
+
+
+def _stop_event(duration_s: float | None) -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if duration_s is not None:
+        t = threading.Timer(duration_s, stop.set)
+        t.daemon = True
+        t.start()
+    return stop
+
+
+def _listen(args) -> int:
+    from .keys import Keys
+    from .listen import run_listener
+    from .session import ZenohConfig, ZenohTransport
+
+    cfg = ZenohConfig(mode=args.mode, swarm=args.swarm,
+                      connect_endpoints=tuple(args.connect or [DEFAULT_SEED]),
+                      listen_endpoints=tuple(args.listen or ["tcp/127.0.0.1:0"]),
+                      multicast_scouting=args.multicast)
+    if not args.summary_s > 0:
+        raise CommsError(f"--summary-s must be > 0, got {args.summary_s}")
+    limits = DecodeLimits(extent_m=tuple(args.extent), margin_m=args.margin_m)
+    stop = _stop_event(args.duration_s)
+    with ZenohTransport(cfg, name="listen") as tr:
+        if not tr.is_open:
+            print("python -m comms listen: warning: zenoh session not open yet (listen endpoint busy?); "
+                  "retrying in the background", file=sys.stderr, flush=True)
+        run_listener(tr, Keys(args.swarm), limits, sys.stdout, args.summary_s, stop, quiet=args.quiet,
+                     key_expr=args.key_expr)
+    return 0
+
+
+def _seed(args) -> int:
+    from .session import open_seed
+
+    stop = _stop_event(args.duration_s)
+    with open_seed(args.listen, mode=args.mode, multicast_scouting=args.multicast, link_lease_ms=args.lease_ms):
+        print(f"seed listening on {args.listen} (mode {args.mode}, multicast "
+              f"{'on' if args.multicast else 'off'}); Ctrl-C to stop", flush=True)
+        stop.wait()
+    print("seed closed", flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return _listen(args) if args.cmd == "listen" else _seed(args)
+    except (CommsError, ValueError) as exc:
+        print(f"python -m comms {args.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
