@@ -1,0 +1,1 @@
+"""groundstation: swarm monitor, recorder, report and mission launcher."""

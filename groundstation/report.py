@@ -1,0 +1,168 @@
+"""Mission report: paper-style figures (Fig. 2 panels, Fig. 3 W2 vs time, MLP loss) and a
+one-page Markdown summary, drawn from a run folder (``comms.runfolder``).
+
+Plot functions take plain arrays so the in-process experiments and the networked mission draw the
+same figures. Matplotlib runs headless (Agg).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["fig_panels", "fig_w2", "fig_mlp_loss", "write_report", "team_map_arrays"]
+
+log = logging.getLogger(__name__)
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def team_map_arrays(maps: dict[int, tuple[np.ndarray, np.ndarray]]):
+    pts = np.vstack([m[0] for m in maps.values()])
+    w = np.concatenate([np.asarray(m[1], float) / max(float(np.sum(m[1])), 1e-300) for m in maps.values()])
+    return pts, w / w.sum()
+
+
+def _field_bg(ax, field):
+    if field is None:
+        return
+    ax.imshow(field.density, origin="lower", extent=field.extent, cmap="Reds", alpha=0.85,
+              interpolation="bilinear")
+
+
+def fig_panels(path, field, prior_pts, prior_w, maps, trajectories, title: str = "",
+               extent=None) -> Path:
+    """Fig. 2 style: (a) GT + prior + starts, (b) GT + final samples + trajectories."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.3))
+    ext = extent or (field.extent if field is not None else None)
+    ax = axes[0]
+    _field_bg(ax, field)
+    if prior_pts is not None and len(prior_pts):
+        w = np.asarray(prior_w, float)
+        ax.scatter(prior_pts[:, 0], prior_pts[:, 1], s=4 + 1500 * w, c="tab:blue", alpha=0.7,
+                   label="prior samples")
+    for sysid, tr in trajectories.items():
+        ax.plot(tr[0, 0], tr[0, 1], "o", color="tab:orange", ms=7)
+    ax.set_title("(a) ground truth, prior samples, start positions")
+    ax = axes[1]
+    _field_bg(ax, field)
+    for sysid, tr in trajectories.items():
+        ax.plot(tr[:, 0], tr[:, 1], lw=0.6, alpha=0.8)
+        ax.plot(tr[0, 0], tr[0, 1], "o", color="tab:orange", ms=7)
+        ax.plot(tr[-1, 0], tr[-1, 1], "s", color="m", ms=7)
+    if maps:
+        pts, w = team_map_arrays(maps)
+        ax.scatter(pts[:, 0], pts[:, 1], s=2 + 4000 * w, c="tab:blue", alpha=0.55,
+                   label="final team map")
+    ax.set_title("(b) final samples and trajectories")
+    for ax in axes:
+        if ext:
+            ax.set_xlim(ext[0], ext[1])
+            ax.set_ylim(ext[2], ext[3])
+        ax.set_xlabel("east x (m)")
+        ax.set_ylabel("north y (m)")
+        ax.set_aspect("equal")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None = None,
+           floor: float | None = None, title: str = "W2 distance to the ground truth") -> Path:
+    """Fig. 3 style: W2 vs time, one curve per series, the prior level and the floor."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for name, (t, v) in series.items():
+        if len(t):
+            ax.plot(t, v, lw=1.8, label=name)
+    if prior_level is not None:
+        ax.axhline(prior_level, color="tab:orange", ls="-", lw=1.5, label="static prior")
+    if floor is not None:
+        ax.axhline(floor, color="k", ls=":", lw=1.2, label=f"Lloyd floor ({floor:.1f} m)")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("W2 (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def fig_mlp_loss(path, losses: dict[str, list]) -> Path | None:
+    """Fig. 2(d) style: MLP-AdaptiveStd loss per online update, one curve per agent."""
+    if not losses or not any(losses.values()):
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for name, pairs in losses.items():
+        if pairs:
+            arr = np.asarray(pairs, float)
+            ax.plot(arr[:, 0], arr[:, 1], lw=0.8, label=name)
+    ax.set_xlabel("control step")
+    ax.set_ylabel("loss")
+    ax.set_title("MLP-AdaptiveStd online loss")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def _fmt(v, unit=" m"):
+    return "n/a" if v is None else f"{v:.2f}{unit}"
+
+
+def write_report(run_dir, field=None, prior=None) -> Path:
+    """Figures + ``report.md`` for one run folder; returns the report path."""
+    from comms.runfolder import read_run
+    run = read_run(run_dir)
+    s = run.summary
+    figs = Path(run.path) / "figures"
+    title = f"{s.get('method', '?')} · seed {s.get('seed', '?')} · {len(run.maps)} agents"
+    out = [fig_panels(figs / "panels.png", field, None if prior is None else prior.points_m,
+                      None if prior is None else prior.weights, run.maps, run.trajectories, title)]
+    ts = s.get("series", {})
+    series = {}
+    if ts.get("w2_map"):
+        series["team map"] = (ts.get("t_s", []), ts["w2_map"])
+    if ts.get("w2_coverage"):
+        series["coverage"] = (ts.get("t_s", []), ts["w2_coverage"])
+    out.append(fig_w2(figs / "w2.png", series, s.get("w2_prior"), s.get("w2_floor")))
+    loss = fig_mlp_loss(figs / "mlp_loss.png", s.get("extras", {}).get("mlp_loss", {}))
+    if loss:
+        out.append(loss)
+    lines = [f"# Mission report: {title}", "",
+             "| figure of merit | value |", "|---|---|",
+             f"| team-map W2 (final, 2 m grid) | {_fmt(s.get('w2_map_final'))} |",
+             f"| coverage W2 (final) | {_fmt(s.get('w2_coverage_final'))} |",
+             f"| prior W2 | {_fmt(s.get('w2_prior'))} |",
+             f"| finite-sample floor (Lloyd, N_s points) | {_fmt(s.get('w2_floor'))} |"]
+    if s.get("w2_map_final") and s.get("w2_floor"):
+        lines.append(f"| W2 / floor | {s['w2_map_final'] / s['w2_floor']:.2f} |")
+    for k, v in (s.get("timings") or {}).items():
+        lines.append(f"| {k} | {v:.3g} |" if isinstance(v, (int, float)) else f"| {k} | {v} |")
+    for ev in s.get("events", []):
+        lines.append(f"| event | {ev} |")
+    lines += [""] + [f"![{p.stem}](figures/{p.name})" for p in out] + [""]
+    rp = Path(run.path) / "report.md"
+    rp.write_text("\n".join(lines))
+    return rp
