@@ -295,9 +295,14 @@ class VehicleEndpoint:
 
     def _command(self, msg, cmd: int, p: list[float], frame: int | None, link: str) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        result = self.common_command(cmd, p, frame, link, src)
-        if result is None:
-            result = self.handle_command(cmd, p, frame, link, src)
+        try:
+            result = self.common_command(cmd, p, frame, link, src)
+            if result is None:
+                result = self.handle_command(cmd, p, frame, link, src)
+        except Exception:  # a bug must still produce an ACK, and never kill the loop
+            log.exception("sysid %d: command %d failed", self.sysid, cmd)
+            self._after_ack = []
+            result = MAV_RESULT_FAILED
         if result is None:
             self.counters["unknown_command"] += 1
             log.info("sysid %d: unsupported command %d from %d/%d", self.sysid, cmd, *src)
@@ -352,8 +357,6 @@ class VehicleEndpoint:
     def build_requested(self, msg_id: int):
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self.build_autopilot_version()
-        if msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            return self.enc.protocol_version_encode(200, 100, 200, [0] * 8, [0] * 8)
         name = STREAM_IDS.get(msg_id)
         if name in BUILDERS:
             return BUILDERS[name](self)

@@ -178,7 +178,6 @@ class Px4Vehicle(VehicleEndpoint):
             self.statustext(SEV_CRITICAL, f"Takeoff denied: altitude {rel:.1f} m above home")
             return MAV_RESULT_DENIED
         self.takeoff_z_m = max(rel, 1.0)
-        self.mode = FlightMode.READY  # force the set_mode below to announce TAKEOFF
         self.set_mode(FlightMode.TAKEOFF)
         self.hold_target = self.truth_pos.copy()
         return MAV_RESULT_ACCEPTED
