@@ -123,6 +123,11 @@ class Inbox:
             self.drops.add(DropReason.BAD_FIELD, repr(exc))
             return None
 
+    def on_presence(self, event) -> None:
+        """PresenceMonitor callback: forget a sender that left, so its restart (seq from 1) is heard."""
+        if not getattr(event, "alive", True) and getattr(event, "kind", "") == "agent":
+            self.tracker.forget(event.sysid)
+
     def _check_key(self, key: str, msg: Message) -> None:
         try:
             parsed = self.keys.parse(key)  # type: ignore[union-attr]

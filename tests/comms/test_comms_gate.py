@@ -196,3 +196,20 @@ def test_wrappers_compose():
     clock.advance(0.1)
     lat.pump()
     assert len(got) == 1
+
+
+def test_inbox_hears_a_restarted_sender_after_presence_leave():
+    from comms.presence import PresenceMonitor, Presence
+
+    bus = MemoryBus()
+    rx, tx = MemoryTransport(bus), MemoryTransport(bus)
+    inbox = Inbox(DecodeLimits(), K)
+    mon = PresenceMonitor(rx, K, inbox.on_presence)
+    pres = Presence(tx, K)
+    pres.announce(1)
+    assert inbox.receive(K.status(1), status(1, 50)) is not None
+    assert inbox.receive(K.status(1), status(1, 1)) is None  # looks like a replay
+    pres.withdraw(1)                                          # the agent process ended
+    pres.announce(1)                                          # ... and restarted
+    assert inbox.receive(K.status(1), status(1, 1)) is not None
+    assert mon.sysids() == [1]
