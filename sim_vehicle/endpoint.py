@@ -468,6 +468,9 @@ class VehicleEndpoint:
         self.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
                                               getattr(msg, "mission_type", 0)), link)
 
+    def _on_request_data_stream(self, msg, link: str) -> None:
+        """PX4 ignores the deprecated REQUEST_DATA_STREAM (ArduPilot overrides this)."""
+
     def _on_timesync(self, msg, link: str) -> None:
         if msg.tc1 == 0:
             self.send(self.enc.timesync_encode(int(self.now_s * 1e9), msg.ts1), link)
@@ -713,4 +716,5 @@ _HANDLERS: dict[str, str] = {
     "MISSION_COUNT": "_on_mission_count",
     "TIMESYNC": "_on_timesync",
     "PING": "_on_ping",
+    "REQUEST_DATA_STREAM": "_on_request_data_stream",
 }

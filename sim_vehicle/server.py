@@ -319,9 +319,7 @@ class SimServer:
             names = {"battery_low": "low", "battery_critical": "crit", "battery_emergency": "emerg"}
             if kind not in names:
                 raise ValueError(f"unknown failsafe {kind!r}")
-            frac = {"low": 0.14, "crit": 0.065, "emerg": 0.045}[names[kind]]
-            if v.autopilot_type == 3:
-                frac = {"low": 0.14, "crit": 0.14, "emerg": 0.14}[names[kind]]
+            frac = {"low": 0.14, "crit": 0.065, "emerg": 0.045}[names[kind]]  # remaining fraction
             v.battery.used_mah = max(v.battery.used_mah, (1.0 - frac) * v.battery.capacity_mah)
         else:
             raise ValueError(f"unknown failsafe {kind!r}")

@@ -89,6 +89,12 @@ class MavClient:
     def texts(self) -> list[str]:
         return [m.text for m in self.seen if m.get_type() == "STATUSTEXT"]
 
+    def wait_text(self, substring: str, timeout_s: float = 5.0) -> bool:
+        """True once a STATUSTEXT containing ``substring`` was received (now or earlier)."""
+        if any(substring in t for t in self.texts()):
+            return True
+        return self.match("STATUSTEXT", timeout_s, cond=lambda m: substring in m.text) is not None
+
     def command(self, target: int, cmd: int, *params: float, timeout_s: float = 5.0, target_comp: int = 1):
         p = list(params) + [0.0] * (7 - len(params))
         self.send(mavlink.MAVLink_command_long_message(target, target_comp, cmd, 0, *p))
