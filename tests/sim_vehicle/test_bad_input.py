@@ -17,7 +17,9 @@ OFFSET = 300
 @pytest.fixture
 def hovering(sim_factory):
     """Vehicle 1 hovering at 2.5 m in OFFBOARD on zero-velocity setpoints; vehicle 2 on the ground."""
-    st = sim_factory(2, OFFSET, "--speedup", "10")
+    # speedup 3: the storm is sent from this process (GIL shared with the in-process server), and
+    # keep-alive setpoints must still arrive within COM_OF_LOSS_T = 1 s of sim time
+    st = sim_factory(2, OFFSET, "--speedup", "3")
     c = MavClient(API_OUT + OFFSET, API_IN + OFFSET)
     try:
         assert c.command(1, 400, 1).result == 0
@@ -134,19 +136,32 @@ def test_garbage_truncated_wrong_crc_and_random_blast(hovering, caplog):
                 pkt[int(rng.integers(1, len(pkt)))] ^= 1 << int(rng.integers(0, 8))
             pkt = bytes(pkt)
         c.send_raw(pkt)
-        if k % 50 == 0:
+        if k % 25 == 0:
             keep_alive(c)
-            c.drain(0.001)
+            c.drain(0.002)
     for _ in range(15):
         keep_alive(c)
         c.drain(0.02)
     stats1 = st.call(lambda s: s.status()["vehicles"][0]["links"]["api"])
     rejected = (stats1["bad_data"] - stats0["bad_data"]) + (stats1["truncated"] - stats0["truncated"])
-    assert rejected >= n_blast * 0.9
+    received = stats1["rx_datagrams"] - stats0["rx_datagrams"]
+    valid = stats1["rx_messages"] - stats0["rx_messages"]
+    # UDP may drop some of the storm in the kernel; everything that arrived and was not a valid
+    # message was counted as rejected
+    assert received >= n_blast // 2
+    assert rejected >= received - valid
     assert stats1["decoder_errors"] == stats0["decoder_errors"]
     # still alive: the clock advanced, telemetry flows, the vehicle is where it was, still OFFBOARD
     assert st.call(lambda s: s.core.now_s) > t_sim0 + 1.0
-    assert c.match("HEARTBEAT", 3, cond=lambda m: m.custom_mode == 6 << 16) is not None
+    mode = st.call(lambda s: s.core.vehicles[0].mode.name)
+    assert mode == "OFFBOARD", (mode, c.texts()[-5:])
+    hb = None
+    for _ in range(40):
+        keep_alive(c)
+        hb = c.match("HEARTBEAT", 0.1, cond=lambda m: m.custom_mode == 6 << 16)
+        if hb is not None:
+            break
+    assert hb is not None
     p1 = truth(st)
     assert np.linalg.norm(p1[:2] - p0[:2]) < 0.5 and abs(p1[2] - p0[2]) < 0.3
     assert c.command(1, 512, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
