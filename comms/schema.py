@@ -259,6 +259,17 @@ def _check_sample_values(pos, mu, var, sigma_v, last_visit, weights, consumed) -
         raise DecodeError(DropReason.WEIGHTS_SUM, f"map_weights sum to {total:.9g}, not 1")
 
 
+def _values_ok(pos, mu, var, sigma_v, last_visit, weights, consumed) -> bool:
+    """Fast screen of the value rules with min/max reductions (NaN fails every comparison)."""
+    for arr in (pos, mu, last_visit):
+        if not (arr.min() >= -_MAX_ABS and arr.max() <= _MAX_ABS):
+            return False
+    for arr in (var, sigma_v, weights, consumed):
+        if arr.size and not (arr.min() >= 0 and arr.max() <= _MAX_ABS):
+            return False
+    return bool(last_visit.min() >= -1.0 and abs(float(weights.sum()) - 1.0) <= 1e-6)
+
+
 def encode_sample_set(msg: SampleSetMsg, validate: bool = True) -> bytes:
     """Encode; with ``validate`` the value rules of the decoder are checked first (EncodeError)."""
     try:
@@ -291,12 +302,14 @@ def encode_sample_set(msg: SampleSetMsg, validate: bool = True) -> bytes:
         raise EncodeError(f"sample set arrays not convertible: {exc}") from exc
     if n < 1:
         raise EncodeError("a sample set needs at least one sample")
-    if validate:
+    if validate and not _values_ok(pos, cols["mu"], cols["var"], cols["sigma_v"], cols["last_visit_s"],
+                                   cols["map_weights"], consumed):
         try:
             _check_sample_values(pos, cols["mu"], cols["var"], cols["sigma_v"], cols["last_visit_s"],
                                  cols["map_weights"], consumed)
         except DecodeError as exc:
             raise EncodeError(str(exc)) from None
+        raise EncodeError("sample-set values out of range")  # pragma: no cover
     a = consumed.shape[1]
     body = b"".join((_SS_COUNTS.pack(n, a), pos.tobytes(), cols["mu"].tobytes(), cols["var"].tobytes(),
                      cols["sigma_v"].tobytes(), cols["last_visit_s"].tobytes(),
@@ -321,20 +334,26 @@ def _decode_sample_set(payload: bytes, h: Header, limits: DecodeLimits) -> Sampl
         raise DecodeError(DropReason.BAD_LENGTH,
                           f"body of {h.body_len} bytes does not match N={n}, A={a} ({_ss_body_len(n, a)} expected)")
     off = HEADER_SIZE + _SS_COUNTS.size
-
-    def take(dtype: str, count: int) -> np.ndarray:
-        nonlocal off
-        arr = np.frombuffer(payload, dtype=dtype, count=count, offset=off).astype(dtype[1:], copy=True)
-        off += arr.nbytes
-        return arr
-
-    pos = take("<f8", 2 * n).reshape(n, 2)
-    mu, var, sigma_v, last_visit, weights = (take("<f8", n) for _ in range(5))
-    consumed = take("<f8", n * a).reshape(n, a)
-    n_obs = take("<u4", n)
-    prov = take("<u2", n)
-    _check_sample_values(pos, mu, var, sigma_v, last_visit, weights, consumed)
-    if not limits.contains(pos).all():
+    # all float64 fields are one contiguous block: copy it once, check it with a few reductions
+    n_f8 = n * (7 + a)
+    block = np.frombuffer(payload, dtype="<f8", count=n_f8, offset=off).astype(np.float64, copy=True)
+    off += 8 * n_f8
+    n_obs = np.frombuffer(payload, dtype="<u4", count=n, offset=off).astype(np.uint32, copy=True)
+    prov = np.frombuffer(payload, dtype="<u2", count=n, offset=off + 4 * n).astype(np.uint16, copy=True)
+    pos = block[: 2 * n].reshape(n, 2)
+    mu, var, sigma_v, last_visit, weights = (block[(2 + i) * n: (3 + i) * n] for i in range(5))
+    consumed = block[7 * n:].reshape(n, a)
+    nonneg = (block[4 * n: 5 * n].min() >= 0 and block[3 * n: 4 * n].min() >= 0
+              and block[6 * n:].min() >= 0)  # var, sigma_v, map_weights + consumed
+    fast_ok = (block.min() >= -_MAX_ABS and block.max() <= _MAX_ABS and nonneg  # NaN fails every comparison
+               and last_visit.min() >= -1.0 and abs(float(weights.sum()) - 1.0) <= 1e-6)
+    if not fast_ok:
+        _check_sample_values(pos, mu, var, sigma_v, last_visit, weights, consumed)  # raises with the detail
+        raise DecodeError(DropReason.NOT_FINITE, "sample-set values out of range")  # pragma: no cover
+    x0, x1, y0, y1 = limits.extent_m
+    m = limits.margin_m
+    xs, ys = pos[:, 0], pos[:, 1]
+    if xs.min() < x0 - m or xs.max() > x1 + m or ys.min() < y0 - m or ys.max() > y1 + m:
         raise DecodeError(DropReason.OUT_OF_DOMAIN, "a sample position lies outside the domain")
     return SampleSetMsg(h.sender_sysid, h.seq, h.sim_time_s, h.sender_pos_m, pos, mu, var, sigma_v,
                         n_obs, last_visit, prov, weights, consumed)

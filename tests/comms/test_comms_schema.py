@@ -224,7 +224,10 @@ def test_status_and_command_field_rules():
 def test_decoded_arrays_do_not_alias_the_payload():
     payload = bytearray(encode_sample_set(make_sample_set(n=5)))
     msg = decode_sample_set(bytes(payload), LIM)
-    assert msg.mu.flags.writeable and msg.mu.flags.owndata
+    assert msg.mu.flags.writeable and not np.shares_memory(msg.mu, np.frombuffer(bytes(payload), np.uint8))
+    before = msg.var.copy()
+    msg.mu[:] = 7.0  # fields do not overlap each other
+    assert np.array_equal(msg.var, before)
 
 
 # ---------------------------------------------------------------------------------- fuzz
