@@ -144,6 +144,10 @@ class D2ocPolicy:
         out = {"counters": dict(self.counters)}
         if any(self.mlp_loss):
             out["mlp_loss"] = {f"agent{i + 1}": v for i, v in enumerate(self.mlp_loss)}
+        out["provenance"] = {f"agent{i + 1}": {int(k): int(v) for k, v in zip(*np.unique(
+            s.provenance, return_counts=True))} for i, s in enumerate(self.samples)}
+        out["consumed_by"] = {f"agent{i + 1}": s.consumed.sum(axis=0).tolist()
+                              for i, s in enumerate(self.samples)}
         drops = sum(e.inbox.drops.total for e in self.exchange)
         out["counters"]["dropped_payloads"] = drops
         out["counters"]["gated_out"] = sum(e.gate.gated_out for e in self.exchange)
