@@ -71,6 +71,9 @@ class PeerExchange:
         self._lock = threading.Lock()
         self.seq = 0
         self.received = 0
+        self.last_taken: list[tuple[int, float, tuple[float, float]]] = []
+        """(sender sysid, sender sim time, sender's tagged position) of the sets the last
+        ``take_fresh`` returned, in the same order (for logs and range checks)."""
         self._sub = self.gate.subscribe(keys.all_samples(), self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
@@ -90,9 +93,11 @@ class PeerExchange:
         with self._lock:
             msgs, self._fresh = list(self._fresh.values()), {}
         out = []
+        self.last_taken = []
         for m in msgs:
             try:
                 out.append(from_msg(m, self.cfg))
+                self.last_taken.append((m.sender_sysid, m.sim_time_s, m.sender_pos_m))
             except Exception:  # a validated message that still cannot be used: count, never raise
                 log.exception("agent %d: unusable sample set from %d", self.sysid, m.sender_sysid)
         return out

@@ -1,0 +1,325 @@
+"""The agent loop: MAVLink link + flight sequence + D²OC mission + status/commands over comms.
+
+``Agent.tick(now_s, msgs)`` is the whole loop body and does no I/O (the connection passes the
+received messages in and sends what it returns); ``Agent.run(conn, stop)`` drives it against a
+real connection. Paced on vehicle time: one D²OC step per Δt of the vehicle's clock, setpoints
+at ``setpoint_rate_hz`` of vehicle time, status at ``status_rate_hz``. Nothing in the loop waits
+on the network: transports' ``put`` only queues, command/sample handlers only append to bounded
+queues, the run folder is written once at exit (every exit path).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, OperatorCommandMsg,
+                   Presence, Transport, encode_status)
+from comms.runfolder import write_run
+
+from .config import AgentConfig
+from .core import D2ocConfig, Readings, ScoringModel
+from .flight import FlightConfig, FlightSequence, Phase, flight_state_of
+from .link import LinkConfig, VehicleLink
+from .mission import Mission
+from .setpoint import SetpointLimits, safe_velocity
+from .wire import PeerExchange
+
+__all__ = ["Agent", "Connection", "load_prior"]
+
+log = logging.getLogger(__name__)
+
+
+class Connection(Protocol):
+    def recv(self, timeout_s: float) -> list[Any]: ...
+    def send(self, msgs: list[Any]) -> None: ...
+    def close(self) -> None: ...
+
+
+def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    from .errors import AgentConfigError
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            pts, w = np.array(z["points"], float), np.array(z["weights"], float)
+    except FileNotFoundError:
+        raise AgentConfigError(f"--prior {path}: no such file") from None
+    except KeyError as exc:
+        raise AgentConfigError(f"--prior {path}: missing array {exc.args[0]!r} (needs points, weights)") from None
+    except Exception as exc:
+        raise AgentConfigError(f"--prior {path}: unreadable ({exc})") from exc
+    if pts.ndim != 2 or pts.shape[1] != 2 or w.shape != (len(pts),) or len(w) == 0:
+        raise AgentConfigError(f"--prior {path}: points {pts.shape} and weights {w.shape} do not match")
+    return pts, w
+
+
+class Agent:
+    """One drone's agent. Build it, then ``run`` it (or drive ``tick`` in tests)."""
+
+    def __init__(self, cfg: AgentConfig, scoring: ScoringModel, method: str,
+                 transport: Transport | None = None):
+        self.cfg = cfg
+        self.method = method
+        self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s,
+                               t_op_s=cfg.steps * cfg.dt_s, max_speed_m_s=cfg.max_speed_m_s)
+        self.link = VehicleLink(LinkConfig(sysid=cfg.sysid, link_timeout_s=cfg.link_timeout_s))
+        self.flight = FlightSequence(FlightConfig(takeoff_alt_m=cfg.takeoff_alt_m,
+                                                  end_action=cfg.end_action, dry_run=cfg.dry_run,
+                                                  dt_s=cfg.dt_s), self.link)
+        self.limits = SetpointLimits(domain_m=cfg.domain_m, margin_m=cfg.geofence_margin_m,
+                                     max_speed_m_s=cfg.max_speed_m_s)
+        self.keys = Keys(cfg.swarm)
+        self.transport = transport
+        self._pos_xy: np.ndarray | None = None
+        self.exchange = None
+        self._subs: list = []
+        self._presence = None
+        self._cmd_queue: deque[OperatorCommandMsg] = deque(maxlen=32)
+        limits = DecodeLimits(extent_m=cfg.domain_m, max_agents=max(64, cfg.n_agents))
+        self._cmd_inbox = Inbox(limits, self.keys)
+        if transport is not None:
+            self.exchange = PeerExchange(transport, cfg.sysid, self.d2oc, self.keys,
+                                         lambda: self._pos_xy, limits)
+            for target in (cfg.sysid, 0):
+                self._subs.append(transport.subscribe(self.keys.cmd(target), self._on_cmd))
+            try:
+                self._presence = Presence(transport, self.keys)
+                self._presence.announce(cfg.sysid, "agent")
+            except (AttributeError, NotImplementedError) as exc:
+                log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
+        pts, w = load_prior(cfg.prior_path)
+        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, scoring, cfg.steps, self.exchange)
+        self._pos_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
+        self._next_step_t: float | None = None
+        self._last_sp_t = -math.inf
+        self._last_status_t = -math.inf
+        self._last_status_wall = -math.inf
+        self._status_seq = 0
+        self._last_pos_t = -1.0
+        self.setpoint_counters = {"sent": 0, "fenced": 0, "speed_limited": 0, "non_finite": 0,
+                                  "dry_run": 0}
+        self.tick_wall_s: deque[float] = deque(maxlen=20000)
+        self.operator_log: list[dict] = []
+        self.exit_reason = ""
+        self.started_wall = time.monotonic()
+        self._saved = False
+
+    # ------------------------------------------------------------------ comms callbacks
+    def _on_cmd(self, key: str, payload: bytes) -> None:  # a zenoh thread: keep it short
+        msg = self._cmd_inbox.receive(key, payload)
+        if isinstance(msg, OperatorCommandMsg) and msg.target_sysid in (0, self.cfg.sysid):
+            self._cmd_queue.append(msg)
+
+    def operator(self, code: CommandCode, issuer: str = "local") -> None:
+        """Queue an operator command from inside the process (tests, signal handling)."""
+        self._cmd_queue.append(OperatorCommandMsg(0, 0, 0.0, code, self.cfg.sysid, issuer))
+
+    # ------------------------------------------------------------------ the loop body
+    def tick(self, now_s: float, msgs: list[Any]) -> list[Any]:
+        """Feed ``msgs``, advance the sequence and the mission; return the messages to send."""
+        w0 = time.perf_counter()
+        link, st = self.link, self.link.state
+        for m in msgs:
+            link.feed(m, now_s)
+        if st.position_time_s > self._last_pos_t:
+            self._last_pos_t = st.position_time_s
+            self._pos_hist.append((st.position_time_s, st.pos_m.copy()))
+            if st.position_seen:
+                self._pos_xy = st.pos_m[:2].copy()
+        while self._cmd_queue:
+            c = self._cmd_queue.popleft()
+            self.operator_log.append({"t_s": st.vehicle_time_s, "command": c.command.name,
+                                      "issuer": c.issuer, "phase": self.flight.phase.value})
+            log.info("agent %d: operator %s from %r", self.cfg.sysid, c.command.name, c.issuer)
+            self.flight.operator(c.command)
+        out = self.flight.update(now_s, self.mission.done)
+        t = st.vehicle_time_s
+        if out.run_mission:
+            if self._next_step_t is None:
+                self._next_step_t = t
+            if t >= self._next_step_t - 1e-9 and not self.mission.done:
+                self._mission_step(t)
+                self._next_step_t = max(self._next_step_t + self.cfg.dt_s, t - self.cfg.dt_s)
+        else:
+            self._next_step_t = None
+        if out.stream_setpoints and t - self._last_sp_t >= 1.0 / self.cfg.setpoint_rate_hz - 1e-6:
+            cmd = self.mission.last_cmd_m_s if out.phase == Phase.MISSION else np.zeros(2)
+            self._send_setpoint(cmd, t)
+        self._publish_status(now_s, t, out.phase)
+        self.tick_wall_s.append(time.perf_counter() - w0)
+        return link.poll(now_s)
+
+    def _position_at(self, t_s: float) -> np.ndarray:
+        best = None
+        for tp, p in self._pos_hist:
+            if best is None or abs(tp - t_s) < abs(best[0] - t_s):
+                best = (tp, p)
+        return best[1] if best is not None else self.link.state.pos_m
+
+    def _mission_step(self, t: float) -> None:
+        st = self.link.state
+        frame = self.link.take_frame()
+        readings = None
+        if frame is not None:
+            p = self._position_at(frame.time_usec / 1e6)
+            readings = Readings(positions_m=p[:2] + frame.offsets_m, values=frame.values)
+        cmd = self.mission.step(t, st.pos_m, st.vel_m_s, readings)
+        if self.cfg.dry_run:
+            self.setpoint_counters["dry_run"] += 1
+            chk = safe_velocity(cmd, st.pos_m, self.cfg.takeoff_alt_m, self.limits)
+            if self.mission.k % self.d2oc.merge_period_steps == 1:
+                log.info("agent %d: dry run step %d: setpoint east %.2f north %.2f up %.2f m/s",
+                         self.cfg.sysid, self.mission.k, *chk.vel_m_s)
+
+    def _send_setpoint(self, cmd_xy: np.ndarray, t: float) -> None:
+        st = self.link.state
+        chk = safe_velocity(cmd_xy, st.pos_m, self.cfg.takeoff_alt_m, self.limits)
+        sc = self.setpoint_counters
+        sc["fenced"] += chk.fenced
+        sc["speed_limited"] += chk.speed_limited
+        if chk.non_finite:
+            sc["non_finite"] += 1
+            log.warning("agent %d: non-finite command replaced by zero", self.cfg.sysid)
+        self.link.setpoint(chk.vel_m_s, t)
+        sc["sent"] += 1
+        self._last_sp_t = t
+
+    def _publish_status(self, now_s: float, t: float, phase: Phase) -> None:
+        if self.transport is None:
+            return
+        period = 1.0 / self.cfg.status_rate_hz
+        by_vehicle = t - self._last_status_t >= period - 1e-6
+        by_wall = not self.link.link_ok(now_s) and now_s - self._last_status_wall >= period
+        if not (by_vehicle or by_wall):
+            return
+        self._last_status_t, self._last_status_wall = t, now_s
+        st = self.link.state
+        self._status_seq += 1
+        loss = self.mission.mlp_loss[-1][1] if self.mission.mlp_loss else math.nan
+        pos = st.pos_m if np.all(np.isfinite(st.pos_m)) else np.zeros(3)
+        x0, x1, y0, y1 = self.cfg.domain_m
+        m = 45.0  # DecodeLimits margin is 50 m: a status from outside still decodes
+        px, py = min(max(pos[0], x0 - m), x1 + m), min(max(pos[1], y0 - m), y1 + m)
+        drops = self._cmd_inbox.drops.total + (self.exchange.inbox.drops.total if self.exchange else 0)
+        msg = AgentStatusMsg(
+            sender_sysid=self.cfg.sysid, seq=self._status_seq, sim_time_s=max(0.0, t),
+            sender_pos_m=(float(px), float(py)), z_m=float(pos[2]),
+            vel_m_s=(float(st.vel_m_s[0]), float(st.vel_m_s[1])),
+            flight_state=flight_state_of(phase, st.on_ground), mission_step=self.mission.k,
+            steps_total=self.cfg.steps, map_size=self.mission.samples.n,
+            peers_in_range=self.mission.peers_in_range(), dropped_msgs=drops,
+            merges=self.mission.counters["merged_sets"], mlp_loss=loss,
+            estimates=(("phase_code", float(list(Phase).index(phase))),))
+        try:
+            self.transport.put(self.keys.status(self.cfg.sysid), encode_status(msg))
+        except Exception as exc:  # comms trouble never stalls or kills the flight loop
+            log.warning("agent %d: status publish failed: %s", self.cfg.sysid, exc)
+
+    # ------------------------------------------------------------------ driving a connection
+    def run(self, conn: Connection, stop: threading.Event, clock=time.monotonic,
+            poll_s: float = 0.002) -> int:
+        """Loop until the sequence finishes or ``stop`` is set; save the run folder; exit code."""
+        code = 1
+        try:
+            conn.send(self.tick(clock(), []))
+            while not stop.is_set():
+                msgs = conn.recv(poll_s)
+                conn.send(self.tick(clock(), msgs))
+                if self.flight.finished:
+                    break
+            if self.flight.phase == Phase.DONE:
+                code, self.exit_reason = 0, f"done: {self.flight.reason}"
+            elif self.flight.phase == Phase.FAILED:
+                code, self.exit_reason = 1, f"failed: {self.flight.reason}"
+            else:
+                code = 128 + int(getattr(stop, "signum", 0) or signal.SIGTERM)
+                self.exit_reason = f"stopped ({getattr(stop, 'reason', 'signal')}) in {self.flight.phase.value}"
+                self._stop_commanding(conn, clock())
+        except Exception as exc:
+            self.exit_reason = f"error: {exc.__class__.__name__}: {exc}"
+            log.exception("agent %d: loop failed", self.cfg.sysid)
+            try:
+                self._stop_commanding(conn, clock())
+            except Exception:
+                log.exception("agent %d: could not send hold on the way out", self.cfg.sysid)
+            code = 1
+        finally:
+            self.save(code)
+        return code
+
+    def _stop_commanding(self, conn: Connection, now_s: float) -> None:
+        """Leaving mid-flight: no more setpoints; ask the vehicle to hold where it is."""
+        st = self.link.state
+        if self.flight.phase in (Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION) and st.stack:
+            self.link.command(176, st.stack.do_set_mode_params(st.stack.hold_mode), now_s)
+            self.link.statustext(4, "D2OC agent exiting: hold")
+            conn.send(self.link.poll(now_s))
+
+    # ------------------------------------------------------------------ records
+    def summary(self, code: int) -> dict:
+        m, st = self.mission, self.link.state
+        steps_ms = np.array(m.step_wall_s) * 1e3
+        ticks_ms = np.array(self.tick_wall_s) * 1e3
+
+        def stats(a):
+            if len(a) == 0:
+                return None
+            return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+                    "max": float(a.max()), "n": int(len(a))}
+        cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self.cfg).items()}
+        return {
+            "program": "onboard", "sysid": self.cfg.sysid, "method": self.method,
+            "seed": self.cfg.seed, "parameters": {"agent": cfg, "d2oc": asdict(self.d2oc)},
+            "flight_stack": st.stack.name if st.stack else None,
+            "exit": {"code": code, "reason": self.exit_reason, "phase": self.flight.phase.value},
+            "steps_done": m.k, "steps_total": self.cfg.steps,
+            "transitions": [asdict(t) for t in self.flight.transitions],
+            "operator_commands": self.operator_log,
+            "merges": m.merges,
+            "trajectory_times_s": m.times_s,
+            "counters": {"mission": dict(m.counters), "setpoints": dict(self.setpoint_counters),
+                         "link": dict(self.link.counters),
+                         "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
+                         "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
+                         "command_drops": self._cmd_inbox.drops.as_dict()},
+            "timings": {"step_ms": stats(steps_ms), "tick_ms": stats(ticks_ms),
+                        "wall_s": time.monotonic() - self.started_wall,
+                        "vehicle_time_s": st.vehicle_time_s},
+            "mlp_loss": m.mlp_loss,
+            "w2_map_final": None,
+            "note": "the agent never sees the ground truth; W2 is computed by the ground station",
+        }
+
+    def save(self, code: int) -> Path | None:
+        """Write the run folder (idempotent: once per process)."""
+        if self.cfg.out_dir is None or self._saved:
+            return None
+        self._saved = True
+        pts, w = self.mission.map()
+        traj = np.array(self.mission.trajectory, float).reshape(-1, 2)
+        try:
+            path = write_run(self.cfg.out_dir, self.summary(code), {self.cfg.sysid: (pts, w)},
+                             {self.cfg.sysid: traj})
+            log.info("agent %d: run folder saved to %s", self.cfg.sysid, path)
+            return path
+        except Exception:
+            log.exception("agent %d: could not write the run folder %s", self.cfg.sysid, self.cfg.out_dir)
+            return None
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.close()
+            except Exception:
+                pass
+        if self.exchange is not None:
+            self.exchange.close()
+        if self._presence is not None:
+            self._presence.close()

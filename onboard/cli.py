@@ -1,0 +1,128 @@
+"""``python -m onboard``: flags -> one frozen AgentConfig -> the agent process."""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from .config import AgentConfig, default_connect_url, default_prior_path
+from .errors import AgentConfigError, LinkError, OnboardError
+
+__all__ = ["build_parser", "config_from_args", "main"]
+
+log = logging.getLogger("onboard")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, no usage dump
+        sys.stderr.write(f"onboard: error: {message} (see --help)\n")
+        sys.exit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m onboard",
+                description="The D2OC agent of one drone: flies its vehicle over MAVLink (PX4 OFFBOARD / "
+                            "ArduPilot GUIDED) with velocity setpoints and swaps sample sets with peers over Zenoh.")
+    a = p.add_argument
+    a("--sysid", type=int, required=True, help="MAVLink system id of the vehicle (1..255); the agent is component 191")
+    a("--connect", default=None, help="MAVLink URL: udpin://H:P (default udpin://127.0.0.1:14540+sysid-1), "
+                                      "udpout://H:P, tcp://H:P, serial:///dev/ttyX:BAUD")
+    a("--prior", type=Path, default=None, help="prior map .npz (points, weights); default: the shipped landfill prior")
+    a("--scenario", type=Path, default=None, help="scenario .npz: use its <name>_prior.npz as the prior (the field itself is never read)")
+    a("--domain", type=float, nargs=4, metavar=("X0", "X1", "Y0", "Y1"), default=(0.0, 200.0, 0.0, 200.0),
+      help="mission area and geofence in metres (default 0 200 0 200)")
+    a("--agents", type=int, default=5, help="team size N_a (default 5)")
+    a("--steps", type=int, default=3000, help="mission length M in steps (default 3000)")
+    a("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
+    a("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
+    a("--end-action", choices=("land", "hold", "rtl"), default="land", help="after the mission (default land)")
+    a("--zenoh-connect", action="append", default=None, help="zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447)")
+    a("--zenoh-listen", action="append", default=None, help="zenoh listen endpoint (repeatable; default tcp/127.0.0.1:0)")
+    a("--swarm", default="sim", help="swarm name: zenoh keys d2oc/<swarm>/ (default sim)")
+    a("--no-zenoh", action="store_true", help="fly alone without a zenoh session")
+    a("--out", type=Path, default=None, help="run folder written on exit (summary.json, maps.npz, trajectories.npz)")
+    a("--no-ai", action="store_true", help="fly D2OC without the MLPs")
+    a("--mlp-weights", type=Path, default=None, help="MLP-MeanVar weights file (default: the shipped one)")
+    a("--seed", type=int, default=0, help="seed of the agent's random streams (default 0)")
+    a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")
+    a("--link-timeout-s", type=float, default=1.5, help="link watchdog in wall seconds (default 1.5)")
+    a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> AgentConfig:
+    if args.prior is not None and args.scenario is not None:
+        raise AgentConfigError("give --prior or --scenario, not both")
+    if args.prior is not None:
+        prior = args.prior
+    elif args.scenario is not None:
+        prior = args.scenario.with_name(args.scenario.stem + "_prior.npz")
+    else:
+        prior = default_prior_path()
+    if not prior.is_file():
+        raise AgentConfigError(f"prior {prior}: no such file")
+    if not 1 <= args.sysid <= 255:
+        raise AgentConfigError(f"--sysid must be in 1..255, got {args.sysid}")
+    return AgentConfig(
+        sysid=args.sysid, connect_url=args.connect or default_connect_url(args.sysid), prior_path=prior,
+        out_dir=args.out, domain_m=tuple(args.domain), n_agents=args.agents, steps=args.steps,
+        dt_s=args.dt, takeoff_alt_m=args.takeoff_alt, end_action=args.end_action,
+        zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
+        zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
+        no_ai=args.no_ai, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
+        link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh)
+
+
+class _Stop(threading.Event):
+    signum = 0
+    reason = ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format=f"%(asctime)s agent{args.sysid} %(levelname)s %(name)s: %(message)s")
+    stop = _Stop()
+
+    def on_signal(signum, _frame):
+        stop.signum, stop.reason = signum, signal.Signals(signum).name
+        stop.set()
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    transport = conn = agent = None
+    try:
+        cfg = config_from_args(args)
+        from comms import ConfigError as CommsConfigError
+        from .agent import Agent
+        from .mavconn import MavConnection
+        from .scoring_select import make_scoring
+        scoring, method = make_scoring(cfg.no_ai, cfg.mlp_weights, cfg.seed, cfg.sysid)
+        if not cfg.no_zenoh:
+            from comms import ZenohConfig, ZenohTransport
+            try:
+                zc = ZenohConfig(listen_endpoints=cfg.zenoh_listen, connect_endpoints=cfg.zenoh_connect,
+                                 swarm=cfg.swarm)
+            except CommsConfigError as exc:
+                raise AgentConfigError(f"zenoh: {exc}") from exc
+            transport = ZenohTransport(zc, name=f"agent{cfg.sysid}")
+        conn = MavConnection(cfg.connect_url, cfg.sysid)
+        agent = Agent(cfg, scoring, method, transport)
+        log.info("agent %d: %s, %d steps of %.2f s, link %s, zenoh %s", cfg.sysid, method, cfg.steps,
+                 cfg.dt_s, cfg.connect_url, "off" if transport is None else ",".join(cfg.zenoh_connect))
+        return agent.run(conn, stop)
+    except (AgentConfigError, LinkError) as exc:
+        sys.stderr.write(f"onboard: error: {exc}\n")
+        return 2
+    except OnboardError as exc:
+        sys.stderr.write(f"onboard: error: {exc}\n")
+        return 1
+    finally:
+        if agent is not None:
+            agent.close()
+        if conn is not None:
+            conn.close()
+        if transport is not None:
+            transport.close()

@@ -1,0 +1,102 @@
+"""The root configuration of one agent process (built from the CLI in ``onboard.cli`` only)."""
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import AgentConfigError
+
+__all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
+
+
+def default_connect_url(sysid: int) -> str:
+    """PX4 SITL API link of vehicle ``sysid``: the agent listens on 14540 + sysid − 1."""
+    return f"udpin://127.0.0.1:{14540 + sysid - 1}"
+
+
+def default_prior_path() -> Path:
+    """The shipped landfill prior, found by its package-data location without importing the
+    simulator package (onboard never imports sim_vehicle)."""
+    spec = importlib.util.find_spec("sim_vehicle")
+    if spec is None or not spec.submodule_search_locations:
+        raise AgentConfigError("no --prior given and the shipped prior (package sim_vehicle) is not installed")
+    path = Path(list(spec.submodule_search_locations)[0]) / "world" / "data" / "landfill_prior.npz"
+    if not path.is_file():
+        raise AgentConfigError(f"no --prior given and the shipped prior {path} is missing")
+    return path
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Everything one ``python -m onboard`` process runs with."""
+
+    sysid: int
+    """MAVLink system id of the vehicle (the agent is component 191 of it), 1..n_agents."""
+    connect_url: str
+    """MAVLink link: udpin://H:P, udpout://H:P, tcp://H:P or serial:///dev/ttyX:BAUD."""
+    prior_path: Path
+    """Prior map .npz (points (N, 2), weights (N,))."""
+    out_dir: Path | None = None
+    """Run folder written on every exit (None: none)."""
+    domain_m: tuple[float, float, float, float] = (0.0, 200.0, 0.0, 200.0)
+    """Mission area and geofence (xmin, xmax, ymin, ymax) in metres."""
+    n_agents: int = 5
+    """Team size N_a."""
+    steps: int = 3000
+    """Mission length M in D²OC steps."""
+    dt_s: float = 0.2
+    """Δt of vehicle time per step (s)."""
+    takeoff_alt_m: float = 10.0
+    """Mission altitude above home (m)."""
+    end_action: str = "land"
+    """After the last step: land, rtl or hold."""
+    zenoh_connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    """Zenoh endpoints to connect to (seeds / routers), retried in the background."""
+    zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    """Zenoh listen endpoints (port 0: any free port)."""
+    swarm: str = "sim"
+    """Zenoh key namespace d2oc/<swarm>/."""
+    no_ai: bool = False
+    """Fly D²OC without the MLPs (empirical statistics)."""
+    mlp_weights: Path | None = None
+    """MLP-MeanVar weights file (default: the shipped one)."""
+    seed: int = 0
+    """Seed of the agent's random streams (MLP initialisation)."""
+    dry_run: bool = False
+    """Compute and log setpoints without arming or sending them."""
+    link_timeout_s: float = 1.5
+    """The agent's link watchdog: no heartbeat/position for this long (wall time) = link lost."""
+    setpoint_rate_hz: float = 10.0
+    """Setpoint stream rate in Hz of vehicle time (>= 5)."""
+    status_rate_hz: float = 2.0
+    """AgentStatusMsg rate in Hz of vehicle time."""
+    geofence_margin_m: float = 2.0
+    """Setpoints keep the vehicle this far inside the domain."""
+    max_speed_m_s: float = 5.0
+    """Horizontal setpoint limit (m/s): the paper's v_max."""
+    no_zenoh: bool = False
+    """Fly alone without any Zenoh session (tests, bench)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255:
+            raise AgentConfigError(f"--sysid must be in 1..255, got {self.sysid}")
+        if not 1 <= self.n_agents <= 255:
+            raise AgentConfigError(f"--agents must be in 1..255, got {self.n_agents}")
+        if self.sysid > self.n_agents:
+            raise AgentConfigError(f"--sysid {self.sysid} exceeds --agents {self.n_agents} (one ledger slot per agent)")
+        if self.steps < 1:
+            raise AgentConfigError(f"--steps must be >= 1, got {self.steps}")
+        if not 0.01 <= self.dt_s <= 10.0:
+            raise AgentConfigError(f"--dt must be in 0.01..10 s, got {self.dt_s}")
+        if not 0.5 <= self.takeoff_alt_m <= 120.0:
+            raise AgentConfigError(f"--takeoff-alt must be in 0.5..120 m, got {self.takeoff_alt_m}")
+        if self.end_action not in ("land", "hold", "rtl"):
+            raise AgentConfigError(f"--end-action must be land, hold or rtl, got {self.end_action!r}")
+        x0, x1, y0, y1 = self.domain_m
+        if not (x1 > x0 and y1 > y0):
+            raise AgentConfigError(f"--domain needs X1 > X0 and Y1 > Y0, got {self.domain_m}")
+        if self.setpoint_rate_hz < 5.0:
+            raise AgentConfigError(f"setpoint rate must be >= 5 Hz, got {self.setpoint_rate_hz}")
+        if not self.link_timeout_s > 0:
+            raise AgentConfigError(f"--link-timeout-s must be > 0, got {self.link_timeout_s}")

@@ -1,0 +1,455 @@
+"""The flight sequence as an explicit, pure state machine over a ``VehicleLink``.
+
+wait vehicle (heartbeat + healthy position) -> setup (streams, parameters) -> [ArduPilot: GUIDED]
+-> arm -> take off -> pre-stream setpoints -> OFFBOARD / GUIDED -> mission (D²OC loop) -> end
+action (land / rtl / hold) -> landing -> disarm -> done.
+
+Safety phases: ``paused`` (the vehicle left OFFBOARD/GUIDED by failsafe or pilot: no setpoints
+until the operator's RESUME), ``held`` (operator HOLD), ``link_lost`` (the agent's own watchdog:
+no heartbeat/position for ``link_timeout_s`` of wall time; after the link returns the sequence
+waits in ``paused`` for RESUME). ``update`` is fed the agent's wall time; sequence timeouts run
+on vehicle time. Every transition is logged, kept in ``transitions`` and sent as STATUSTEXT.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from comms import CommandCode, FlightState
+
+from .link import VehicleLink
+
+__all__ = ["Phase", "FlightConfig", "FlightOutput", "Transition", "FlightSequence",
+           "STREAM_RATES_HZ", "flight_state_of"]
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_NAV_TAKEOFF = 22
+SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
+
+STREAM_RATES_HZ = {32: 20.0, 2: 2.0, 245: 2.0, 1: 1.0, 242: 0.5, 33: 5.0}
+"""Streams the agent asks for on its link (message id -> Hz): LOCAL_POSITION_NED, SYSTEM_TIME,
+EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION, GLOBAL_POSITION_INT (GAS_FOOTPRINT is added at
+1/Δt)."""
+
+
+class Phase(str, Enum):
+    WAIT_VEHICLE = "wait_vehicle"
+    SETUP = "setup"
+    SET_GUIDED = "set_guided"
+    ARMING = "arming"
+    TAKEOFF = "takeoff"
+    PRESTREAM = "prestream"
+    ENTER_OFFBOARD = "enter_offboard"
+    MISSION = "mission"
+    PAUSED = "paused"
+    HELD = "held"
+    LINK_LOST = "link_lost"
+    END_ACTION = "end_action"
+    LANDING = "landing"
+    DISARMING = "disarming"
+    DRY_RUN = "dry_run"
+    DONE = "done"
+    FAILED = "failed"
+
+
+_AIRBORNE_ACTIVE = {Phase.TAKEOFF, Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION,
+                    Phase.PAUSED, Phase.HELD}
+_RESUMABLE_AFTER_LINK = {Phase.SET_GUIDED, Phase.ARMING, Phase.TAKEOFF, Phase.PRESTREAM,
+                         Phase.ENTER_OFFBOARD, Phase.MISSION, Phase.PAUSED, Phase.HELD}
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """The flight sequence's parameters (vehicle-time timeouts unless named wall)."""
+
+    takeoff_alt_m: float = 10.0
+    """Mission altitude above home (m)."""
+    end_action: str = "land"
+    """What to do after the last step: 'land', 'rtl' or 'hold'."""
+    dry_run: bool = False
+    """Compute and log setpoints without arming or sending them."""
+    dt_s: float = 0.2
+    """Δt of the mission (GAS_FOOTPRINT is requested at 1/Δt)."""
+    retry_s: float = 2.0
+    """Vehicle time between attempts of a refused arm / mode change / takeoff."""
+    arm_timeout_s: float = 120.0
+    """Give up arming after this long (ArduPilot's EKF needs ~40 s after boot)."""
+    takeoff_timeout_s: float = 90.0
+    """Give up when the mission altitude is not reached within this long."""
+    prestream_s: float = 1.0
+    """Stream setpoints this long before asking for OFFBOARD."""
+    offboard_timeout_s: float = 15.0
+    """Wait this long for the vehicle to report OFFBOARD/GUIDED, then pause."""
+    land_timeout_s: float = 240.0
+    """Landing (or RTL) must end on the ground within this long."""
+    disarm_wait_s: float = 3.0
+    """On the ground, let the vehicle auto-disarm this long before sending a disarm."""
+    stream_rerequest_wall_s: float = 3.0
+    """Ask for the streams again when no position arrived within this long (wall)."""
+
+    def __post_init__(self) -> None:
+        if self.end_action not in ("land", "rtl", "hold"):
+            raise ValueError(f"end_action must be land, rtl or hold, got {self.end_action!r}")
+        if not (0.5 <= self.takeoff_alt_m <= 120.0):
+            raise ValueError(f"takeoff_alt_m must be in 0.5..120 m, got {self.takeoff_alt_m}")
+
+
+@dataclass(frozen=True)
+class FlightOutput:
+    phase: Phase
+    stream_setpoints: bool
+    """Send velocity setpoints now (the mission command in MISSION, hover elsewhere)."""
+    run_mission: bool
+    """Run D²OC steps now (MISSION, DRY_RUN)."""
+
+
+@dataclass(frozen=True)
+class Transition:
+    vehicle_time_s: float
+    wall_s: float
+    old: str
+    new: str
+    reason: str
+
+
+def flight_state_of(phase: Phase, on_ground: bool) -> FlightState:
+    """The coarse FlightState an agent reports on the wire."""
+    return {
+        Phase.WAIT_VEHICLE: FlightState.ON_GROUND, Phase.SETUP: FlightState.ON_GROUND,
+        Phase.SET_GUIDED: FlightState.ON_GROUND, Phase.ARMING: FlightState.ON_GROUND,
+        Phase.TAKEOFF: FlightState.TAKING_OFF, Phase.PRESTREAM: FlightState.TAKING_OFF,
+        Phase.ENTER_OFFBOARD: FlightState.TAKING_OFF, Phase.MISSION: FlightState.OFFBOARD,
+        Phase.PAUSED: FlightState.FAILSAFE, Phase.HELD: FlightState.HOLD,
+        Phase.LINK_LOST: FlightState.FAILSAFE, Phase.END_ACTION: FlightState.LANDING,
+        Phase.LANDING: FlightState.LANDING, Phase.DISARMING: FlightState.LANDED,
+        Phase.DRY_RUN: FlightState.ON_GROUND,
+        Phase.DONE: FlightState.LANDED if on_ground else FlightState.HOLD,
+        Phase.FAILED: FlightState.FAILSAFE,
+    }[phase]
+
+
+class FlightSequence:
+    """Drives one vehicle through the mission; see the module docstring."""
+
+    def __init__(self, cfg: FlightConfig, link: VehicleLink):
+        self.cfg = cfg
+        self.link = link
+        self.phase = Phase.WAIT_VEHICLE
+        self.transitions: list[Transition] = []
+        self.reason = "starting"
+        self.end_action = cfg.end_action
+        self._operator: list[CommandCode] = []
+        self._entered_t = -1.0
+        self._last_try_t = -math.inf
+        self._streams_requested_wall = -math.inf
+        self._before_link_loss = Phase.WAIT_VEHICLE
+        self._on_ground_since_t = -1.0
+        self._takeoff_attempts = 0
+        self.setpoint_timeout_s: float | None = None
+        self.mode_at_pause = ""
+
+    # ------------------------------------------------------------------ inputs
+    def operator(self, code: CommandCode) -> None:
+        """Queue an operator command (handled at the next ``update``)."""
+        self._operator.append(CommandCode(int(code)))
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in (Phase.DONE, Phase.FAILED)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _t(self) -> float:
+        return self.link.state.vehicle_time_s
+
+    def _go(self, new: Phase, reason: str, wall_s: float, warn: bool = False) -> None:
+        old = self.phase
+        if new == old:
+            return
+        self.phase = new
+        self.reason = reason
+        self._entered_t = self._t
+        self._last_try_t = -math.inf
+        self.transitions.append(Transition(self._t, wall_s, old.value, new.value, reason))
+        (log.warning if warn else log.info)("sysid %d: %s -> %s (%s)", self.link.cfg.sysid,
+                                            old.value, new.value, reason)
+        self.link.statustext(SEV_WARNING if warn else SEV_INFO, f"D2OC {new.value}: {reason}")
+
+    def _elapsed(self) -> float:
+        return self._t - self._entered_t
+
+    def _due(self) -> bool:
+        """True once per ``retry_s`` of vehicle time (first call in a phase: at once)."""
+        if self._t - self._last_try_t >= self.cfg.retry_s:
+            self._last_try_t = self._t
+            return True
+        return False
+
+    def _set_mode(self, mode: str, wall_s: float) -> None:
+        st = self.link.state
+        self.link.command(MAV_CMD_DO_SET_MODE, st.stack.do_set_mode_params(mode), wall_s)
+
+    def _in_mode(self, mode: str) -> bool:
+        return self.link.state.mode == mode
+
+    def _output(self) -> FlightOutput:
+        p = self.phase
+        stream = p in (Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION)
+        return FlightOutput(p, stream, p in (Phase.MISSION, Phase.DRY_RUN))
+
+    def _request_streams(self, wall_s: float) -> None:
+        rates = dict(STREAM_RATES_HZ)
+        rates[44100] = 1.0 / self.cfg.dt_s
+        for msg_id, hz in rates.items():
+            self.link.request_interval(msg_id, hz, wall_s)
+        self._streams_requested_wall = wall_s
+
+    # ------------------------------------------------------------------ the machine
+    def update(self, wall_s: float, mission_done: bool = False) -> FlightOutput:
+        """Advance the sequence; returns what the agent may do until the next call."""
+        st = self.link.state
+        if self.finished:
+            self._operator.clear()
+            return self._output()
+        link_ok = self.link.link_ok(wall_s)
+        if self.phase == Phase.LINK_LOST:
+            self._operator_during_outage()
+            if link_ok:
+                prev = self._before_link_loss
+                if prev in _RESUMABLE_AFTER_LINK:
+                    self._go(Phase.PAUSED, "link back: waiting for RESUME", wall_s, warn=True)
+                else:
+                    self._go(prev, "link back", wall_s)
+            return self._output()
+        if self.phase not in (Phase.WAIT_VEHICLE, Phase.DRY_RUN) and not link_ok:
+            self._before_link_loss = self.phase
+            self._go(Phase.LINK_LOST, "vehicle link lost: stop", wall_s, warn=True)
+            return self._output()
+        self._handle_operator(wall_s)
+        if self.finished:
+            return self._output()
+        handler = getattr(self, "_" + self.phase.value)
+        handler(wall_s, mission_done)
+        return self._output()
+
+    def _operator_during_outage(self) -> None:
+        for code in self._operator:
+            log.warning("sysid %d: operator %s ignored while the vehicle link is down",
+                        self.link.cfg.sysid, code.name)
+        self._operator.clear()
+
+    def _handle_operator(self, wall_s: float) -> None:
+        cmds, self._operator = self._operator, []
+        for code in cmds:
+            p = self.phase
+            if code in (CommandCode.LAND, CommandCode.RTL, CommandCode.STOP_MISSION):
+                action = {CommandCode.LAND: "land", CommandCode.RTL: "rtl",
+                          CommandCode.STOP_MISSION: "hold"}[code]
+                if p in _AIRBORNE_ACTIVE:
+                    self.end_action = action
+                    self._go(Phase.END_ACTION, f"operator {code.name}", wall_s)
+                elif p in (Phase.WAIT_VEHICLE, Phase.SETUP, Phase.SET_GUIDED, Phase.ARMING,
+                           Phase.DRY_RUN):
+                    self._go(Phase.DONE, f"operator {code.name} before takeoff", wall_s)
+                elif p == Phase.END_ACTION and action != "hold":
+                    self.end_action = action
+                    self._last_try_t = -math.inf
+            elif code == CommandCode.HOLD:
+                if p in (Phase.TAKEOFF, Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION, Phase.PAUSED):
+                    self._set_mode(self.link.state.stack.hold_mode, wall_s)
+                    self._go(Phase.HELD, "operator HOLD", wall_s)
+            elif code == CommandCode.RESUME:
+                if p in (Phase.PAUSED, Phase.HELD):
+                    self._resume(wall_s)
+            self._log_ignored(code, p)
+
+    def _log_ignored(self, code: CommandCode, before: Phase) -> None:
+        if self.phase == before:
+            log.info("sysid %d: operator %s in phase %s: nothing to do", self.link.cfg.sysid,
+                     code.name, before.value)
+
+    def _resume(self, wall_s: float) -> None:
+        st = self.link.state
+        if st.armed and not st.on_ground:
+            self._go(Phase.PRESTREAM, "operator RESUME", wall_s)
+        elif st.stack.guided_before_arm:
+            self._go(Phase.SET_GUIDED, "operator RESUME (on the ground)", wall_s)
+        else:
+            self._go(Phase.ARMING, "operator RESUME (on the ground)", wall_s)
+
+    # --- phases -----------------------------------------------------------------------------
+    def _wait_vehicle(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if st.heartbeat_seen and st.stack is None:
+            self._go(Phase.FAILED, f"unsupported autopilot {st.autopilot}", wall_s, warn=True)
+            return
+        if not st.heartbeat_seen:
+            return
+        first = self._streams_requested_wall == -math.inf
+        if first or (wall_s - self._streams_requested_wall >= self.cfg.stream_rerequest_wall_s
+                     and not self.link.link_ok(wall_s)):
+            self._request_streams(wall_s)
+        if self.link.link_ok(wall_s) and st.vehicle_time_s >= 0 and st.gps_healthy is not False:
+            if self.cfg.dry_run:
+                self._go(Phase.DRY_RUN, "vehicle ready; dry run, not arming", wall_s)
+            else:
+                self._go(Phase.SETUP, f"{st.stack.name} vehicle ready", wall_s)
+                self._start_setup(wall_s)
+
+    def _start_setup(self, wall_s: float) -> None:
+        st = self.link.state
+        stack = st.stack
+        if stack.takeoff_alt_param:
+            self.link.set_param(stack.takeoff_alt_param, self.cfg.takeoff_alt_m, wall_s)
+        self.link.read_param(stack.setpoint_timeout_param, wall_s)
+
+    def _setup(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        stack = st.stack
+        names = [stack.setpoint_timeout_param] + ([stack.takeoff_alt_param] if stack.takeoff_alt_param else [])
+        if any(self.link.param_pending(n) for n in names):
+            return
+        self.setpoint_timeout_s = self.link.params.get(stack.setpoint_timeout_param,
+                                                       stack.default_setpoint_timeout_s)
+        if st.armed and not st.on_ground:
+            self._go(Phase.PRESTREAM, "already airborne: joining the mission", wall_s)
+        elif stack.guided_before_arm:
+            self._go(Phase.SET_GUIDED, "parameters read", wall_s)
+        else:
+            self._go(Phase.ARMING, "parameters read", wall_s)
+
+    def _set_guided(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if self._in_mode(st.stack.offboard_mode):
+            self._go(Phase.ARMING, "in GUIDED", wall_s)
+        elif self._elapsed() > self.cfg.arm_timeout_s:
+            self._go(Phase.FAILED, "vehicle refused GUIDED", wall_s, warn=True)
+        elif self._due():
+            self._set_mode(st.stack.offboard_mode, wall_s)
+
+    def _arming(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if st.armed:
+            self._takeoff_attempts = 0
+            self._go(Phase.TAKEOFF, "armed", wall_s)
+            self._send_takeoff(wall_s)
+        elif st.stack.guided_before_arm and not self._in_mode(st.stack.offboard_mode):
+            self._go(Phase.SET_GUIDED, f"left GUIDED ({st.mode}) before arming", wall_s, warn=True)
+        elif self._elapsed() > self.cfg.arm_timeout_s:
+            self._go(Phase.FAILED, "arming refused until timeout", wall_s, warn=True)
+        elif self._due():
+            self.link.command(MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0, 0, 0, 0, 0, 0], wall_s)
+
+    def _send_takeoff(self, wall_s: float) -> None:
+        self._takeoff_attempts += 1
+        self._last_try_t = self._t
+        self.link.command(MAV_CMD_NAV_TAKEOFF, self.link.state.stack.takeoff_params(self.cfg.takeoff_alt_m),
+                          wall_s)
+
+    def _takeoff_target_m(self) -> float:
+        st = self.link.state
+        alt = self.cfg.takeoff_alt_m
+        if st.stack.takeoff_alt_param:
+            alt = min(alt, self.link.params.get(st.stack.takeoff_alt_param, alt))
+        return alt
+
+    def _takeoff(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if not st.armed:
+            if self._takeoff_attempts >= 3:
+                self._go(Phase.FAILED, "disarmed during takeoff three times", wall_s, warn=True)
+            else:
+                self._go(Phase.ARMING, "disarmed before takeoff", wall_s, warn=True)
+            return
+        if st.altitude_m >= self._takeoff_target_m() - 0.5:
+            self._go(Phase.PRESTREAM, f"at {st.altitude_m:.1f} m", wall_s)
+            return
+        if self._elapsed() > self.cfg.takeoff_timeout_s:
+            self._go(Phase.FAILED, "takeoff did not reach altitude", wall_s, warn=True)
+            return
+        c = self.link.command_status(MAV_CMD_NAV_TAKEOFF)
+        refused = c is not None and c.done and not c.accepted
+        if refused and st.on_ground and self._due():
+            self._send_takeoff(wall_s)
+
+    def _prestream(self, wall_s: float, mission_done: bool) -> None:
+        if self._elapsed() >= self.cfg.prestream_s:
+            st = self.link.state
+            if self._in_mode(st.stack.offboard_mode):
+                self._go(Phase.MISSION, f"already in {st.stack.offboard_mode.upper()}", wall_s)
+            else:
+                self._go(Phase.ENTER_OFFBOARD, "setpoints streaming", wall_s)
+                self._set_mode(st.stack.offboard_mode, wall_s)
+                self._last_try_t = self._t
+
+    def _enter_offboard(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if self._in_mode(st.stack.offboard_mode):
+            self._go(Phase.MISSION, f"vehicle in {st.stack.offboard_mode.upper()}", wall_s)
+        elif self._elapsed() > self.cfg.offboard_timeout_s:
+            self._go(Phase.PAUSED, f"vehicle stays in {st.mode}", wall_s, warn=True)
+        elif self._due():
+            self._set_mode(st.stack.offboard_mode, wall_s)
+
+    def _mission(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if not self._in_mode(st.stack.offboard_mode):
+            self.mode_at_pause = st.mode
+            self._go(Phase.PAUSED, f"vehicle left {st.stack.offboard_mode.upper()} ({st.mode})",
+                     wall_s, warn=True)
+        elif mission_done:
+            self._go(Phase.END_ACTION, f"mission complete: {self.end_action}", wall_s)
+
+    def _paused(self, wall_s: float, mission_done: bool) -> None:
+        if mission_done:
+            self._go(Phase.END_ACTION, f"mission complete: {self.end_action}", wall_s)
+
+    def _held(self, wall_s: float, mission_done: bool) -> None:
+        pass
+
+    def _end_action(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        mode = st.stack.end_mode(self.end_action)
+        if st.on_ground and not st.armed:
+            self._go(Phase.DONE, "on the ground, disarmed", wall_s)
+        elif self._in_mode(mode) or (self.end_action != "hold" and st.on_ground):
+            if self.end_action == "hold":
+                self._go(Phase.DONE, f"holding ({mode})", wall_s)
+            else:
+                self._go(Phase.LANDING, f"vehicle in {mode.upper()}", wall_s)
+        elif self._elapsed() > self.cfg.offboard_timeout_s * 2:
+            self._go(Phase.FAILED, f"vehicle refused {mode.upper()}", wall_s, warn=True)
+        elif self._due():
+            self._set_mode(mode, wall_s)
+
+    def _landing(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if st.on_ground:
+            self._on_ground_since_t = self._t
+            self._go(Phase.DISARMING, "landed", wall_s)
+        elif self._elapsed() > self.cfg.land_timeout_s:
+            self._go(Phase.FAILED, "landing did not end on the ground", wall_s, warn=True)
+
+    def _disarming(self, wall_s: float, mission_done: bool) -> None:
+        st = self.link.state
+        if not st.armed:
+            self._go(Phase.DONE, "disarmed", wall_s)
+        elif self._elapsed() > self.cfg.disarm_wait_s and self._due():
+            self.link.command(MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0, 0, 0, 0, 0, 0], wall_s)
+        elif self._elapsed() > self.cfg.land_timeout_s:
+            self._go(Phase.FAILED, "vehicle did not disarm", wall_s, warn=True)
+
+    def _dry_run(self, wall_s: float, mission_done: bool) -> None:
+        if mission_done:
+            self._go(Phase.DONE, "dry run complete", wall_s)
+
+    def _done(self, wall_s: float, mission_done: bool) -> None:
+        pass
+
+    def _failed(self, wall_s: float, mission_done: bool) -> None:
+        pass
