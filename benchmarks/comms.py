@@ -39,7 +39,7 @@ def make_set(n: int, sysid: int, seq: int, t: float, seed: int = 0):
 
 
 def peer_main(sysid: int, n_peers: int, seed_port: int, listen_port: int, swarm: str, n_samples: int,
-              rate_hz: float, duration_s: float, start_q, out_q) -> None:
+              rate_hz: float, duration_s: float, start_q, out_q, gossip: bool = True) -> None:
     import dataclasses
 
     from comms.inbox import Inbox
@@ -50,7 +50,7 @@ def peer_main(sysid: int, n_peers: int, seed_port: int, listen_port: int, swarm:
 
     keys = Keys(swarm)
     cfg = ZenohConfig(swarm=swarm, listen_endpoints=(f"tcp/127.0.0.1:{listen_port}",),
-                      connect_endpoints=(f"tcp/127.0.0.1:{seed_port}",), history=False)
+                      connect_endpoints=(f"tcp/127.0.0.1:{seed_port}",), history=False, gossip_scouting=gossip)
     tr = ZenohTransport(cfg, name=f"bench{sysid}")
     inbox = Inbox(DecodeLimits(), keys)
     latencies: list[float] = []
@@ -97,7 +97,8 @@ def peer_main(sysid: int, n_peers: int, seed_port: int, listen_port: int, swarm:
     tr.close()
 
 
-def run_swarm(n_peers: int, duration_s: float, rate_hz: float, n_samples: int, seed_port: int) -> dict:
+def run_swarm(n_peers: int, duration_s: float, rate_hz: float, n_samples: int, seed_port: int,
+              seed_mode: str = "peer", gossip: bool = True) -> dict:
     from comms.session import open_seed
 
     ctx = mp.get_context("spawn")
@@ -105,12 +106,12 @@ def run_swarm(n_peers: int, duration_s: float, rate_hz: float, n_samples: int, s
     out_q = ctx.Queue()
     start_qs = [ctx.Queue() for _ in range(n_peers)]
     procs = []
-    with open_seed(f"tcp/127.0.0.1:{seed_port}"):
+    with open_seed(f"tcp/127.0.0.1:{seed_port}", mode=seed_mode):
         try:
             for i in range(n_peers):
                 p = ctx.Process(target=peer_main, daemon=True,
                                 args=(i + 1, n_peers, seed_port, seed_port + 1 + i, swarm, n_samples, rate_hz,
-                                      duration_s, start_qs[i], out_q))
+                                      duration_s, start_qs[i], out_q, gossip))
                 p.start()
                 procs.append(p)
             ready = {}
@@ -180,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=30.0, help="publishing time per run (default 30)")
     ap.add_argument("--rate-hz", type=float, default=5.0, help="sample sets per second per peer (default 5)")
     ap.add_argument("--samples", type=int, default=300, help="samples per set (default 300)")
+    ap.add_argument("--seed-mode", default="peer", choices=("peer", "router"), help="zenoh mode of the seed (default peer)")
+    ap.add_argument("--no-gossip", action="store_true", help="turn gossip scouting off on the peers (star through the seed)")
     ap.add_argument("--port", type=int, default=17480, help="seed port; peers use the next N ports (default 17480)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--codec-only", action="store_true", help="only time encode/decode")
@@ -201,12 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.codec_only:
         return 0
     print(f"\nzenoh exchange: {args.samples}-sample sets at {args.rate_hz:g} Hz for {args.duration_s:g} s, "
-          "loopback, one seed, multicast off, gossip on")
+          f"loopback, one {args.seed_mode} seed, multicast off, gossip {'off' if args.no_gossip else 'on'}")
     header = (f"{'peers':>5} {'sent':>6} {'delivered':>9} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
               f"{'cpu/proc':>8} {'cpu max':>7} {'drops':>5} {'q drops':>7}")
     rows = []
     for n in peer_counts:
-        r = run_swarm(n, args.duration_s, args.rate_hz, args.samples, args.port)
+        r = run_swarm(n, args.duration_s, args.rate_hz, args.samples, args.port, args.seed_mode, not args.no_gossip)
         rows.append(r)
         if r["reported"] < n or r["meshed_min"] < n:
             print(f"  note: {n} peers: {r['reported']} reported, smallest mesh seen before start {r['meshed_min']}")
