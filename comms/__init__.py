@@ -1,7 +1,7 @@
 """comms: the wire of the swarm stack (schemas, keys, transports, gates, Zenoh sessions, presence).
 
-Importing this package is light: numpy only. The Zenoh-backed names (ZenohConfig,
-ZenohTransport, PresenceMonitor, open_seed, ...) load zenoh on first use.
+Importing this package is light: numpy only, no zenoh, no socket. The Zenoh-backed names
+(ZenohConfig, ZenohTransport, open_seed, ...) import comms.session, and zenoh, on first use.
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ from .schema import (HEADER_SIZE, SCHEMA_VERSION, AgentStatusMsg, CommandCode, D
                      FlightState, Header, Message, MsgType, OperatorCommandMsg, SampleSetMsg, decode,
                      decode_command, decode_sample_set, decode_status, encode, encode_command,
                      encode_sample_set, encode_status, peek_header)
-from .transport import MemoryBus, MemoryTransport, Subscription, Transport
-
 from .presence import Presence, PresenceEvent, PresenceMonitor, PresenceTable, declare_presence
+from .transport import MemoryBus, MemoryTransport, Subscription, Transport
 
 _LAZY = {
     "ZenohConfig": "session", "ZenohTransport": "session", "open_seed": "session",
@@ -29,11 +28,12 @@ __all__ = [
     "DecodeLimits", "DropCounter", "DropReason", "EncodeError", "FlightState", "HEADER_SIZE",
     "Header", "Inbox", "KeyExprError", "Keys", "LatencyTransport", "LossyTransport", "ManualClock",
     "MemoryBus", "MemoryTransport", "Message", "MonotonicClock", "MsgType", "OperatorCommandMsg",
-    "ParsedKey", "Presence", "PresenceEvent", "PresenceMonitor", "PresenceTable", "RangeGate", "SCHEMA_VERSION", "SampleSetMsg", "SequenceTracker", "Subscription",
-    "Transport", "TransportError", "decode", "decode_command", "decode_sample_set", "decode_status",
-    "encode", "encode_command", "encode_sample_set", "encode_status", "key_matches", "peek_header",
-    "declare_presence", *_LAZY,
-
+    "ParsedKey", "Presence", "PresenceEvent", "PresenceMonitor", "PresenceTable", "RangeGate",
+    "SCHEMA_VERSION", "SampleSetMsg", "SequenceTracker", "Subscription", "Transport",
+    "TransportError", "declare_presence", "decode", "decode_command", "decode_sample_set",
+    "decode_status", "encode", "encode_command", "encode_sample_set", "encode_status",
+    "key_matches", "peek_header",
+    *_LAZY,
 ]
 
 

@@ -2,7 +2,7 @@
 
 Five agent peers meet through one seed endpoint, mesh and exchange; a late ground station gets
 every agent's latest sample set; a killed peer's presence drops at once, a frozen one (SIGSTOP)
-within the link lease; thousands of hostile payloads are all dropped while valid traffic flows.
+within the link lease and comes back when thawed; thousands of hostile payloads are all dropped while valid traffic flows.
 """
 
 from __future__ import annotations
@@ -120,6 +120,8 @@ def test_presence_drops_for_killed_and_frozen_peers(swarm):
         assert dt_kill <= 3.0
         assert dt_freeze <= 4.0  # lease 2000 ms; allow routing stalls on a loaded 2-core box
         assert set(mon.sysids()) == {3, 4, 5}
+        os.kill(procs[2].pid, signal.SIGCONT)  # it thaws: links re-form, its token comes back
+        assert wait_for(lambda: set(mon.sysids()) == {2, 3, 4, 5}, 10.0), mon.sysids()
         mon.close()
 
 
