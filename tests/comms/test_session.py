@@ -103,3 +103,34 @@ def test_publish_queue_drops_oldest_and_counts():
         tr._session = session
     finally:
         tr.close()
+
+
+def test_peers_survive_a_seed_restart_and_a_late_joiner_meshes_after_it():
+    seed_port = free_port(17400, 17429)
+    ep = f"tcp/127.0.0.1:{seed_port}"
+
+    def mk(name):
+        return ZenohTransport(ZenohConfig(swarm="restart", connect_endpoints=(ep,),
+                                          listen_endpoints=(f"tcp/127.0.0.1:{free_port(17400, 17429)}",)), name)
+
+    got = {"a": [], "b": [], "c": []}
+    seed = open_seed(ep)
+    a, b = mk("a"), mk("b")
+    c = None
+    try:
+        b.subscribe("restart/**", lambda k, p: got["b"].append(p), history=False)
+        assert wait_for(lambda: (a.put("restart/x", b"1"), bool(got["b"]))[1], 8.0, poll_s=0.2)
+        seed.close()  # the launcher's seed goes away: the direct a-b link stays
+        n = len(got["b"])
+        assert wait_for(lambda: (a.put("restart/x", b"2"), len(got["b"]) > n)[1], 5.0, poll_s=0.2)
+        seed = open_seed(ep)  # ... and comes back; a and b reconnect to it in the background
+        time.sleep(3.0)
+        c = mk("c")  # a newcomer learns a and b through the restarted seed
+        c.subscribe("restart/**", lambda k, p: got["c"].append((k, p)), history=False)
+        assert wait_for(lambda: (a.put("restart/a", b"a"), b.put("restart/b", b"b"),
+                                 {k for k, _ in got["c"]} >= {"restart/a", "restart/b"})[2], 10.0, poll_s=0.2), got["c"]
+    finally:
+        for t in (a, b, c):
+            if t is not None:
+                t.close()
+        seed.close()
