@@ -43,8 +43,8 @@ async def _run(cfg, field) -> int:
     finally:
         await server.close()
     st = server.status()
-    logging.getLogger("sim_vehicle").info("stopped at sim %.1f s after %.1f s wall (%.2fx)",
-                                          st["sim_time_s"], st["wall_s"], st["ratio"])
+    logging.getLogger("sim_vehicle").info("stopped at sim %.2f s after %.3f s wall (%.2fx), cpu %.3f s",
+                                          st["sim_time_s"], st["wall_s"], st["ratio"], st["cpu_s"])
     return 0
 
 

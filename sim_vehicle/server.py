@@ -132,6 +132,7 @@ class SimServer:
         self._tasks: list[asyncio.Task] = []
         self._stop = None  # asyncio.Event, made in start()
         self.started_wall = 0.0
+        self.started_cpu = 0.0
         self.ratio_log: list[tuple[float, float]] = []
         self._control = None
 
@@ -157,6 +158,7 @@ class SimServer:
             from .control import start_control_channel
             self._control = await start_control_channel(self, p.host, self.cfg.control_port)
         self.started_wall = time.monotonic()
+        self.started_cpu = time.process_time()
         self._tasks = [asyncio.create_task(self._clock(), name="sim-clock")]
         self._tasks += [asyncio.create_task(self._vehicle_task(i), name=f"vehicle-{i}")
                         for i in range(len(self.cfg.vehicles))]
@@ -262,11 +264,12 @@ class SimServer:
         while True:
             target = sim0 + (time.monotonic() - wall0) * speedup
             n = 0
-            while core.now_s + dt <= target + 1e-12 and n < max_batch:
+            end_s = self.cfg.duration_s or math.inf
+            while core.now_s + dt <= target + 1e-12 and n < max_batch and core.now_s < end_s - 1e-9:
                 core.step()
                 self._flush_all()
                 n += 1
-            if self.cfg.duration_s and core.now_s >= self.cfg.duration_s - 1e-9:
+            if core.now_s >= end_s - 1e-9:
                 log.info("sim_vehicle: reached %.1f s of sim time", core.now_s)
                 self.stop()
                 return
@@ -354,5 +357,6 @@ class SimServer:
                               "down": l.is_down()} for n, l in lk.items()},
             })
         wall = time.monotonic() - self.started_wall if self.started_wall else 0.0
-        return {"sim_time_s": self.core.now_s, "wall_s": wall,
+        cpu = time.process_time() - self.started_cpu if self.started_wall else 0.0
+        return {"sim_time_s": self.core.now_s, "wall_s": wall, "cpu_s": cpu,
                 "ratio": self.core.now_s / wall if wall > 0 else 0.0, "vehicles": vs}

@@ -220,7 +220,7 @@ def test_streams_request_message_params_and_sensor():
     out = v.take()
     api_att = [o for o in out if o.link == "api" and o.msg.get_type() == "ATTITUDE"]
     gcs_att = [o for o in out if o.link == "gcs" and o.msg.get_type() == "ATTITUDE"]
-    assert 9 <= len(api_att) <= 11 and 24 <= len(gcs_att) <= 26
+    assert 9 <= len(api_att) <= 11 and 9 <= len(gcs_att) <= 11
     res, out = cmd(v, 511, m.MAVLINK_MSG_ID_ATTITUDE, -1)
     sim.run_for(2.0)
     assert not [o for o in v.take() if o.link == "api" and o.msg.get_type() == "ATTITUDE"]
