@@ -23,13 +23,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     li = sub.add_parser("listen", help="print every payload of a swarm and periodic summaries")
-    li.add_argument("--connect", action="append", metavar="ENDPOINT",
-                    help=f"endpoint to connect to (repeatable; default {DEFAULT_SEED})")
-    li.add_argument("--listen", action="append", metavar="ENDPOINT",
-                    help="endpoint to listen on (default tcp/127.0.0.1:0, a free port)")
-    li.add_argument("--swarm", default="sim", help="swarm name: keys d2oc/<swarm>/... (default sim)")
-    li.add_argument("--mode", default="peer", choices=("peer", "client"), help="zenoh mode (default peer)")
-    li.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
+    from .session import add_zenoh_args
+
+    add_zenoh_args(li, prefix="")
     li.add_argument("--summary-s", type=float, default=5.0, help="seconds between summaries (default 5)")
     li.add_argument("--quiet", action="store_true", help="summaries and presence only")
     li.add_argument("--key-expr", default=None, help="subscribe to this key expression instead of d2oc/<swarm>/**")
@@ -60,14 +56,10 @@ def _stop_event(duration_s: float | None) -> threading.Event:
 
 
 def _listen(args) -> int:
-    from .keys import Keys
     from .listen import run_listener
-    from .session import ZenohConfig, ZenohTransport
+    from .session import ZenohTransport, config_from_args
 
-    cfg = ZenohConfig(mode=args.mode, swarm=args.swarm,
-                      connect_endpoints=tuple(args.connect or [DEFAULT_SEED]),
-                      listen_endpoints=tuple(args.listen or ["tcp/127.0.0.1:0"]),
-                      multicast_scouting=args.multicast)
+    cfg = config_from_args(args, prefix="")
     if not args.summary_s > 0:
         raise CommsError(f"--summary-s must be > 0, got {args.summary_s}")
     limits = DecodeLimits(extent_m=tuple(args.extent), margin_m=args.margin_m)
@@ -76,7 +68,7 @@ def _listen(args) -> int:
         if not tr.is_open:
             print("python -m comms listen: warning: zenoh session not open yet (listen endpoint busy?); "
                   "retrying in the background", file=sys.stderr, flush=True)
-        run_listener(tr, Keys(args.swarm), limits, sys.stdout, args.summary_s, stop, quiet=args.quiet,
+        run_listener(tr, cfg.keys, limits, sys.stdout, args.summary_s, stop, quiet=args.quiet,
                      key_expr=args.key_expr)
     return 0
 

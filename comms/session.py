@@ -28,8 +28,8 @@ from .errors import ConfigError, TransportError
 from .keys import Keys
 from .transport import Handler, call_handler
 
-__all__ = ["DEFAULT_SEED_ENDPOINT", "SeedSession", "ZenohConfig", "ZenohTransport", "open_seed",
-           "open_session"]
+__all__ = ["DEFAULT_SEED_ENDPOINT", "SeedSession", "ZenohConfig", "ZenohTransport", "add_zenoh_args",
+           "config_from_args", "open_seed", "open_session"]
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +121,45 @@ class ZenohConfig:
             return zenoh.Config.from_json5(json.dumps(self.to_zenoh_dict()))
         except Exception as exc:  # zenoh raises its own error types
             raise ConfigError(f"zenoh rejected the configuration: {exc}") from exc
+
+
+def add_zenoh_args(parser, prefix: str = "zenoh-") -> None:
+    """Add the Zenoh flags every program shares (``--zenoh-connect`` etc.; ``prefix=""`` for bare names).
+
+    Read them back with ``config_from_args(args, prefix)``. Defaults are ZenohConfig's.
+    """
+    d = ZenohConfig()
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(f"--{prefix}connect", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to connect to, repeatable (default {d.connect_endpoints[0]}); 'none' for no seed")
+    g.add_argument(f"--{prefix}listen", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on, repeatable (default {d.listen_endpoints[0]})")
+    g.add_argument(f"--{prefix}mode", choices=_MODES, default=None, help=f"zenoh mode (default {d.mode})")
+    g.add_argument(f"--{prefix}multicast", action="store_true", default=None,
+                   help="enable multicast scouting (field radio LAN)")
+    g.add_argument(f"--{prefix}lease-ms", type=int, default=None, help=f"link lease in ms (default {d.link_lease_ms})")
+    if not any(a.dest == "swarm" for a in parser._actions):
+        g.add_argument("--swarm", default=None, help=f"swarm name, keys d2oc/<swarm>/... (default {d.swarm})")
+
+
+def config_from_args(args, prefix: str = "zenoh-", **overrides) -> ZenohConfig:
+    """ZenohConfig from flags added by add_zenoh_args; ``overrides`` win over flags (ConfigError)."""
+    dest = prefix.replace("-", "_")
+    values: dict[str, Any] = {}
+    connect = getattr(args, f"{dest}connect", None)
+    if connect is not None:
+        values["connect_endpoints"] = () if connect == ["none"] else tuple(connect)
+    listen = getattr(args, f"{dest}listen", None)
+    if listen is not None:
+        values["listen_endpoints"] = tuple(listen)
+    for flag, name in (("mode", "mode"), ("multicast", "multicast_scouting"), ("lease_ms", "link_lease_ms")):
+        v = getattr(args, f"{dest}{flag}", None)
+        if v is not None:
+            values[name] = v
+    if getattr(args, "swarm", None) is not None:
+        values["swarm"] = args.swarm
+    values.update(overrides)
+    return ZenohConfig.from_dict(values)
 
 
 def open_session(config: ZenohConfig):

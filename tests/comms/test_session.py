@@ -134,3 +134,28 @@ def test_peers_survive_a_seed_restart_and_a_late_joiner_meshes_after_it():
             if t is not None:
                 t.close()
         seed.close()
+
+
+def test_shared_cli_flags_build_the_config():
+    import argparse
+
+    from comms.session import add_zenoh_args, config_from_args
+
+    p = argparse.ArgumentParser()
+    add_zenoh_args(p)
+    assert config_from_args(p.parse_args([])) == ZenohConfig()
+    args = p.parse_args(["--zenoh-connect", "tcp/10.0.0.1:7447", "--zenoh-connect", "tcp/10.0.0.2:7447",
+                         "--zenoh-listen", "tcp/10.0.0.5:0", "--zenoh-multicast", "--zenoh-lease-ms", "3000",
+                         "--swarm", "field"])
+    cfg = config_from_args(args)
+    assert cfg.connect_endpoints == ("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447")
+    assert cfg.listen_endpoints == ("tcp/10.0.0.5:0",) and cfg.multicast_scouting and cfg.link_lease_ms == 3000
+    assert cfg.swarm == "field"
+    assert config_from_args(p.parse_args(["--zenoh-connect", "none"])).connect_endpoints == ()
+    assert config_from_args(p.parse_args([]), history=False).history is False
+    with pytest.raises(ConfigError):
+        config_from_args(p.parse_args([]), bogus=1)
+    bare = argparse.ArgumentParser()
+    add_zenoh_args(bare, prefix="")
+    assert config_from_args(bare.parse_args(["--connect", "tcp/127.0.0.1:1"]), prefix="").connect_endpoints == \
+        ("tcp/127.0.0.1:1",)
