@@ -59,7 +59,7 @@ def _pieces(repeats: int) -> dict[str, float]:
     cases = {
         "renewal (16 readings)": lambda: renew(s, fr, pos, 1.0, 1, cfg),
         "support areas": lambda: support_areas(s.pos_m, cfg),
-        "derive (no area)": lambda: derive(s, cfg, positions_changed=False),
+        "derive (no area)": lambda: derive(s, cfg),
         "stage A selection": lambda: select_samples(s.pos_m, pos, phi, s.ledger, cfg.mass_budget, cfg),
         "stage B": lambda: coverage_update(s, pos, s.var, 1, cfg),
         "stage C merge (1 peer)": lambda: merge(s, [peer], cfg),

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import cells as _cells
 from .config import D2ocConfig
 from .samples import SampleSet, take
 
@@ -107,10 +108,10 @@ def renew(s: SampleSet, frame: Readings, agent_pos_m: np.ndarray, t_s: float, sy
     die = inside & (n_obs >= max(cfg.min_obs_for_death, 1)) & (mu < tau)
     last_visit = np.where(inside, t_s, s.last_visit_s)
     new = replace(s, mu=mu, var=var, n_obs=n_obs, last_visit_s=last_visit)
-    keep = ~die
+    keep_idx = np.arange(n)
     if die.any():
         # a dead sample's consumed coverage is kept by its nearest survivor (team mass is conserved)
-        new = _drop(new, keep)
+        new, keep_idx = _drop(new, ~die)
     nb = int(born_mask.sum())
     if nb:
         bp = pts[born_mask]
@@ -126,8 +127,10 @@ def renew(s: SampleSet, frame: Readings, agent_pos_m: np.ndarray, t_s: float, sy
     if new.n > cap:
         from .stage_c import downsample
         before = new.n
-        new = downsample(new, cfg.n_samples)
+        new = downsample(new, cfg.n_samples)  # cell map rebuilt by the next derive
         thinned = before - new.n
+    elif s.cells is not None and (nb or die.any()):
+        new = replace(new, cells=_cells.update_after_renewal(s.cells, keep_idx, n, new.pos_m, nb, cfg))
     return new, RenewalStats(births=nb, deaths=int(die.sum()), updates=updates, thinned=thinned)
 
 
@@ -136,14 +139,16 @@ def concat(sets: list[SampleSet]) -> SampleSet:
     return SampleSet(**{k: np.concatenate([getattr(x, k) for x in sets], axis=0) for k in _ARRAYS})
 
 
-def _drop(s: SampleSet, keep: np.ndarray) -> SampleSet:
+def _drop(s: SampleSet, keep: np.ndarray) -> tuple[SampleSet, np.ndarray]:
+    """Remove samples (returns the survivors and their indices in ``s``)."""
     if keep.all():
-        return s
+        return s, np.arange(s.n)
     if not keep.any():
         # nothing survives: keep the single least-bad sample so the map stays a measure
         keep = keep.copy()
         keep[int(np.argmax(s.mu))] = True
-    kept = take(s, np.flatnonzero(keep))
+    keep_idx = np.flatnonzero(keep)
+    kept = take(s, keep_idx)
     gone = np.flatnonzero(~keep)
     if s.consumed[gone].sum() > 0:
         kp = kept.pos_m
@@ -152,4 +157,4 @@ def _drop(s: SampleSet, keep: np.ndarray) -> SampleSet:
         consumed = kept.consumed.copy()
         np.add.at(consumed, tgt, s.consumed[gone])
         kept = replace(kept, consumed=consumed)
-    return kept
+    return kept, keep_idx

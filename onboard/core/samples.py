@@ -19,6 +19,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import cells as _cells
+from .cells import CellMap
 from .config import D2ocConfig
 from .errors import SampleSetError
 
@@ -42,6 +44,8 @@ class SampleSet:
     area_m2: np.ndarray
     map_w: np.ndarray
     ledger: np.ndarray
+    cells: CellMap | None = None
+    """Support-area cell map valid for ``pos_m`` (None: rebuild on the next ``derive``)."""
 
     @property
     def n(self) -> int:
@@ -68,40 +72,18 @@ def empty_like(cfg: D2ocConfig) -> SampleSet:
                      np.zeros((0, cfg.n_agents)), z, z, z)
 
 
-def _area_grid(cfg: D2ocConfig) -> np.ndarray:
-    x0, x1, y0, y1 = cfg.domain_m
-    c = cfg.area_cell_m
-    nx, ny = max(1, int(round((x1 - x0) / c))), max(1, int(round((y1 - y0) / c)))
-    xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
-    ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
-    gx, gy = np.meshgrid(xs, ys)
-    return np.column_stack([gx.ravel(), gy.ravel()])
-
-
-_GRID_CACHE: dict[tuple, tuple[np.ndarray, float]] = {}
-
-
 def support_areas(pos_m: np.ndarray, cfg: D2ocConfig) -> np.ndarray:
     """Area (m²) each sample represents: the grid cells whose nearest sample it is, counting only
     cells within ``support_radius_m`` (a Voronoi area clipped to the domain and to the radius)."""
-    key = (cfg.domain_m, cfg.area_cell_m)
-    if key not in _GRID_CACHE:
-        g = _area_grid(cfg)
-        _GRID_CACHE[key] = (g, cfg.area_m2 / len(g))
-    grid, cell_area = _GRID_CACHE[key]
-    n = len(pos_m)
-    if n == 0:
+    if len(pos_m) == 0:
         return np.zeros(0)
-    _, idx = cKDTree(pos_m).query(grid, distance_upper_bound=cfg.support_radius_m)
-    idx = idx[idx < n]
-    area = np.bincount(idx, minlength=n).astype(float) * cell_area
-    # a sample squeezed between others still represents at least a small disc of cell size
-    return np.maximum(area, 0.25 * cell_area)
+    return _cells.areas(_cells.build(pos_m, cfg), len(pos_m), cfg)
 
 
 def derive(s: SampleSet, cfg: D2ocConfig, mu_est: np.ndarray | None = None,
-           positions_changed: bool = True) -> SampleSet:
-    """Recompute map weights and ledger from the state (and the areas if positions changed).
+           positions_changed: bool = False) -> SampleSet:
+    """Recompute areas (from the cell map; rebuilt when missing or when the caller says the
+    positions changed behind the map's back), map weights and ledger.
 
     map_w ∝ max(μ, 0)·A (normalized to 1; uniform if no sample holds positive mass);
     ledger ℓ = R · normalize(max(map_w − c, 0)), R = 1 − Σc, with c_j = Σ_a consumed[j, a]
@@ -110,7 +92,9 @@ def derive(s: SampleSet, cfg: D2ocConfig, mu_est: np.ndarray | None = None,
     n = s.n
     if n == 0:
         return s
-    area = support_areas(s.pos_m, cfg) if positions_changed or len(s.area_m2) != n else s.area_m2
+    valid = s.cells is not None and not positions_changed
+    cm = s.cells if valid else _cells.build(s.pos_m, cfg)
+    area = _cells.areas(cm, n, cfg)
     mu = s.mu if mu_est is None else mu_est
     mass = np.maximum(mu, 0.0) * area
     tot = mass.sum()
@@ -120,7 +104,7 @@ def derive(s: SampleSet, cfg: D2ocConfig, mu_est: np.ndarray | None = None,
     deficit = np.maximum(map_w - c, 0.0)
     dsum = deficit.sum()
     ledger = rem * (deficit / dsum if dsum > 0 else map_w)
-    return replace(s, area_m2=area, map_w=map_w, ledger=ledger)
+    return replace(s, area_m2=area, map_w=map_w, ledger=ledger, cells=cm)
 
 
 def from_prior(points_m: np.ndarray, weights: np.ndarray, cfg: D2ocConfig) -> SampleSet:
@@ -134,14 +118,15 @@ def from_prior(points_m: np.ndarray, weights: np.ndarray, cfg: D2ocConfig) -> Sa
     x0, x1, y0, y1 = cfg.domain_m
     pts = np.column_stack([np.clip(pts[:, 0], x0, x1), np.clip(pts[:, 1], y0, y1)])
     w = w / w.sum()
-    area = support_areas(pts, cfg)
+    cm = _cells.build(pts, cfg)
+    area = _cells.areas(cm, len(pts), cfg)
     mu = w / (area * cfg.uniform_density)
     n = len(pts)
     s = SampleSet(pos_m=pts, mu=mu, var=np.full(n, cfg.prior_var_rel), n_obs=np.zeros(n, np.int64),
                   sigma_v=np.zeros(n), last_visit_s=np.full(n, -1.0),
                   provenance=np.zeros(n, np.int64), consumed=np.zeros((n, cfg.n_agents)),
-                  area_m2=area, map_w=w.copy(), ledger=w.copy())
-    return derive(s, cfg, positions_changed=False)
+                  area_m2=area, map_w=w.copy(), ledger=w.copy(), cells=cm)
+    return derive(s, cfg)
 
 
 def check_invariants(s: SampleSet, cfg: D2ocConfig, tol: float = 1e-9) -> None:

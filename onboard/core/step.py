@@ -89,8 +89,7 @@ def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
     vu = scoring.update_virtual(samples, view, cfg)
     samples = replace(samples, sigma_v=np.maximum(np.asarray(vu.sigma_v, float), 0.0))
     est = scoring.estimate(samples, view, cfg)
-    samples = derive(samples, cfg, mu_est=est.mu,
-                     positions_changed=rstats.positions_changed or len(samples.area_m2) != samples.n)
+    samples = derive(samples, cfg, mu_est=est.mu)
     samples, removed = coverage_update(samples, pos, est.var, agent.sysid, cfg)
     n_peers = 0
     if peers:
@@ -99,7 +98,7 @@ def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
         n_peers = len(peers)
         if samples is not before:
             est = scoring.estimate(samples, view, cfg)
-            samples = derive(samples, cfg, mu_est=est.mu, positions_changed=False)
+            samples = derive(samples, cfg, mu_est=est.mu)
     phi = est.mu + cfg.c1 * est.var + cfg.c2 * samples.sigma_v ** 2
     sel = select_samples(samples.pos_m, pos, phi, samples.ledger, cfg.mass_budget, cfg)
     if sel.centroid_m is None:

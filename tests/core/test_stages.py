@@ -84,3 +84,21 @@ def test_farthest_point_selection_spreads_points():
                      [[100.0, 0.0]], [[0.0, 100.0]]])
     idx = farthest_point_indices(pts, 3, 0)
     assert {50, 51} <= set(idx.tolist())
+
+
+def test_incremental_cell_map_equals_a_rebuild():
+    from onboard.core import cells as C
+    cfg = D2ocConfig()
+    rng = np.random.default_rng(11)
+    s = from_prior(rng.uniform(0, 200, (200, 2)), rng.random(200), cfg)
+    pos = np.array([100.0, 100.0])
+    for k in range(60):
+        vals = np.where(rng.random(16) < 0.5, 0.0, 1e-3)
+        fr = Readings(pos + rng.uniform(-10, 10, (16, 2)), vals)
+        s2, st = renew(s, fr, pos, float(k), 1, cfg)
+        if s2.cells is not None and (st.births or st.deaths):
+            full = C.build(s2.pos_m, cfg)
+            assert np.array_equal(C.areas(s2.cells, s2.n, cfg), C.areas(full, s2.n, cfg))
+        from onboard.core import derive
+        s = derive(s2, cfg)
+        pos = np.clip(pos + rng.normal(0, 4, 2), 0, 200)
