@@ -119,8 +119,13 @@ def _unify(acc: SampleSet, peer: SampleSet, pi: np.ndarray, ai: np.ndarray) -> S
     np.maximum.at(last_visit, ai, peer.last_visit_s[pi])
     mu, var, n_obs = acc.mu.copy(), acc.var.copy(), acc.n_obs.copy()
     better = peer.n_obs[pi] > n_obs[ai]  # most-observed wins (idempotent under re-exchange)
-    for j, k in zip(ai[better], pi[better]):
-        if peer.n_obs[k] > n_obs[j]:
-            mu[j], var[j], n_obs[j] = peer.mu[k], peer.var[k], peer.n_obs[k]
+    if better.any():
+        aj, pk = ai[better], pi[better]
+        order = np.lexsort((-peer.n_obs[pk], aj))  # per target, the most-observed peer first
+        aj, pk = aj[order], pk[order]
+        first = np.ones(len(aj), bool)
+        first[1:] = aj[1:] != aj[:-1]
+        aj, pk = aj[first], pk[first]
+        mu[aj], var[aj], n_obs[aj] = peer.mu[pk], peer.var[pk], peer.n_obs[pk]
     return replace(acc, consumed=consumed, last_visit_s=last_visit, sigma_v=sigma_v, mu=mu,
                    var=var, n_obs=n_obs)
