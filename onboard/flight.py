@@ -31,10 +31,12 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_TAKEOFF = 22
 SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
 
-STREAM_RATES_HZ = {32: 20.0, 2: 2.0, 245: 2.0, 1: 1.0, 242: 0.5, 33: 5.0}
-"""Streams the agent asks for on its link (message id -> Hz): LOCAL_POSITION_NED, SYSTEM_TIME,
-EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION, GLOBAL_POSITION_INT (GAS_FOOTPRINT is added at
-1/Δt)."""
+STREAM_RATES_HZ = {32: 20.0, 2: 2.0, 245: 2.0, 1: 1.0, 242: 0.5, 33: 2.0, 24: 1.0, 30: -1.0,
+                   74: -1.0}
+"""Streams the agent asks for on its own link (message id -> Hz; -1 = off): LOCAL_POSITION_NED,
+SYSTEM_TIME, EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION, GLOBAL_POSITION_INT, GPS_RAW_INT;
+ATTITUDE and VFR_HUD are switched off (the agent does not use them). GAS_FOOTPRINT is added at
+1/Δt."""
 
 
 class Phase(str, Enum):

@@ -268,8 +268,6 @@ class VehicleLink:
         frame = self._assembler.add(msg)
         self.counters["frames_dropped"] += self._assembler.dropped_frames - before
         if frame is not None:
-            if len(self.frames) == self.frames.maxlen:
-                self.counters["frames_dropped"] += 1
             self.frames.append(frame)
             self.counters["frames"] += 1
 
@@ -355,7 +353,8 @@ class VehicleLink:
 
     def request_interval(self, msg_id: int, rate_hz: float, now_s: float) -> CommandStatus:
         """SET_MESSAGE_INTERVAL (511) for ``msg_id`` on this link."""
-        return self.command(511, [float(msg_id), 1e6 / rate_hz, 0, 0, 0, 0, 0], now_s)
+        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+        return self.command(511, [float(msg_id), interval_us, 0, 0, 0, 0, 0], now_s)
 
     # ------------------------------------------------------------------ output
     def poll(self, now_s: float) -> list[Any]:

@@ -70,7 +70,10 @@ class Mission:
             r = d2oc_step(a, self.samples, cfg, self.scoring, frame, peers)
         except Exception:  # a core failure must not take the vehicle with it: hold this step
             self.counters["step_errors"] += 1
-            log.exception("agent %d: D2OC step %d failed; commanding zero velocity", self.sysid, self.k)
+            n = self.counters["step_errors"]
+            if n == 1 or n % 100 == 0:  # the first with its traceback, then a count now and then
+                log.exception("agent %d: D2OC step %d failed (%d so far); commanding zero velocity",
+                              self.sysid, self.k, n)
             self.agent = replace(a, cmd_m_s=np.zeros(2), acc_m_s2=np.zeros(2), step=a.step + 1)
             self.last_cmd_m_s = np.zeros(2)
         else:

@@ -1,0 +1,88 @@
+"""End to end over real sockets: sim_vehicle + onboard agents (real UDP MAVLink) + a zenoh seed.
+
+Speedup 10 (not 20) because the test machine's two cores are shared: at 20x one second of
+vehicle time (PX4's COM_OF_LOSS_T) is 50 ms of wall time, less than a scheduling hiccup under
+load; for the same reason the test raises COM_OF_LOSS_T to 2.5 s through the GCS link, as an
+operator may (the agent itself never changes it).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import (agent_args, phases, read_summary, set_vehicle_param, sim_args, vehicle_status,
+                      wait_for)
+
+pytestmark = pytest.mark.timeout(150)
+
+R_C = 20.0
+
+
+def _w2_setup():
+    from sim_vehicle.world import default_scenario_path, load_field
+    from sim_vehicle.world.metrics import grid_measure
+    field = load_field(default_scenario_path())
+    prior = np.load(default_scenario_path().with_name("landfill_prior.npz"))
+    return grid_measure(field, 4.0), prior["points"], prior["weights"]
+
+
+def _interp(times, traj, t):
+    times = np.asarray(times)
+    return np.array([np.interp(t, times, traj[:, 0]), np.interp(t, times, traj[:, 1])])
+
+
+def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_path):
+    from comms.runfolder import read_run
+    from sim_vehicle.world.metrics import w2
+
+    steps = 700
+    procs.start("seed", ["-m", "comms", "seed", "--listen", "tcp/127.0.0.1:17501", "--duration-s", "140"])
+    procs.start("sim", sim_args(2, 10))
+    wait_for(lambda: vehicle_status(2), 10, what="sim_vehicle up")
+    for sysid in (1, 2):
+        set_vehicle_param(sysid, "COM_OF_LOSS_T", 2.5)
+    agents = {s: procs.start(f"agent{s}", agent_args(s, 17501, tmp_path / f"agent{s}", "--steps", str(steps)))
+              for s in (1, 2)}
+    for s, p in agents.items():
+        assert p.wait(120) == 0, procs.log(f"agent{s}")[-3000:]
+    for s in (1, 2):
+        v = vehicle_status(s)
+        assert v["armed"] is False and v["landed"] is True, v
+    truth, prior_pts, prior_w = _w2_setup()
+    w2_prior = w2(prior_pts, prior_w, truth)
+    runs = {s: read_run(tmp_path / f"agent{s}") for s in (1, 2)}
+    sums = {s: read_summary(tmp_path / f"agent{s}") for s in (1, 2)}
+    for s in (1, 2):
+        ph = phases(sums[s])
+        for want in ("arming", "takeoff", "enter_offboard", "mission", "landing", "disarming", "done"):
+            assert want in ph, (s, ph)
+        assert "paused" not in ph and "link_lost" not in ph, ph
+        assert sums[s]["flight_stack"] == "px4" and sums[s]["steps_done"] == steps
+        traj = runs[s].trajectories[s]
+        assert len(traj) == steps
+        assert np.linalg.norm(np.diff(traj, axis=0), axis=1).sum() > 30.0  # it moved
+        assert sums[s]["counters"]["setpoints"]["non_finite"] == 0
+    # exchange only within r_c: the tagged positions, and the peer's own trajectory at that time
+    n_merges = 0
+    for s, other in ((1, 2), (2, 1)):
+        own_t = sums[s]["trajectory_times_s"]
+        peer_t = sums[other]["trajectory_times_s"]
+        peer_traj = runs[other].trajectories[other]
+        for m in sums[s]["merges"]:
+            n_merges += 1
+            assert m["peer"] == other
+            assert m["distance_m"] <= R_C + 1e-9
+            d_tag = math.dist(m["own_pos_m"], m["peer_pos_m"])
+            assert d_tag <= R_C + 1e-9
+            true_peer = _interp(peer_t, peer_traj, m["peer_t_s"])
+            assert math.dist(true_peer, m["peer_pos_m"]) < 3.0, (m, true_peer)  # honest tags
+            own_then = _interp(own_t, runs[s].trajectories[s], m["t_s"])
+            assert math.dist(own_then, m["own_pos_m"]) < 3.0
+    assert n_merges > 0
+    # the maps improve on the prior
+    for s in (1, 2):
+        pts, w = runs[s].maps[s]
+        w2_map = w2(pts, w, truth)
+        assert w2_map < w2_prior, (s, w2_map, w2_prior)
