@@ -1,0 +1,345 @@
+"""``python -m experiments compare``: every method × field × seed on the in-process harness.
+
+Same world, sensor, airframe and metrics for every method (``experiments.harness.run_mission``);
+runs go over a local process pool (spawn) by default or a Ray cluster with ``--ray``. Writes
+``results.csv`` (one row per run, appended as runs finish, so an interrupted sweep keeps what it
+finished), ``series.json`` (W2 time series), ``table.md`` and the figures ``w2_vs_time.png`` and
+``final_maps_<field>.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ExperimentError
+
+__all__ = ["main", "run_one", "make_tasks", "summarize", "CSV_FIELDS"]
+
+log = logging.getLogger(__name__)
+
+CSV_FIELDS = ["field", "method", "seed", "steps", "agents", "w2_map_final", "w2_floor", "w2_over_floor",
+              "w2_coverage_final", "w2_prior", "sources_found", "n_sources", "ms_per_agent_step",
+              "wall_s", "error"]
+DEFAULT_FIELDS = ["plumes", "ring", "weak", "compact"]
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class CompareError(ExperimentError, ValueError):
+    """A bad compare argument."""
+
+
+def default_methods() -> list[str]:
+    from .policy import method_names
+    names = method_names()
+    want = ["d2oc", "d2oc-ai", "d2oc-known", "lawnmower", "lawnmower-gp", "lloyd", "ergodic", "random"]
+    return [m for m in want if m in names]
+
+
+def make_tasks(fields: list[str], methods: list[str], seeds: list[int], steps: int, agents: int,
+               eval_every: int, final_cell_m: float) -> list[dict]:
+    """Seed-major order, so a sweep cut short still holds every method and field for the first
+    seeds; the final maps are kept for the first seed only (figures)."""
+    return [dict(field=f, method=m, seed=s, steps=steps, agents=agents, eval_every=eval_every,
+                 final_cell_m=final_cell_m, keep_map=(s == seeds[0]))
+            for s in seeds for f in fields for m in methods]
+
+
+def _limit_threads() -> None:
+    for v in _THREAD_VARS:
+        os.environ.setdefault(v, "1")
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1)
+    except Exception:  # threadpoolctl missing or unusable: env vars are the fallback
+        pass
+
+
+def run_one(task: dict) -> dict:
+    """One mission, returned as a plain dict (picklable; a failure is reported, not raised)."""
+    _limit_threads()
+    logging.getLogger("onboard").setLevel(logging.ERROR)
+    logging.getLogger("comms").setLevel(logging.ERROR)
+    from onboard.core import D2ocConfig
+    from .fields import resolve_field, sources_found
+    from .harness import MissionConfig, run_mission, team_map
+    row = {k: task[k] for k in ("field", "method", "seed", "steps", "agents")}
+    t0 = time.perf_counter()
+    try:
+        bf = resolve_field(task["field"])
+        steps, n = task["steps"], task["agents"]
+        d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
+        mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
+                           eval_every_steps=task["eval_every"], final_cell_m=task["final_cell_m"],
+                           d2oc=d)
+        r = run_mission(mc, bf.scenario)
+        pts, w = team_map(r.maps)
+        off = float(r.extras.get("offstep_wall_s", 0.0)) if isinstance(r.extras, dict) else 0.0
+        floor = r.w2_floor
+        row.update(w2_map_final=r.w2_map_final, w2_floor=floor,
+                   w2_over_floor=(r.w2_map_final / floor) if floor and floor > 0.5 else None,
+                   w2_coverage_final=r.w2_coverage_final, w2_prior=r.w2_prior,
+                   sources_found=sources_found(pts, w, bf), n_sources=len(bf.sources_m),
+                   ms_per_agent_step=1e3 * (r.step_wall_s + off) / max(1, steps * n),
+                   wall_s=time.perf_counter() - t0, error="",
+                   times_s=list(r.times_s), w2_map_series=list(r.w2_map_series),
+                   w2_coverage_series=list(r.w2_coverage_series))
+        if task.get("keep_map"):
+            row["map_points"] = pts.tolist()
+            row["map_weights"] = w.tolist()
+    except Exception as exc:  # one failing run must not kill the sweep
+        log.exception("run %s failed", row)
+        row.update(error=f"{exc.__class__.__name__}: {exc}", wall_s=time.perf_counter() - t0)
+    return row
+
+
+def _iter_pool(tasks: list[dict], workers: int):
+    if workers <= 1:
+        for t in tasks:
+            yield run_one(t)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                             initializer=_limit_threads) as ex:
+        futs = [ex.submit(run_one, t) for t in tasks]
+        try:
+            for f in as_completed(futs):
+                yield f.result()
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+
+
+def _iter_ray(tasks: list[dict], address: str, workers: int):
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise CompareError("--ray needs Ray: pip install ray (optional extra)") from None
+    started = False
+    if not ray.is_initialized():
+        env = {"env_vars": {v: "1" for v in _THREAD_VARS}}
+        if address == "auto":
+            try:
+                ray.init(address="auto", runtime_env=env, log_to_driver=False)
+            except ConnectionError:
+                log.info("no running Ray instance found: starting a local one")
+                ray.init(num_cpus=max(1, workers), runtime_env=env, log_to_driver=False,
+                         include_dashboard=False)
+        else:
+            ray.init(address=address, runtime_env=env, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_one)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _fmt_pm(vals: list[float]) -> str:
+    v = np.asarray([x for x in vals if x is not None and np.isfinite(x)], float)
+    if not len(v):
+        return "–"
+    return f"{v.mean():.2f} ± {v.std(ddof=1):.2f}" if len(v) > 1 else f"{v[0]:.2f}"
+
+
+def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> str:
+    """The Markdown table: per field, one line per method over its seeds."""
+    out = ["| field | method | runs | team-map W2 (m) | W2 / floor | coverage W2 (m) | sources found | ms / agent-step |",
+           "|---|---|---|---|---|---|---|---|"]
+    for f in fields:
+        fr = [r for r in rows if r["field"] == f and not r.get("error")]
+        for m in methods:
+            mr = [r for r in fr if r["method"] == m]
+            if not mr:
+                continue
+            ratio = [r["w2_over_floor"] for r in mr if r.get("w2_over_floor") is not None]
+            ns = mr[0]["n_sources"]
+            found = f"{np.mean([r['sources_found'] for r in mr]):.1f} / {ns}" if ns else "–"
+            ms = f"{np.median([r['ms_per_agent_step'] for r in mr]):.2f}"
+            out.append(f"| {f} | {m} | {len(mr)} | {_fmt_pm([r['w2_map_final'] for r in mr])} | "
+                       f"{_fmt_pm(ratio)} | {_fmt_pm([r['w2_coverage_final'] for r in mr])} | {found} | {ms} |")
+        if fr:
+            fl = fr[0]["w2_floor"]
+            ratio_p = f"{fr[0]['w2_prior'] / fl:.2f}" if fl > 0.5 else "–"
+            out.append(f"| {f} | (prior) | | {fr[0]['w2_prior']:.2f} | {ratio_p} | | | |")
+            out.append(f"| {f} | (Lloyd floor, N_s points) | | {fl:.2f} | {'1.00' if fl > 0.5 else '–'} | | | |")
+    failed = [r for r in rows if r.get("error")]
+    if failed:
+        out.append("")
+        out.append(f"{len(failed)} run(s) failed: " + "; ".join(
+            f"{r['field']}/{r['method']}/seed {r['seed']}: {r['error']}" for r in failed[:10]))
+    return "\n".join(out) + "\n"
+
+
+def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str]) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .fields import resolve_field
+    paths = []
+    ok = [r for r in rows if not r.get("error") and r.get("times_s")]
+    fig, axes = plt.subplots(1, len(fields), figsize=(4.2 * len(fields), 3.6), squeeze=False)
+    for ax, f in zip(axes[0], fields):
+        for m in methods:
+            rs = [r for r in ok if r["field"] == f and r["method"] == m]
+            if not rs:
+                continue
+            n = min(len(r["w2_map_series"]) for r in rs)
+            t = np.asarray(rs[0]["times_s"][:n])
+            y = np.array([r["w2_map_series"][:n] for r in rs])
+            mu = y.mean(0)
+            (line,) = ax.plot(t, mu, label=m, lw=1.6 if m.startswith("d2oc") else 1.1)
+            if len(rs) > 1:
+                ax.fill_between(t, mu - y.std(0), mu + y.std(0), color=line.get_color(), alpha=0.15)
+        fr = [r for r in ok if r["field"] == f]
+        if fr:
+            ax.axhline(fr[0]["w2_floor"], color="k", ls=":", lw=1, label="Lloyd floor")
+        ax.set_title(f)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("team-map W2 (m)")
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    p = out / "w2_vs_time.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    for f in fields:
+        rs = {r["method"]: r for r in rows if r["field"] == f and "map_points" in r}
+        if not rs:
+            continue
+        bf = resolve_field(f)
+        fld = bf.scenario.field
+        panels = ["truth"] + [m for m in methods if m in rs]
+        fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9), squeeze=False)
+        for ax, name in zip(axes[0], panels):
+            ax.imshow(fld.density, origin="lower", extent=fld.extent, cmap="Greys", alpha=0.9)
+            if name == "truth":
+                if len(bf.sources_m):
+                    ax.plot(bf.sources_m[:, 0], bf.sources_m[:, 1], "r+", ms=7)
+                ax.set_title(f"{f}: truth", fontsize=8)
+            else:
+                pts = np.asarray(rs[name]["map_points"])
+                w = np.asarray(rs[name]["map_weights"])
+                ax.scatter(pts[:, 0], pts[:, 1], s=4 + 600 * w, c="tab:orange", alpha=0.6, lw=0)
+                ax.set_title(f"{name}: W2 {rs[name]['w2_map_final']:.1f} m", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.tight_layout()
+        p = out / f"final_maps_{f}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def _pos_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m experiments compare",
+                                description="Run every method x field x seed and tabulate team-map W2, "
+                                            "W2/floor, coverage W2, sources found and compute time.")
+    p.add_argument("--fields", nargs="+", default=DEFAULT_FIELDS,
+                   help="benchmark names (plumes ring weak compact landfill) or paths X.npz "
+                        "(prior X_prior.npz beside it when present)")
+    p.add_argument("--methods", nargs="+", default=None, help="methods (default: d2oc, d2oc-ai if "
+                   "available, d2oc-known and every baseline)")
+    p.add_argument("--seeds", type=_pos_int, default=3, help="seeds 0..K-1 per method and field")
+    p.add_argument("--seed-offset", type=_nonneg_int, default=0, help="first seed")
+    p.add_argument("--out", default="runs/compare", help="output folder")
+    p.add_argument("--steps", type=_nonneg_int, default=3000, help="control steps per mission (3000 = 600 s)")
+    p.add_argument("--agents", type=_pos_int, default=5, help="agents per mission")
+    p.add_argument("--eval-every", type=_pos_int, default=150, help="steps between W2 time-series points")
+    p.add_argument("--final-cell", type=float, default=2.0, help="grid cell (m) of the final W2 figures")
+    p.add_argument("--workers", type=_pos_int, default=os.cpu_count() or 1, help="local worker processes")
+    p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
+                   help="run on Ray: 'auto' joins a running instance or starts a local one")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    from .fields import resolve_field
+    from .policy import method_names
+    methods = a.methods or default_methods()
+    known = method_names()
+    for m in methods:
+        if m not in known:
+            raise CompareError(f"unknown method {m!r}; choose from {', '.join(known)}")
+    for f in a.fields:
+        resolve_field(f)  # fail before any run with a one-line error naming the entry
+    if not a.final_cell > 0:
+        raise CompareError(f"--final-cell must be positive, got {a.final_cell}")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(a.seed_offset, a.seed_offset + a.seeds))
+    tasks = make_tasks(list(a.fields), methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell)
+    for v in _THREAD_VARS:
+        os.environ.setdefault(v, "1")
+    it = _iter_ray(tasks, a.ray, a.workers) if a.ray else _iter_pool(tasks, a.workers)
+    from tqdm import tqdm
+    bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=a.no_progress)
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    with open(out / "results.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        wr.writeheader()
+        for row in it:
+            rows.append(row)
+            wr.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+            fh.flush()
+            bar.update(1)
+            if row.get("error"):
+                bar.write(f"failed: {row['field']}/{row['method']}/seed {row['seed']}: {row['error']}")
+    bar.close()
+    rows.sort(key=lambda r: (r["field"], r["method"], r["seed"]))
+    series = [{k: r.get(k) for k in ("field", "method", "seed", "times_s", "w2_map_series",
+                                     "w2_coverage_series")} for r in rows if not r.get("error")]
+    (out / "series.json").write_text(json.dumps(series))
+    table = summarize(rows, list(a.fields), methods)
+    head = (f"Compare: {len(seeds)} seed(s) ({seeds[0]}..{seeds[-1]}), {a.steps} steps "
+            f"({a.steps * 0.2:.0f} s), {a.agents} agents, final W2 on a {a.final_cell:g} m grid; "
+            f"wall {time.perf_counter() - t0:.0f} s.\n\n")
+    (out / "table.md").write_text(head + table)
+    figs = _figures(out, rows, list(a.fields), methods)
+    print(head + table)
+    print("wrote " + ", ".join(str(p) for p in [out / "results.csv", out / "table.md", *figs]))
+    return 1 if any(r.get("error") for r in rows) and all(r.get("error") for r in rows) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
