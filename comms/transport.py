@@ -98,9 +98,15 @@ class MemoryBus:
     LatencyTransport to defer delivery to an explicit ``pump()``. Like zenoh, a transport also
     receives its own publications when it subscribes to a matching key. Liveliness tokens work
     the same way (synchronous join/leave callbacks), so presence code runs on either transport.
+
+    Like ZenohTransport, the bus keeps the latest payload of every key whose last chunk is in
+    ``cached_topics``; ``subscribe(..., history=True)`` (the default) first replays the matching
+    ones, synchronously inside ``subscribe``, in key order.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, cached_topics: tuple[str, ...] = ("samples", "status")) -> None:
+        self.cached_topics = tuple(cached_topics)
+        self._latest: dict[str, bytes] = {}
         self._subs: list[_MemorySub] = []
         self._tokens: list[_MemoryToken] = []
         self._live_subs: list[_LivelinessSub] = []
@@ -117,8 +123,14 @@ class MemoryBus:
             if sub in self._subs:
                 self._subs.remove(sub)
 
+    def _history(self, key_expr: str) -> list[tuple[str, bytes]]:
+        with self._lock:
+            return sorted((k, p) for k, p in self._latest.items() if key_matches(key_expr, k))
+
     def _publish(self, key: str, payload: bytes) -> None:
         with self._lock:
+            if key.rsplit("/", 1)[-1] in self.cached_topics:
+                self._latest[key] = payload
             targets = [s for s in self._subs if key_matches(s.key_expr, key)]
         for sub in targets:
             if sub.closed:
@@ -184,12 +196,17 @@ class MemoryTransport:
             raise TransportError(f"put needs a concrete key, got {key!r}")
         self._bus._publish(key, bytes(payload))
 
-    def subscribe(self, key_expr: str, handler: Handler) -> _MemorySub:
+    def subscribe(self, key_expr: str, handler: Handler, history: bool = True) -> _MemorySub:
+        """Deliver matching payloads; with history, first the bus's latest cached ones."""
         if self._closed:
             raise TransportError("subscribe on a closed MemoryTransport")
         sub = _MemorySub(self._bus, key_expr, handler, self)
         self._subs.append(sub)
+        backlog = self._bus._history(key_expr) if history else []
         self._bus._add(sub)
+        for key, payload in backlog:
+            if not sub.closed:
+                call_handler(handler, key, payload)
         return sub
 
     def declare_token(self, key: str) -> _MemoryToken:

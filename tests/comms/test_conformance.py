@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 
 import numpy as np
 import pytest
@@ -206,17 +207,24 @@ def test_presence_join_and_leave(net, keys):
 
 
 def test_late_subscriber_gets_latest_of_each_key(net, keys):
-    if net.name == "memory":
-        pytest.skip("the in-memory bus keeps no history (in-process harnesses start together)")
     tx = net.nodes[0]
     for seq in (1, 2, 3):
         tx.put(keys.samples(5), encode(make_sample_set(n=5, sender=5, seq=seq)))
         tx.put(keys.status(5), encode(AgentStatusMsg(5, seq, 0.0, (0.0, 0.0))))
-    tx.flush()
+    if hasattr(tx, "flush"):
+        tx.flush()
     late = net.new_node()
     try:
         got, sub = collect(late, keys.everything())
         assert wait_for(lambda: len(got) >= 2, net.timeout_s)
         assert sorted((k, peek_header(p).seq) for k, p in got) == [(keys.samples(5), 3), (keys.status(5), 3)]
+        tx.put(keys.cmd(5), encode(OperatorCommandMsg(255, 1, 0.0, CommandCode.LAND, 5)))  # never cached
+        assert wait_for(lambda: len(got) == 3, net.timeout_s)
+        again, sub2 = collect(late, keys.everything())
+        assert wait_for(lambda: len(again) >= 2, net.timeout_s)
+        time.sleep(0.3 if net.name == "zenoh" else 0.0)
+        assert sorted(k for k, _ in again) == [keys.samples(5), keys.status(5)]  # no command replayed
+        sub.close()
+        sub2.close()
     finally:
         late.close()
