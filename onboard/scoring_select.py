@@ -25,7 +25,9 @@ def make_scoring(no_ai: bool, weights: Path | None, seed: int, sysid: int) -> tu
     try:
         if factory is not None:
             return factory(sysid=sysid, seed=seed, weights=weights), "d2oc-ai"
-        return mlp.AiScoring(seed=[seed, sysid], weights=weights), "d2oc-ai"
+        # the same construction as experiments.ai_methods.ai_policy's per-agent factory
+        w = mlp.load_weights(weights or mlp.default_weights_path())
+        return mlp.AiScoring([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(), meanvar=True), "d2oc-ai"
     except (OSError, ValueError, ImportError) as exc:
         if weights is not None:
             raise

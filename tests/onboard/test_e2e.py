@@ -86,3 +86,22 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
         pts, w = runs[s].maps[s]
         w2_map = w2(pts, w, truth)
         assert w2_map < w2_prior, (s, w2_map, w2_prior)
+
+
+def test_ardupilot_vehicle_flown_in_guided(procs, tmp_path):
+    procs.start("sim", sim_args(1, 10, "--autopilot", "ardupilot"))
+    wait_for(lambda: vehicle_status(1), 10, what="sim_vehicle up")
+    out = tmp_path / "agent1"
+    agent = procs.start("agent1", agent_args(1, None, out, "--steps", "100", agents=1))
+    assert agent.wait(90) == 0, procs.log("agent1")[-3000:]
+    s = read_summary(out)
+    ph = phases(s)
+    assert s["flight_stack"] == "ardupilot" and s["steps_done"] == 100
+    assert ph[:4] == ["setup", "set_guided", "arming", "takeoff"], ph
+    assert "mission" in ph and "enter_offboard" not in ph and ph[-1] == "done", ph
+    assert s["counters"]["setpoints"]["sent"] >= 100
+    from comms.runfolder import read_run
+    traj = read_run(out).trajectories[1]
+    assert np.linalg.norm(np.diff(traj, axis=0), axis=1).sum() > 5.0
+    v = vehicle_status(1)
+    assert v["armed"] is False and v["landed"] is True, v
