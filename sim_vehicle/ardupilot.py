@@ -50,6 +50,8 @@ class ArduVehicle(VehicleEndpoint):
                                                   cfg.max_speed_m_s, cfg.ekf_wait_s), bytewise_ints=False)
         # a new link gets only heartbeats until it asks; the gas payload streams on the API link
         streams = {"api": {"GAS_FOOTPRINT": 1.0 / cfg.sense_dt_s}, "gcs": {}}
+        if cfg.tcp_link:
+            streams["tcp"] = {"GAS_FOOTPRINT": 1.0 / cfg.sense_dt_s}
         if cfg.sensor_on_gcs:
             streams["gcs"]["GAS_FOOTPRINT"] = 1.0 / cfg.sense_dt_s
         super().__init__(cfg, params, sensor_fn, rng, streams)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 from pathlib import Path
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--api-in-base", type=int, default=14580, help="API link: vehicle i listens on this + i (default 14580)")
     g.add_argument("--gcs-out", type=int, default=14550, help="GCS link: every vehicle sends to this port (default 14550)")
     g.add_argument("--gcs-in-base", type=int, default=18570, help="GCS link: vehicle i listens on this + i (default 18570)")
+    g.add_argument("--tcp-base", type=int, default=5760, help="ArduPilot only: vehicle i also serves MAVLink on TCP this + 10 i, one client (default 5760 like SITL; 0 = off)")
     g.add_argument("--port-offset", type=int, default=0, help="added to every port above (default 0)")
     g.add_argument("--control-port", type=int, default=0, help="UDP port of the JSON test-hook channel on --host (default 0 = off)")
     w = p.add_argument_group("world")
@@ -120,13 +122,21 @@ def config_from_args(args: argparse.Namespace):
     _check(math.isfinite(args.home_alt_m), "--home-alt-m must be finite")
     off = args.port_offset
     ports = PortConfig(host=args.host, api_out_base=args.api_out_base + off, api_in_base=args.api_in_base + off,
-                       gcs_out=args.gcs_out + off, gcs_in_base=args.gcs_in_base + off)
+                       gcs_out=args.gcs_out + off, gcs_in_base=args.gcs_in_base + off,
+                       tcp_base=(args.tcp_base + off) if (args.tcp_base and args.autopilot == "ardupilot") else 0)
     for flag, base in (("--api-out-base", ports.api_out_base), ("--api-in-base", ports.api_in_base),
                        ("--gcs-in-base", ports.gcs_in_base)):
         _check(1024 <= base and base + args.n - 1 <= 65535, f"{flag} (+offset) gives ports {base}..{base + args.n - 1}, outside 1024..65535")
+    _check(ports.tcp_base == 0 or 1024 <= ports.tcp_base and ports.tcp(args.n - 1) <= 65535,
+           f"--tcp-base (+offset) {ports.tcp_base} gives ports outside 1024..65535")
     _check(1024 <= ports.gcs_out <= 65535, f"--gcs-out (+offset) {ports.gcs_out} outside 1024..65535")
     listen = [ports.api_in(i) for i in range(args.n)] + [ports.gcs_in(i) for i in range(args.n)]
     _check(len(set(listen)) == len(listen), "API-in and GCS-in port ranges overlap")
+    sends = {ports.api_out(i) for i in range(args.n)} | {ports.gcs_out}
+    if sends & set(listen):
+        logging.getLogger(__name__).warning(
+            "some vehicles send to ports other vehicles listen on (%d overlaps; as with PX4 SITL beyond 40 "
+            "vehicles): set --api-out-base/--api-in-base further apart", len(sends & set(listen)))
     _check(args.control_port == 0 or 1024 <= args.control_port <= 65535, f"--control-port {args.control_port} outside 1024..65535")
     path = args.field if args.field is not None else default_scenario_path()
     try:
@@ -152,7 +162,8 @@ def config_from_args(args: argparse.Namespace):
                       uid=vehicle_uid(args.seed, i + 1), battery_capacity_mah=args.battery_mah,
                       sense_dt_s=args.sense_dt_s, sensor_radius_m=args.sensor_radius_m,
                       gps_noise_m=args.gps_noise_m, max_speed_m_s=args.max_speed_m_s,
-                      sensor_on_gcs=args.sensor_on_gcs, ekf_wait_s=args.ekf_wait_s)
+                      sensor_on_gcs=args.sensor_on_gcs, ekf_wait_s=args.ekf_wait_s,
+                      tcp_link=ports.tcp_base > 0)
         for i in range(args.n))
     cfg = ServerConfig(sim=sim, vehicles=vehicles, ports=ports, speedup=args.speedup,
                        duration_s=args.duration_s, stats_period_s=args.stats_period_s,

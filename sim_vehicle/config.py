@@ -33,6 +33,8 @@ class PortConfig:
     """GCS link: every vehicle sends to this one port (tell them apart by sysid)."""
     gcs_in_base: int = 18570
     """GCS link: vehicle i listens on gcs_in_base + i."""
+    tcp_base: int = 0
+    """ArduPilot only: vehicle i also serves a TCP link on tcp_base + 10 i (0 = off; SITL uses 5760)."""
 
     def api_out(self, i: int) -> int:
         return self.api_out_base + i
@@ -42,6 +44,9 @@ class PortConfig:
 
     def gcs_in(self, i: int) -> int:
         return self.gcs_in_base + i
+
+    def tcp(self, i: int) -> int:
+        return self.tcp_base + 10 * i
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,8 @@ class VehicleConfig:
     """Default stream rates on the GCS link (Hz of sim time)."""
     sensor_on_gcs: bool = False
     """Also stream GAS_FOOTPRINT on the GCS link."""
+    tcp_link: bool = False
+    """ArduPilot only: the vehicle has a third link, 'tcp' (streams on request like the others)."""
     ekf_wait_s: float = 2.0
     """ArduPilot only: sim time before the EKF uses GPS and arming is allowed (s)."""
     epoch_unix_s: float = 1.7e9

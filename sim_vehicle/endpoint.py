@@ -98,7 +98,8 @@ class VehicleEndpoint:
         self.fence_breached = False
         self.prearm_fail_reason: str | None = None  # test hook
         self.battery = Battery(capacity_mah=cfg.battery_capacity_mah)
-        self.streams = {link: StreamSchedule(stream_defaults.get(link, {})) for link in LINKS}
+        self.link_names = tuple(dict.fromkeys([*LINKS, *stream_defaults]))
+        self.streams = {link: StreamSchedule(stream_defaults.get(link, {})) for link in self.link_names}
         self.next_heartbeat_s = 0.0
         self.next_sense_s = 0.0
         self.frame_seq = 0
@@ -672,7 +673,7 @@ class VehicleEndpoint:
             self.send(BUILDERS["HEARTBEAT"](self))
             self.next_heartbeat_s = max(self.next_heartbeat_s + 1.0, now - 1.0)
         built: dict[str, Any] = {}
-        for link in LINKS:
+        for link in self.link_names:
             for name in self.streams[link].due(now):
                 if name == GAS_FOOTPRINT_STREAM:
                     continue
@@ -687,7 +688,7 @@ class VehicleEndpoint:
             return
         period = self.params["SIM_GAS_DT"]
         self.next_sense_s = max(self.next_sense_s + period, self.now_s - period)
-        links = [l for l in LINKS if GAS_FOOTPRINT_STREAM in self.streams[l].interval_s]
+        links = [l for l in self.link_names if GAS_FOOTPRINT_STREAM in self.streams[l].interval_s]
         if not links:
             return
         frame = self.sensor_fn(self.truth_pos.copy())

@@ -22,7 +22,7 @@ from typing import Any
 
 from .config import PortConfig, VehicleConfig
 from .decode import DatagramDecoder
-from .endpoint import LINKS, Out, VehicleEndpoint, mavlink
+from .endpoint import VehicleEndpoint, mavlink
 from .errors import ConfigError
 from .modes import FlightMode
 from .simcore import SimConfig, SimCore
@@ -117,6 +117,74 @@ class Link(asyncio.DatagramProtocol):
         self.sent += 1
 
 
+class TcpLink:
+    """ArduPilot-style TCP link (one client at a time; a second client is refused)."""
+
+    def __init__(self, server: "SimServer", index: int, port: int):
+        self.server = server
+        self.index = index
+        self.name = "tcp"
+        self.port = port
+        self.tx = mavlink.MAVLink(None, srcSystem=server.cfg.vehicles[index].sysid, srcComponent=1)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.decoder = DatagramDecoder()  # only its stats are used (stream parsing keeps state)
+        self.writer: asyncio.StreamWriter | None = None
+        self.tcp_server: asyncio.AbstractServer | None = None
+        self.down_until_s = -math.inf
+        self.sent = 0
+        self.dropped_tx = 0
+        self.transport = None
+
+    def is_down(self) -> bool:
+        return self.server.core.now_s < self.down_until_s
+
+    async def handle_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        if self.writer is not None:
+            log.warning("vehicle %d tcp link: refusing a second client", self.index)
+            writer.close()
+            return
+        self.writer = writer
+        log.info("vehicle %d tcp link: client %s", self.index, writer.get_extra_info("peername"))
+        st = self.decoder.stats
+        try:
+            while True:
+                data = await reader.read(65536)
+                if not data:
+                    break
+                if self.is_down():
+                    continue
+                st.datagrams += 1
+                try:
+                    msgs = self.parser.parse_buffer(data) or []
+                except Exception:
+                    st.errors += 1
+                    msgs = []
+                good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+                st.bad_data += len(msgs) - len(good)
+                st.messages += len(good)
+                if good:
+                    self.server.enqueue(self.index, "tcp", good)
+        except (ConnectionError, asyncio.IncompleteReadError) as exc:
+            log.warning("vehicle %d tcp link: %s", self.index, exc)
+        finally:
+            self.writer = None
+            self.parser = mavlink.MAVLink(None)
+            self.parser.robust_parsing = True
+            writer.close()
+
+    def send(self, msg) -> None:
+        w = self.writer
+        if w is None or self.is_down() or w.is_closing():
+            self.dropped_tx += 1
+            return
+        if w.transport.get_write_buffer_size() > self.server.cfg.max_send_buffer_bytes:
+            self.dropped_tx += 1
+            return
+        w.write(msg.pack(self.tx))
+        self.sent += 1
+
+
 class SimServer:
     """N simulated vehicles on real UDP links, paced on the wall clock x speedup."""
 
@@ -152,6 +220,14 @@ class SimServer:
                     await self.close()
                     raise ConfigError(f"vehicle {i} {name} link: cannot bind {p.host}:{listen_port} ({exc.strerror})") from exc
                 pair[name] = link
+            if p.tcp_base and self.cfg.sim.autopilot == "ardupilot":
+                tcp = TcpLink(self, i, p.tcp(i))
+                try:
+                    tcp.tcp_server = await asyncio.start_server(tcp.handle_client, p.host, tcp.port)
+                except OSError as exc:
+                    await self.close()
+                    raise ConfigError(f"vehicle {i} tcp link: cannot listen on {p.host}:{tcp.port} ({exc.strerror})") from exc
+                pair["tcp"] = tcp
             self.links.append(pair)
             self.inbox_events.append(asyncio.Event())
         if self.cfg.control_port:
@@ -198,6 +274,11 @@ class SimServer:
             for link in pair.values():
                 if link.transport is not None:
                     link.transport.close()
+                if isinstance(link, TcpLink):
+                    if link.writer is not None:
+                        link.writer.close()
+                    if link.tcp_server is not None:
+                        link.tcp_server.close()
         if self._control is not None:
             self._control.close()
             self._control = None
@@ -301,13 +382,15 @@ class SimServer:
     def drop_link(self, sysid: int, link: str, duration_s: float) -> None:
         """Drop every packet in both directions on ``link`` ('api', 'gcs' or 'all') of vehicle
         ``sysid`` for ``duration_s`` of sim time."""
-        if link not in ("api", "gcs", "all"):
-            raise ValueError(f"link must be api, gcs or all, got {link!r}")
+        if link not in ("api", "gcs", "tcp", "all"):
+            raise ValueError(f"link must be api, gcs, tcp or all, got {link!r}")
         if not (duration_s >= 0 and math.isfinite(duration_s)):
             raise ValueError(f"duration_s must be finite and >= 0, got {duration_s}")
         idx = self.core.vehicles.index(self._vehicle(sysid))
-        for name in (LINKS if link == "all" else (link,)):
-            self.links[idx][name].down_until_s = self.core.now_s + duration_s
+        names = tuple(self.links[idx]) if link == "all" else (link,)
+        for name in names:
+            if name in self.links[idx]:
+                self.links[idx][name].down_until_s = self.core.now_s + duration_s
         log.warning("test hook: vehicle %d %s link down for %.1f s sim", sysid, link, duration_s)
 
     def force_mode(self, sysid: int, mode: str) -> None:

@@ -16,6 +16,8 @@ from sim_vehicle.runner import ServerThread  # noqa: E402
 
 
 def make_server(n: int, offset: int, *extra: str) -> ServerThread:
+    if "--tcp-base" not in extra:
+        extra = (*extra, "--tcp-base", "0")  # never bind ArduPilot's real 5760 in tests
     args = build_parser().parse_args([
         "--n", str(n), "--api-out-base", str(API_OUT + offset), "--api-in-base", str(API_IN + offset),
         "--gcs-out", str(GCS_OUT + offset), "--gcs-in-base", str(GCS_IN + offset), *extra])

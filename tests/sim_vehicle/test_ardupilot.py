@@ -66,3 +66,40 @@ def test_ardupilot_guided_flight(sim_factory):
     finally:
         c.close()
         gcs.close()
+
+
+def test_ardupilot_tcp_link_one_client(sim_factory):
+    import socket
+    import time
+
+    tcp_base = 27760 + OFFSET
+    st = sim_factory(2, OFFSET + 10, "--speedup", "10", "--autopilot", "ardupilot", "--tcp-base", str(tcp_base))
+    port = tcp_base + 10  # vehicle index 1: SITL's 5760 + 10 i scheme
+    assert st.cfg.ports.tcp(1) == port
+    a = socket.create_connection(("127.0.0.1", port), timeout=5)
+    b = socket.create_connection(("127.0.0.1", port), timeout=5)
+    try:
+        mav = mavlink.MAVLink(None, 245, 190)
+        parser = mavlink.MAVLink(None)
+        a.sendall(mavlink.MAVLink_command_long_message(2, 1, 511, 0, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                                                       100000, 0, 0, 0, 0, 0).pack(mav))
+        seen = set()
+        end = time.monotonic() + 5
+        a.settimeout(0.5)
+        while time.monotonic() < end and not {"HEARTBEAT", "COMMAND_ACK", "SYS_STATUS"} <= seen:
+            try:
+                data = a.recv(65536)
+            except socket.timeout:
+                continue
+            for m in parser.parse_buffer(data) or []:
+                seen.add(m.get_type())
+                assert m.get_srcSystem() == 2
+        assert {"HEARTBEAT", "COMMAND_ACK", "SYS_STATUS"} <= seen
+        # the second client is refused (closed)
+        b.settimeout(3)
+        assert b.recv(100) == b""
+        # the UDP API link of the same vehicle did not get the stream (per link)
+        assert st.call(lambda s: "SYS_STATUS" in s.core.vehicles[1].streams["api"].interval_s) is False
+    finally:
+        a.close()
+        b.close()
