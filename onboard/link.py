@@ -362,8 +362,9 @@ class VehicleLink:
         if now_s >= self._next_heartbeat_s:
             self._out.append(mavlink.MAVLink_heartbeat_message(
                 MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3))
-            self._next_heartbeat_s = max(self._next_heartbeat_s + self.cfg.heartbeat_period_s,
-                                         now_s + 0.5 * self.cfg.heartbeat_period_s)
+            period = self.cfg.heartbeat_period_s
+            nxt = self._next_heartbeat_s + period
+            self._next_heartbeat_s = nxt if nxt > now_s else now_s + period  # no burst after a gap
         for c in self._commands.values():
             if c.result is None and now_s - c.sent_at_s >= self.cfg.command_retry_s:
                 if c.attempts >= self.cfg.command_attempts:
