@@ -88,11 +88,12 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
         assert w2_map < w2_prior, (s, w2_map, w2_prior)
 
 
-def test_ardupilot_vehicle_flown_in_guided(procs, tmp_path):
+def test_ardupilot_vehicle_flown_in_guided_with_no_zenoh_seed_reachable(procs, tmp_path):
     procs.start("sim", sim_args(1, 10, "--autopilot", "ardupilot"))
     wait_for(lambda: vehicle_status(1), 10, what="sim_vehicle up")
     out = tmp_path / "agent1"
-    agent = procs.start("agent1", agent_args(1, None, out, "--steps", "100", agents=1))
+    # nothing listens on 17598: the agent must start and fly anyway (zenoh retries in the background)
+    agent = procs.start("agent1", agent_args(1, 17598, out, "--steps", "100", agents=1))
     assert agent.wait(90) == 0, procs.log("agent1")[-3000:]
     s = read_summary(out)
     ph = phases(s)
