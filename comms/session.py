@@ -249,7 +249,9 @@ class ZenohTransport:
         try:
             session = open_session(self.config)
         except TransportError as exc:
-            log.warning("%s: %s; retrying every %.1f s", self.name, exc, self.config.open_retry_s)
+            first = self._stats["open_attempts"] == 1
+            log.log(logging.WARNING if first else logging.DEBUG, "%s: %s; retrying every %.1f s",
+                    self.name, exc, self.config.open_retry_s)
             return False
         with self._lock:
             if self._closed:
@@ -258,7 +260,10 @@ class ZenohTransport:
             self._session = session
             decls = list(self._decls)
         for d in decls:
-            self._declare(d, session)
+            try:
+                self._declare(d, session)
+            except TransportError:
+                log.exception("%s: a declaration failed after the session opened", self.name)
         self._opened.set()
         with self._cv:
             self._cv.notify_all()
