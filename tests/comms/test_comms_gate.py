@@ -13,7 +13,7 @@ from comms.inbox import DropCounter, Inbox, SequenceTracker
 from comms.keys import Keys, key_matches
 from comms.schema import AgentStatusMsg, CommandCode, DecodeLimits, OperatorCommandMsg, encode
 from comms.transport import MemoryBus, MemoryTransport, Transport
-from helpers import make_sample_set
+from comms_helpers import make_sample_set
 
 K = Keys("sim")
 

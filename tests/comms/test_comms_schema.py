@@ -15,7 +15,7 @@ from comms.errors import DecodeError, DropReason, EncodeError
 from comms.schema import (HEADER_SIZE, AgentStatusMsg, CommandCode, DecodeLimits, FlightState,
                           MsgType, OperatorCommandMsg, SampleSetMsg, decode, decode_sample_set,
                           encode, encode_sample_set, peek_header)
-from helpers import make_sample_set
+from comms_helpers import make_sample_set
 
 LIM = DecodeLimits()
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)

@@ -20,8 +20,8 @@ from comms.presence import Presence, PresenceMonitor
 from comms.schema import (AgentStatusMsg, CommandCode, DecodeLimits, FlightState, OperatorCommandMsg,
                           SampleSetMsg, encode, peek_header)
 from comms.transport import MemoryBus, MemoryTransport, Transport
-from helpers import make_sample_set
-from netutil import free_port, wait_for
+from comms_helpers import make_sample_set
+from comms_netutil import free_port, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 _swarms = itertools.count()

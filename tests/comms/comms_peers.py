@@ -17,7 +17,7 @@ def agent_peer(sysid: int, seed_port: int, listen_port: int, swarm: str, publish
     from comms.presence import Presence
     from comms.schema import AgentStatusMsg, DecodeLimits, SampleSetMsg, encode
     from comms.session import ZenohConfig, ZenohTransport
-    from helpers import make_sample_set
+    from comms_helpers import make_sample_set
 
     keys = Keys(swarm)
     cfg = ZenohConfig(swarm=swarm, listen_endpoints=(f"tcp/127.0.0.1:{listen_port}",),

@@ -21,9 +21,9 @@ from comms.keys import Keys
 from comms.presence import PresenceMonitor
 from comms.schema import DecodeLimits, SampleSetMsg, encode_sample_set
 from comms.session import ZenohConfig, ZenohTransport, open_seed
-from helpers import make_sample_set
-from netutil import free_port, wait_for
-from peers import agent_peer
+from comms_helpers import make_sample_set
+from comms_netutil import free_port, wait_for
+from comms_peers import agent_peer
 
 pytestmark = pytest.mark.timeout(90)
 N_PEERS = 5

@@ -12,8 +12,8 @@ import pytest
 from comms.presence import Presence
 from comms.schema import AgentStatusMsg, CommandCode, OperatorCommandMsg, encode
 from comms.session import ZenohConfig, ZenohTransport
-from helpers import make_sample_set
-from netutil import free_port
+from comms_helpers import make_sample_set
+from comms_netutil import free_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 pytestmark = pytest.mark.timeout(60)

@@ -10,7 +10,7 @@ import pytest
 from comms.errors import ConfigError, TransportError
 from comms.schema import AgentStatusMsg, encode
 from comms.session import ZenohConfig, ZenohTransport, open_seed
-from netutil import free_port, wait_for
+from comms_netutil import free_port, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
