@@ -61,25 +61,37 @@ class ListenStats:
 
     period: Counter = field(default_factory=Counter)
     total: Counter = field(default_factory=Counter)
+    by_sender: Counter = field(default_factory=Counter)  # (topic, sysid) -> valid payloads this period
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def add(self, topic: str, valid: bool) -> None:
+    def add(self, topic: str, valid: bool, sender: int | None = None) -> None:
         with self.lock:
             self.period[topic] += 1
             self.total[topic] += 1
             if not valid:
                 self.period["dropped"] += 1
                 self.total["dropped"] += 1
+            elif sender is not None:
+                self.by_sender[(topic, sender)] += 1
 
-    def take_period(self) -> Counter:
+    def take_period(self) -> tuple[Counter, Counter]:
         with self.lock:
             out, self.period = self.period, Counter()
-        return out
+            senders, self.by_sender = self.by_sender, Counter()
+        return out, senders
 
 
-def summary_line(period: Counter, elapsed_s: float, monitor: PresenceMonitor, inbox: Inbox) -> str:
-    rates = " ".join(f"{t}={period.get(t, 0) / max(elapsed_s, 1e-9):.1f}/s"
-                     for t in ("samples", "status", "cmd", "other"))
+def summary_line(period: Counter, elapsed_s: float, monitor: PresenceMonitor, inbox: Inbox,
+                 senders: Counter | None = None) -> str:
+    dt = max(elapsed_s, 1e-9)
+    parts = []
+    for t in ("samples", "status", "cmd", "other"):
+        part = f"{t}={period.get(t, 0) / dt:.1f}/s"
+        per = sorted((s, c) for (topic, s), c in (senders or {}).items() if topic == t)
+        if per and t in ("samples", "status"):
+            part += " (" + " ".join(f"{s}:{c / dt:.1f}" for s, c in per) + ")"
+        parts.append(part)
+    rates = " ".join(parts)
     alive = monitor.alive()
     agents = [s for k, s in alive if k == "agent"]
     vehicles = [s for k, s in alive if k == "vehicle"]
@@ -105,7 +117,13 @@ def run_listener(transport, keys: Keys, limits: DecodeLimits, out: TextIO, summa
 
     def on_payload(key: str, payload: bytes) -> None:
         valid, line = describe(key, payload, inbox)
-        stats.add(_topic_of(keys, key), valid)
+        sender = None
+        if valid:
+            try:
+                sender = peek_header(payload).sender_sysid
+            except DecodeError:  # pragma: no cover - valid payloads have valid headers
+                pass
+        stats.add(_topic_of(keys, key), valid, sender)
         if not quiet:
             emit(line)
 
@@ -120,11 +138,16 @@ def run_listener(transport, keys: Keys, limits: DecodeLimits, out: TextIO, summa
         while not stop.wait(min(summary_s, 0.2)):
             now = clock()
             if now - last >= summary_s:
-                emit(summary_line(stats.take_period(), now - last, monitor, inbox))
+                emit(summary_line(*_with(stats.take_period(), now - last, monitor, inbox)))
                 last = now
         now = clock()
-        emit(summary_line(stats.take_period(), max(now - last, 1e-3), monitor, inbox))
+        emit(summary_line(*_with(stats.take_period(), max(now - last, 1e-3), monitor, inbox)))
     finally:
         sub.close()
         monitor.close()
     return stats
+
+
+def _with(taken: tuple[Counter, Counter], elapsed_s: float, monitor: PresenceMonitor, inbox: Inbox):
+    period, senders = taken
+    return period, elapsed_s, monitor, inbox, senders

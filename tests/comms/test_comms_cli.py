@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -83,5 +84,6 @@ def test_seed_and_listen_show_traffic_drops_and_presence():
     assert any("agent/0/cmd" in l and "command HOLD target=all" in l for l in lines), out
     assert any("presence agent 3 joined" in l for l in lines), out
     assert any("presence agent 3 left" in l for l in lines), out
-    assert any("-- summary:" in l and "alive agents=[3]" in l for l in lines), out
+    assert any("-- summary:" in l and "alive agents=[3]" in l and re.search(r"samples=[\d.]+/s \(3:[\d.]+\)", l)
+               for l in lines), out
     assert "Traceback" not in err
