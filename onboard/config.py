@@ -98,5 +98,7 @@ class AgentConfig:
             raise AgentConfigError(f"--domain needs X1 > X0 and Y1 > Y0, got {self.domain_m}")
         if self.setpoint_rate_hz < 5.0:
             raise AgentConfigError(f"setpoint rate must be >= 5 Hz, got {self.setpoint_rate_hz}")
+        from .mavconn import parse_url
+        parse_url(self.connect_url)  # AgentConfigError naming --connect when malformed
         if not self.link_timeout_s > 0:
             raise AgentConfigError(f"--link-timeout-s must be > 0, got {self.link_timeout_s}")

@@ -1,0 +1,41 @@
+"""The CLI rejects bad input with one clear line and a non-zero exit (no traceback, no sockets)."""
+from __future__ import annotations
+
+import pytest
+
+from onboard.cli import main
+from onboard.config import AgentConfig, default_connect_url, default_prior_path
+from onboard.errors import AgentConfigError
+from onboard.mavconn import parse_url
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--sysid", "0"], "--sysid must be in 1..255"),
+    (["--sysid", "7", "--agents", "5"], "exceeds --agents"),
+    (["--sysid", "1", "--connect", "udp://x"], "--connect 'udp://x'"),
+    (["--sysid", "1", "--prior", "/nonexistent/p.npz"], "no such file"),
+    (["--sysid", "1", "--domain", "0", "0", "0", "10"], "--domain"),
+    (["--sysid", "1", "--takeoff-alt", "500"], "--takeoff-alt"),
+    (["--sysid", "1", "--zenoh-connect", "nonsense"], "zenoh"),
+    (["--sysid", "x"], "invalid int value"),
+])
+def test_bad_input_gives_one_line_and_nonzero_exit(argv, needle, capsys):
+    try:
+        code = main(argv + ["--no-ai"])
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code != 0
+    assert needle in err and "Traceback" not in err
+    assert len([line for line in err.splitlines() if line.startswith("onboard: error")]) == 1
+
+
+def test_url_forms_and_defaults():
+    assert parse_url("udpin://127.0.0.1:14540") == ("udpin:127.0.0.1:14540", 0)
+    assert parse_url("udpout://10.0.0.2:14550") == ("udpout:10.0.0.2:14550", 0)
+    assert parse_url("tcp://127.0.0.1:5760") == ("tcp:127.0.0.1:5760", 0)
+    assert parse_url("serial:///dev/ttyACM0:921600") == ("/dev/ttyACM0", 921600)
+    assert default_connect_url(3) == "udpin://127.0.0.1:14542"
+    assert default_prior_path().name == "landfill_prior.npz"
+    with pytest.raises(AgentConfigError):
+        AgentConfig(sysid=1, connect_url="udpin://h:99999", prior_path=default_prior_path())
