@@ -9,7 +9,7 @@ import math
 from .common import (FORCE_MAGIC, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
                      MAV_RESULT_UNSUPPORTED, SEV_WARNING, STREAM_IDS, Out, mavlink)
 from .errors import ParamError, RejectedMessage
-from .setpoints import parse_local_ned
+from .setpoints import parse_global_int, parse_local_ned
 from .telemetry import BUILDERS
 
 log = logging.getLogger(__name__)
@@ -153,6 +153,18 @@ class ProtocolMixin:
         self.setpoint_time_s = self.now_s
         self.counters["accepted_setpoint"] += 1
 
+    def _on_set_position_target_global_int(self, msg, link: str) -> None:
+        if not self._target_ok(msg, allow_broadcast=False):
+            return
+        try:
+            sp = parse_global_int(msg, self.cfg.origin, self.est_pos, self.yaw_rad)
+        except RejectedMessage:
+            self.counters["rejected_setpoint"] += 1
+            raise
+        self.setpoint = sp
+        self.setpoint_time_s = self.now_s
+        self.counters["accepted_setpoint"] += 1
+
     # --- modes by message
     def _on_set_mode(self, msg, link: str) -> None:
         if msg.target_system != self.sysid:
@@ -250,6 +262,7 @@ _HANDLERS: dict[str, str] = {
     "COMMAND_LONG": "_on_command_long",
     "COMMAND_INT": "_on_command_int",
     "SET_POSITION_TARGET_LOCAL_NED": "_on_set_position_target_local_ned",
+    "SET_POSITION_TARGET_GLOBAL_INT": "_on_set_position_target_global_int",
     "SET_MODE": "_on_set_mode",
     "PARAM_REQUEST_LIST": "_on_param_request_list",
     "PARAM_REQUEST_READ": "_on_param_request_read",

@@ -94,3 +94,30 @@ def parse_local_ned(msg, pos_m: np.ndarray, yaw_rad: float) -> Setpoint:
     return Setpoint(pos_m=p, vel_m_s=v,
                     yaw_rad=float(msg.yaw) if use_yaw else math.nan,
                     yaw_rate_rad_s=float(msg.yaw_rate) if use_yaw_rate else math.nan)
+
+
+MAV_FRAME_GLOBAL_INT = 5
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+
+
+class _LocalView:
+    """SET_POSITION_TARGET_GLOBAL_INT seen as a LOCAL_NED setpoint (positions converted)."""
+
+    def __init__(self, msg, x_north: float, y_east: float, z_down: float):
+        self.type_mask, self.coordinate_frame = msg.type_mask, MAV_FRAME_LOCAL_NED
+        self.x, self.y, self.z = x_north, y_east, z_down
+        self.vx, self.vy, self.vz = msg.vx, msg.vy, msg.vz
+        self.yaw, self.yaw_rate = msg.yaw, msg.yaw_rate
+
+
+def parse_global_int(msg, origin, pos_m: np.ndarray, yaw_rad: float) -> Setpoint:
+    """SET_POSITION_TARGET_GLOBAL_INT (frames GLOBAL_INT 5: alt AMSL, GLOBAL_RELATIVE_ALT_INT 6:
+    alt above home) -> Setpoint in the field frame, or raise RejectedMessage."""
+    frame = int(msg.coordinate_frame)
+    if frame not in (MAV_FRAME_GLOBAL_INT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+        raise RejectedMessage(f"global setpoint frame {frame} not supported")
+    lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+    if not (abs(lat) <= 90 and abs(lon) <= 180 and math.isfinite(msg.alt)):
+        raise RejectedMessage(f"global setpoint lat/lon/alt {lat}, {lon}, {msg.alt} invalid")
+    x, y, z = origin.to_local(lat, lon, msg.alt if frame == MAV_FRAME_GLOBAL_INT else msg.alt + origin.alt_m)
+    return parse_local_ned(_LocalView(msg, y, x, -z), pos_m, yaw_rad)

@@ -13,6 +13,7 @@ mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry  # noqa: E402
 
 pytestmark = pytest.mark.timeout(120)
@@ -58,6 +59,13 @@ def test_mavsdk_flies_vehicle_2(mavsdk_vehicle2):
     assert tel.flight_mode() == FlightMode.HOLD
     assert tel.landed_state() == LandedState.ON_GROUND
     assert not tel.armed()
+
+    # parameters through MAVSDK (PX4 bytewise INT32 encoding)
+    param = Param(system)
+    assert param.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
+    assert param.get_param_int("MAV_SYS_ID") == 2
+    param.set_param_int("COM_OBL_RC_ACT", 5)
+    assert st.call(lambda s: s.core.vehicles[1].params["COM_OBL_RC_ACT"]) == 5
 
     # arm, take off to 5 m
     action.arm()

@@ -265,3 +265,24 @@ def test_any_setpoint_keeps_state_finite_and_limited(msgs):
         assert np.all(np.isfinite(v.truth_pos)) and np.all(np.isfinite(v.truth_vel))
         assert math.hypot(*v.truth_vel[:2]) <= v.params["MPC_XY_VEL_MAX"] + 0.05
         assert math.isfinite(v.yaw_rad)
+
+
+def test_global_int_position_setpoint():
+    sim = make_sim()
+    v = sim.vehicles[0]
+    fly_to_hover(sim, v)
+    lat, lon, _ = v.cfg.origin.to_geodetic(50.0, 60.0, 0.0)  # x east 50, y north 60
+
+    def send():
+        v.handle(_src(m.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 6, 0x0DF8, int(lat * 1e7), int(lon * 1e7), 8.0, 0, 0, 0, 0, 0, 0, 0, 0)), "api", v.now_s)
+    send()
+    assert cmd(v, 176, 1, 6, 0)[0] == 0
+    for _ in range(150):
+        send()
+        sim.run_for(0.2)
+    np.testing.assert_allclose(v.truth_pos, [50.0, 60.0, 8.0], atol=0.3)
+    before = v.counters["rejected_setpoint"]
+    v.handle(_src(m.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, 6, 0x0DF8, 1_000_000_000, int(lon * 1e7), 8.0, 0, 0, 0, 0, 0, 0, 0, 0)), "api", v.now_s)
+    assert v.counters["rejected_setpoint"] == before + 1
