@@ -48,6 +48,7 @@ def fig_panels(path, field, prior_pts, prior_w, maps, trajectories, title: str =
         w = np.asarray(prior_w, float)
         ax.scatter(prior_pts[:, 0], prior_pts[:, 1], s=4 + 1500 * w, c="tab:blue", alpha=0.7,
                    label="prior samples")
+    trajectories = {s: t for s, t in trajectories.items() if len(t)}
     for sysid, tr in trajectories.items():
         ax.plot(tr[0, 0], tr[0, 1], "o", color="tab:orange", ms=7)
     ax.set_title("(a) ground truth, prior samples, start positions")
@@ -86,7 +87,8 @@ def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for name, (t, v) in series.items():
         if len(t):
-            ax.plot(t, v, lw=1.8, label=name)
+            thin = name.startswith("agent")
+            ax.plot(t, v, lw=0.9 if thin else 1.8, alpha=0.75 if thin else 1.0, label=name)
     if prior_level is not None:
         ax.axhline(prior_level, color="tab:orange", ls="-", lw=1.5, label="static prior")
     if floor is not None:
@@ -146,6 +148,10 @@ def write_report(run_dir, field=None, prior=None) -> Path:
         series["team map"] = (ts.get("t_s", []), ts["w2_map"])
     if ts.get("w2_coverage"):
         series["coverage"] = (ts.get("t_s", []), ts["w2_coverage"])
+    for name, pts in (s.get("extras", {}).get("w2_agents_series") or {}).items():
+        if pts:
+            arr = np.asarray(pts, float).reshape(-1, 2)
+            series[name] = (arr[:, 0].tolist(), arr[:, 1].tolist())
     out.append(fig_w2(figs / "w2.png", series, s.get("w2_prior"), s.get("w2_floor")))
     loss = fig_mlp_loss(figs / "mlp_loss.png", s.get("extras", {}).get("mlp_loss", {}))
     if loss:
@@ -160,8 +166,27 @@ def write_report(run_dir, field=None, prior=None) -> Path:
         lines.append(f"| W2 / floor | {s['w2_map_final'] / s['w2_floor']:.2f} |")
     for k, v in (s.get("timings") or {}).items():
         lines.append(f"| {k} | {v:.3g} |" if isinstance(v, (int, float)) else f"| {k} | {v} |")
-    for ev in s.get("events", []):
-        lines.append(f"| event | {ev} |")
+    agents = s.get("w2_agents_final") or {}
+    if agents:
+        lines += ["", "| agent | final map W2 |", "|---|---|"]
+        lines += [f"| {k} | {_fmt(v)} |" for k, v in agents.items()]
+    faults = s.get("faults") or {}
+    if faults:
+        lines += ["", "## Fault injection", ""]
+        lines += [f"- {k}: {v}" for k, v in faults.items()]
+    events = s.get("events", [])
+    if events:
+        lines += ["", "## What happened", ""]
+        for ev in events[:80]:
+            if isinstance(ev, dict):
+                t = ev.get("sim_time_s")
+                ts = f"t = {t:.1f} s" if isinstance(t, (int, float)) else "t = ?"
+                lines.append(f"- {ts} · {ev.get('source', '')}: {ev.get('text', '')}"
+                             + (f" ({ev['level']})" if ev.get("level") not in (None, "info") else ""))
+            else:
+                lines.append(f"- {ev}")
+        if len(events) > 80:
+            lines.append(f"- ... {len(events) - 80} more events in summary.json")
     lines += [""] + [f"![{p.stem}](figures/{p.name})" for p in out] + [""]
     rp = Path(run.path) / "report.md"
     rp.write_text("\n".join(lines))

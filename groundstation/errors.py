@@ -1,0 +1,24 @@
+"""Errors of the ground station (subclass the built-in categories)."""
+from __future__ import annotations
+
+__all__ = ["GroundStationError", "ConfigError", "RecordingError", "CommandError", "LaunchError"]
+
+
+class GroundStationError(Exception):
+    """Base class of every ground-station error."""
+
+
+class ConfigError(GroundStationError, ValueError):
+    """A bad option or configuration value (names the option)."""
+
+
+class RecordingError(GroundStationError, ValueError):
+    """A recording (.tlog / zenoh log) is malformed or missing."""
+
+
+class CommandError(GroundStationError, ValueError):
+    """An operator command that cannot be sent (unknown action, unknown vehicle)."""
+
+
+class LaunchError(GroundStationError, RuntimeError):
+    """A process of the mission could not be started or failed."""

@@ -1,0 +1,375 @@
+"""The ground station's picture of the swarm: a pure state model fed with decoded messages.
+
+``SwarmState`` takes pymavlink messages (``on_mavlink``), decoded comms messages
+(``on_status`` / ``on_samples``), presence events (``on_presence``) and command acks, each with the
+wall time at which it arrived; it never does I/O and never reads a clock. ``snapshot(now)`` returns
+the JSON-friendly dict the dashboard draws. One lock guards it (ingest threads + web server).
+"""
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .modes import is_offboard, landed_state_name, mode_name
+
+__all__ = ["StateConfig", "SwarmState", "VehicleState", "AgentState", "Alert"]
+
+SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
+                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+CMD_NAMES = {20: "RTL", 21: "LAND", 176: "SET_MODE", 17: "LOITER", 400: "ARM_DISARM", 22: "TAKEOFF"}
+
+
+@dataclass(frozen=True)
+class StateConfig:
+    """What the state model keeps and when it flags a vehicle."""
+
+    stale_after_s: float = 3.0
+    """Wall seconds without a HEARTBEAT after which a vehicle is flagged stale."""
+    trail_len: int = 400
+    """Positions kept per vehicle trail (decimated by ``trail_min_step_m``)."""
+    trail_min_step_m: float = 1.0
+    """A new trail point only after moving this far (m)."""
+    r_c_m: float = 20.0
+    """Communication radius drawn as the link graph between vehicles (m)."""
+    statustext_keep: int = 8
+    """STATUSTEXT lines kept per vehicle."""
+    alerts_keep: int = 200
+    """Alert log length."""
+    coverage_dt_s: float = 0.2
+    """Sim-time spacing of the positions kept for the coverage measure (s)."""
+
+
+@dataclass(frozen=True)
+class Alert:
+    t_wall_s: float
+    sim_time_s: float
+    level: str        # "info" | "warning" | "critical"
+    source: str       # "vehicle 3", "agent 2", "operator", "monitor"
+    text: str
+
+
+@dataclass
+class VehicleState:
+    sysid: int
+    first_seen_wall_s: float
+    last_hb_wall_s: float = -math.inf
+    autopilot: int = 0
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0
+    battery_pct: float = math.nan
+    voltage_v: float = math.nan
+    pos_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)   # x east, y north, z up
+    vel_m_s: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    time_boot_s: float = 0.0
+    stale: bool = False
+    trail: deque = field(default_factory=deque)
+    statustext: deque = field(default_factory=deque)
+    counts: dict = field(default_factory=dict)
+    last_ack: str = ""
+    # positions (sim time, x, y) while in OFFBOARD: the mission trajectory
+    traj: list = field(default_factory=list)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)
+
+    @property
+    def mode(self) -> str:
+        return mode_name(self.autopilot, self.base_mode, self.custom_mode)
+
+
+@dataclass
+class AgentState:
+    sysid: int
+    alive: bool = False
+    last_status_wall_s: float = -math.inf
+    status: object = None            # latest comms.AgentStatusMsg
+    samples_t_s: float = -1.0
+    points_m: np.ndarray | None = None
+    weights: np.ndarray | None = None
+    samples_version: int = 0
+    mlp_loss: list = field(default_factory=list)    # (step, loss)
+    up_events: int = 0
+    down_events: int = 0
+
+
+class SwarmState:
+    """Everything the dashboard shows; thread-safe; fed by the ingest adapters."""
+
+    def __init__(self, cfg: StateConfig = StateConfig(), extent_m=(0.0, 200.0, 0.0, 200.0)) -> None:
+        self.cfg = cfg
+        self.extent_m = tuple(float(v) for v in extent_m)
+        self.lock = threading.RLock()
+        self.vehicles: dict[int, VehicleState] = {}
+        self.agents: dict[int, AgentState] = {}
+        self.alerts: deque[Alert] = deque(maxlen=cfg.alerts_keep)
+        self.events: list[dict] = []     # what happened (for the report): every alert not info-level
+        self.sim_time_s = 0.0
+        self.series = {"t_s": [], "w2_map": [], "w2_coverage": [], "coverage_progress": []}
+        self.w2_agents: dict[int, list] = {}   # sysid -> [(t_s, w2)]
+        self.pending_cmds: dict[tuple[int, int], dict] = {}
+        self.commands: list[dict] = []
+        self.counters = {"mavlink_msgs": 0, "zenoh_msgs": 0, "zenoh_dropped": 0}
+
+    # ------------------------------------------------------------------ alerts
+    def alert(self, now_s: float, level: str, source: str, text: str) -> None:
+        with self.lock:
+            a = Alert(now_s, self.sim_time_s, level, source, text)
+            self.alerts.append(a)
+            if level != "info" or source == "operator":
+                self.events.append({"sim_time_s": round(self.sim_time_s, 2), "level": level,
+                                    "source": source, "text": text})
+
+    # ------------------------------------------------------------------ MAVLink
+    def on_mavlink(self, msg, now_s: float) -> None:
+        """Apply one pymavlink message (from any vehicle) received at wall time ``now_s``."""
+        sysid = msg.get_srcSystem()
+        comp = msg.get_srcComponent()
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA" or sysid in (0, 255):
+            return
+        with self.lock:
+            self.counters["mavlink_msgs"] += 1
+            if comp != 1 and mtype == "HEARTBEAT":
+                return        # the onboard agent's heartbeat (component 191) is not the vehicle's
+            v = self.vehicles.get(sysid)
+            if v is None:
+                v = self.vehicles[sysid] = VehicleState(sysid, now_s)
+                self.alert(now_s, "info", f"vehicle {sysid}", "vehicle seen")
+            v.counts[mtype] = v.counts.get(mtype, 0) + 1
+            handler = getattr(self, "_mav_" + mtype, None)
+            if handler is not None:
+                handler(v, msg, now_s)
+            tb = getattr(msg, "time_boot_ms", None)
+            if tb is not None and comp == 1:
+                v.time_boot_s = tb / 1000.0
+                if v.time_boot_s > self.sim_time_s:
+                    self.sim_time_s = v.time_boot_s
+
+    def _mav_HEARTBEAT(self, v: VehicleState, m, now_s: float) -> None:
+        old_mode, old_armed = (v.mode, v.armed) if v.last_hb_wall_s > -math.inf else (None, None)
+        v.autopilot, v.base_mode, v.custom_mode = m.autopilot, m.base_mode, m.custom_mode
+        v.system_status = m.system_status
+        if v.stale:
+            v.stale = False
+            self.alert(now_s, "info", f"vehicle {v.sysid}", "heartbeat back")
+        v.last_hb_wall_s = now_s
+        if old_mode is not None and old_mode != v.mode:
+            self.alert(now_s, "info", f"vehicle {v.sysid}", f"mode {old_mode} -> {v.mode}")
+        if old_armed is not None and old_armed != v.armed:
+            self.alert(now_s, "info", f"vehicle {v.sysid}", "armed" if v.armed else "disarmed")
+
+    def _mav_SYS_STATUS(self, v, m, now_s) -> None:
+        v.battery_pct = float(m.battery_remaining) if m.battery_remaining >= 0 else math.nan
+        v.voltage_v = m.voltage_battery / 1000.0 if m.voltage_battery != 65535 else math.nan
+
+    def _mav_EXTENDED_SYS_STATE(self, v, m, now_s) -> None:
+        if m.landed_state != v.landed_state and v.landed_state != 0:
+            self.alert(now_s, "info", f"vehicle {v.sysid}",
+                       f"{landed_state_name(v.landed_state)} -> {landed_state_name(m.landed_state)}")
+        v.landed_state = m.landed_state
+
+    def _mav_LOCAL_POSITION_NED(self, v, m, now_s) -> None:
+        v.pos_m = (float(m.y), float(m.x), float(-m.z))
+        v.vel_m_s = (float(m.vy), float(m.vx), float(-m.vz))
+        x, y = v.pos_m[0], v.pos_m[1]
+        if not v.trail or math.hypot(x - v.trail[-1][0], y - v.trail[-1][1]) >= self.cfg.trail_min_step_m:
+            v.trail.append((round(x, 2), round(y, 2)))
+            while len(v.trail) > self.cfg.trail_len:
+                v.trail.popleft()
+        t = m.time_boot_ms / 1000.0
+        if is_offboard(v.autopilot, v.custom_mode):
+            if not v.traj or t - v.traj[-1][0] >= self.cfg.coverage_dt_s - 1e-6:
+                v.traj.append((t, x, y))
+
+    def _mav_STATUSTEXT(self, v, m, now_s) -> None:
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
+        text = text.rstrip("\x00")
+        sev = int(m.severity)
+        v.statustext.append((sev, text))
+        while len(v.statustext) > self.cfg.statustext_keep:
+            v.statustext.popleft()
+        level = "critical" if sev <= 2 else "warning" if sev <= 4 else "info"
+        self.alert(now_s, level, f"vehicle {v.sysid}", f"[{SEVERITY_NAMES[min(sev, 7)]}] {text}")
+
+    def _mav_COMMAND_ACK(self, v, m, now_s) -> None:
+        res = MAV_RESULT_NAMES.get(int(m.result), str(m.result))
+        name = CMD_NAMES.get(int(m.command), str(m.command))
+        v.last_ack = f"{name}: {res}"
+        pend = self.pending_cmds.pop((v.sysid, int(m.command)), None)
+        if pend is not None:
+            pend["ack"] = res
+            pend["ack_wall_s"] = now_s
+            self.alert(now_s, "info" if res == "ACCEPTED" else "warning", f"vehicle {v.sysid}",
+                       f"{pend['action']} acknowledged: {res}")
+
+    # ------------------------------------------------------------------ commands
+    def on_command_sent(self, action: str, sysid: int, command_id: int, now_s: float) -> None:
+        with self.lock:
+            rec = {"action": action, "sysid": sysid, "command": command_id,
+                   "sim_time_s": round(self.sim_time_s, 2), "sent_wall_s": now_s, "ack": None}
+            self.commands.append(rec)
+            self.pending_cmds[(sysid, command_id)] = rec
+
+    # ------------------------------------------------------------------ Zenoh
+    def _agent(self, sysid: int) -> AgentState:
+        a = self.agents.get(sysid)
+        if a is None:
+            a = self.agents[sysid] = AgentState(sysid)
+        return a
+
+    def on_presence(self, sysid: int, alive: bool, now_s: float) -> None:
+        with self.lock:
+            a = self._agent(sysid)
+            if a.alive == alive:
+                return
+            a.alive = alive
+            if alive:
+                a.up_events += 1
+                self.alert(now_s, "info", f"agent {sysid}", "agent up")
+            else:
+                a.down_events += 1
+                self.alert(now_s, "warning", f"agent {sysid}", "agent down (liveliness lost)")
+
+    def on_status(self, msg, now_s: float) -> None:
+        with self.lock:
+            self.counters["zenoh_msgs"] += 1
+            a = self._agent(msg.sender_sysid)
+            a.status = msg
+            a.last_status_wall_s = now_s
+            if not math.isnan(msg.mlp_loss):
+                if not a.mlp_loss or a.mlp_loss[-1][0] != msg.mission_step:
+                    a.mlp_loss.append((int(msg.mission_step), float(msg.mlp_loss)))
+
+    def on_samples(self, msg, now_s: float) -> None:
+        with self.lock:
+            self.counters["zenoh_msgs"] += 1
+            a = self._agent(msg.sender_sysid)
+            if msg.sim_time_s < a.samples_t_s:
+                return
+            a.samples_t_s = float(msg.sim_time_s)
+            a.points_m = np.asarray(msg.positions_m, float)
+            a.weights = np.asarray(msg.map_weights, float)
+            a.samples_version += 1
+
+    def on_zenoh_drop(self) -> None:
+        with self.lock:
+            self.counters["zenoh_dropped"] += 1
+
+    # ------------------------------------------------------------------ derived
+    def tick(self, now_s: float) -> None:
+        """Time-driven checks (stale heartbeats); call a few times a second."""
+        with self.lock:
+            for v in self.vehicles.values():
+                stale = now_s - v.last_hb_wall_s > self.cfg.stale_after_s
+                if stale and not v.stale:
+                    v.stale = True
+                    self.alert(now_s, "warning", f"vehicle {v.sysid}",
+                               f"heartbeat stale (> {self.cfg.stale_after_s:.0f} s)")
+
+    def maps(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        with self.lock:
+            return {s: (a.points_m, a.weights) for s, a in sorted(self.agents.items())
+                    if a.points_m is not None and len(a.points_m) and float(np.sum(a.weights)) > 0}
+
+    def trajectories(self) -> dict[int, np.ndarray]:
+        with self.lock:
+            return {s: np.asarray([(x, y) for _, x, y in v.traj], float).reshape(-1, 2)
+                    for s, v in sorted(self.vehicles.items())}
+
+    def coverage_points(self, max_points: int = 1500) -> np.ndarray:
+        with self.lock:
+            pts = [(x, y) for v in self.vehicles.values() for _, x, y in v.traj]
+        arr = np.asarray(pts, float).reshape(-1, 2)
+        if len(arr) > max_points:
+            arr = arr[np.linspace(0, len(arr) - 1, max_points).round().astype(int)]
+        return arr
+
+    def coverage_progress(self) -> float:
+        """Mean fraction of planned D2OC steps done over the agents that report a plan."""
+        with self.lock:
+            fr = [min(1.0, a.status.mission_step / a.status.steps_total) for a in self.agents.values()
+                  if a.status is not None and a.status.steps_total > 0]
+        return float(np.mean(fr)) if fr else 0.0
+
+    def add_w2(self, t_s: float, w2_map: float | None, w2_cov: float | None,
+               per_agent: dict[int, float]) -> None:
+        with self.lock:
+            s = self.series
+            s["t_s"].append(round(float(t_s), 2))
+            s["w2_map"].append(None if w2_map is None else round(float(w2_map), 3))
+            s["w2_coverage"].append(None if w2_cov is None else round(float(w2_cov), 3))
+            s["coverage_progress"].append(round(self.coverage_progress(), 4))
+            for sysid, val in per_agent.items():
+                self.w2_agents.setdefault(sysid, []).append((round(float(t_s), 2), round(float(val), 3)))
+
+    def links(self) -> list[tuple[int, int]]:
+        with self.lock:
+            vs = [(s, v.pos_m) for s, v in sorted(self.vehicles.items())
+                  if math.isfinite(v.pos_m[0]) and not v.stale]
+        out = []
+        for i in range(len(vs)):
+            for j in range(i + 1, len(vs)):
+                (a, pa), (b, pb) = vs[i], vs[j]
+                if math.hypot(pa[0] - pb[0], pa[1] - pb[1]) <= self.cfg.r_c_m:
+                    out.append((a, b))
+        return out
+
+    # ------------------------------------------------------------------ snapshot
+    def snapshot(self, now_s: float, with_samples: bool = True) -> dict:
+        """The coalesced state the dashboard draws (JSON-friendly; NaN -> None)."""
+        with self.lock:
+            vehicles = []
+            for s, v in sorted(self.vehicles.items()):
+                vehicles.append({
+                    "sysid": s, "hb_age_s": _num(now_s - v.last_hb_wall_s, 2), "stale": v.stale,
+                    "mode": v.mode, "armed": v.armed, "landed": landed_state_name(v.landed_state),
+                    "battery_pct": _num(v.battery_pct, 0), "voltage_v": _num(v.voltage_v, 2),
+                    "pos_m": [_num(c, 2) for c in v.pos_m], "vel_m_s": [_num(c, 2) for c in v.vel_m_s],
+                    "time_boot_s": round(v.time_boot_s, 2),
+                    "statustext": [{"severity": sv, "name": SEVERITY_NAMES[min(sv, 7)], "text": t}
+                                   for sv, t in v.statustext],
+                    "trail": list(v.trail), "last_ack": v.last_ack,
+                    "msgs": sum(v.counts.values()),
+                })
+            agents = []
+            for s, a in sorted(self.agents.items()):
+                st = a.status
+                d = {"sysid": s, "alive": a.alive,
+                     "status_age_s": _num(now_s - a.last_status_wall_s, 2),
+                     "state": st.flight_state_name if st else "UNKNOWN",
+                     "step": st.mission_step if st else 0, "steps_total": st.steps_total if st else 0,
+                     "map_size": st.map_size if st else 0, "peers": st.peers_in_range if st else 0,
+                     "merges": st.merges if st else 0, "dropped": st.dropped_msgs if st else 0,
+                     "mlp_loss": _num(st.mlp_loss, 5) if st else None,
+                     "pos_m": [round(st.sender_pos_m[0], 2), round(st.sender_pos_m[1], 2)] if st else None,
+                     "samples_version": a.samples_version,
+                     "loss_series": a.mlp_loss[-300:]}
+                if with_samples and a.points_m is not None:
+                    d["samples"] = np.round(a.points_m, 1).tolist()
+                    w = a.weights / max(float(a.weights.sum()), 1e-300)
+                    d["weights"] = np.round(w, 6).tolist()
+                agents.append(d)
+            alerts = [{"t_wall_s": round(al.t_wall_s, 3), "sim_time_s": round(al.sim_time_s, 1),
+                       "level": al.level, "source": al.source, "text": al.text}
+                      for al in list(self.alerts)[-60:]]
+            cmds = [{k: rec[k] for k in ("action", "sysid", "sim_time_s", "ack")}
+                    for rec in self.commands[-30:]]
+            return {"t_wall_s": now_s, "sim_time_s": round(self.sim_time_s, 2),
+                    "extent_m": self.extent_m, "r_c_m": self.cfg.r_c_m,
+                    "vehicles": vehicles, "agents": agents, "links": self.links(),
+                    "series": {k: list(v) for k, v in self.series.items()},
+                    "w2_agents": {str(k): list(v) for k, v in self.w2_agents.items()},
+                    "coverage_progress": round(self.coverage_progress(), 4),
+                    "alerts": alerts, "commands": cmds, "counters": dict(self.counters)}
+
+
+def _num(v: float, nd: int):
+    return None if v is None or not math.isfinite(v) else round(float(v), nd)
