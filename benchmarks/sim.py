@@ -103,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ns", default="10,25,50,75,100,150", help="vehicle counts for the capacity search")
     ap.add_argument("--capacity-sim-s", type=float, default=20.0, help="sim seconds per capacity run (default 20)")
     ap.add_argument("--verify-s", type=float, default=20.0, help="seconds of the 1x verification run (default 20)")
+    ap.add_argument("--verify-n", type=int, default=0, help="N for the 1x verification run (default: the largest N that reached 1.2x)")
     ap.add_argument("--no-listeners", action="store_true", help="send to closed ports (no receiving processes)")
     args = ap.parse_args(argv)
     if args.quick:
@@ -130,10 +131,10 @@ def main(argv: list[str] | None = None) -> int:
         if r["ratio"] < 1.0:
             break
     ok = [row for row in rows if row[1] >= 1.2]
-    if not ok:
+    if not ok and not args.verify_n:
         print("no N held 1.2x in the capacity search")
         return 1
-    n_best = max(ok)[0]
+    n_best = args.verify_n or max(ok)[0]
     print(f"\n== verify: {n_best} vehicles at --speedup 1 for {args.verify_s:g} s")
     r = run_sim(n_best, 1.0, args.verify_s, listeners, stats_period_s=1.0)
     c = r["cpu_s"]

@@ -48,6 +48,9 @@ def dispatch(server, req: Any) -> dict[str, Any]:
         return {"ok": False, "error": f"{op}: missing field {exc.args[0]!r}"}
     except (TypeError, ValueError) as exc:
         return {"ok": False, "error": f"{op}: {exc}"}
+    except Exception as exc:  # a bug must not kill the channel
+        log.exception("control op %s failed", op)
+        return {"ok": False, "error": f"{op}: internal error {exc.__class__.__name__}"}
     return {"ok": True}
 
 

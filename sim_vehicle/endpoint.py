@@ -80,7 +80,7 @@ class VehicleEndpoint(ProtocolMixin):
         self.frame_seq = 0
         self.counters: dict[str, int] = {
             "rx": 0, "wrong_target": 0, "rejected_setpoint": 0, "unknown_command": 0,
-            "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0,
+            "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0, "faults": 0,
         }
 
     # ------------------------------------------------------------------ small helpers

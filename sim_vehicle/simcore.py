@@ -82,13 +82,25 @@ class SimCore:
         cmd = np.zeros((n, 3))
         airborne = np.zeros(n, dtype=bool)
         for i, v in enumerate(self.vehicles):
-            cmd[i], airborne[i] = v.control(self.now_s)
+            try:
+                cmd[i], airborne[i] = v.control(self.now_s)
+            except Exception:  # a bug in one vehicle must not stop the others (logged, counted)
+                self._fault(v, "control")
+                cmd[i], airborne[i] = 0.0, v.truth_pos[2] > 0.02
         self.state = step_quad(self.state, cmd, self.cfg.quad, self.dt_s, self.wind, airborne)
         self.ticks += 1
         self.now_s = self.ticks * self.dt_s
         s = self.state
         for i, v in enumerate(self.vehicles):
-            v.after_step(self.now_s, s.pos_m[i], s.vel_m_s[i], s.tilt_rad[i], self.dt_s)
+            try:
+                v.after_step(self.now_s, s.pos_m[i], s.vel_m_s[i], s.tilt_rad[i], self.dt_s)
+            except Exception:
+                self._fault(v, "after_step")
+
+    def _fault(self, v: VehicleEndpoint, where: str) -> None:
+        v.counters["faults"] = v.counters.get("faults", 0) + 1
+        if v.counters["faults"] <= 3 or v.counters["faults"] % 1000 == 0:
+            log.exception("vehicle sysid %d: error in %s (%d so far)", v.sysid, where, v.counters["faults"])
 
     def run_for(self, duration_s: float) -> None:
         """Advance by ``duration_s`` (rounded to whole ticks) — for tests and offline use."""
