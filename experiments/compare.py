@@ -292,7 +292,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--tabulate" in argv:
+        return tabulate_main(argv)
+    a = _parser().parse_args(argv)
     from .fields import resolve_field
     from .policy import method_names
     methods = a.methods or default_methods()
@@ -315,30 +318,92 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=a.no_progress)
     rows: list[dict] = []
     t0 = time.perf_counter()
-    with open(out / "results.csv", "w", newline="") as fh:
+    with open(out / "results.csv", "w", newline="") as fh, open(out / "series.jsonl", "w") as fs:
         wr = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         wr.writeheader()
         for row in it:
             rows.append(row)
             wr.writerow({k: row.get(k, "") for k in CSV_FIELDS})
             fh.flush()
+            if not row.get("error"):
+                fs.write(json.dumps({k: row.get(k) for k in _SERIES_KEYS if k in row}) + "\n")
+                fs.flush()
             bar.update(1)
             if row.get("error"):
                 bar.write(f"failed: {row['field']}/{row['method']}/seed {row['seed']}: {row['error']}")
     bar.close()
-    rows.sort(key=lambda r: (r["field"], r["method"], r["seed"]))
-    series = [{k: r.get(k) for k in ("field", "method", "seed", "times_s", "w2_map_series",
-                                     "w2_coverage_series")} for r in rows if not r.get("error")]
-    (out / "series.json").write_text(json.dumps(series))
-    table = summarize(rows, list(a.fields), methods)
     head = (f"Compare: {len(seeds)} seed(s) ({seeds[0]}..{seeds[-1]}), {a.steps} steps "
             f"({a.steps * 0.2:.0f} s), {a.agents} agents, final W2 on a {a.final_cell:g} m grid; "
             f"wall {time.perf_counter() - t0:.0f} s.\n\n")
+    _report(out, rows, list(a.fields), methods, head)
+    return 1 if rows and all(r.get("error") for r in rows) else 0
+
+
+_SERIES_KEYS = ("field", "method", "seed", "times_s", "w2_map_series", "w2_coverage_series",
+                "map_points", "map_weights")
+
+
+def _report(out: Path, rows: list[dict], fields: list[str], methods: list[str], head: str) -> None:
+    rows.sort(key=lambda r: (r["field"], r["method"], r["seed"]))
+    table = summarize(rows, fields, methods)
     (out / "table.md").write_text(head + table)
-    figs = _figures(out, rows, list(a.fields), methods)
+    figs = _figures(out, rows, fields, methods)
     print(head + table)
     print("wrote " + ", ".join(str(p) for p in [out / "results.csv", out / "table.md", *figs]))
-    return 1 if any(r.get("error") for r in rows) and all(r.get("error") for r in rows) else 0
+
+
+def load_rows(dirs: list[str]) -> list[dict]:
+    """Rows of earlier compare folders (results.csv joined with series.jsonl)."""
+    rows = []
+    for d in dirs:
+        p = Path(d)
+        if not (p / "results.csv").is_file():
+            raise CompareError(f"{p}: no results.csv (not a compare output folder)")
+        extra = {}
+        if (p / "series.jsonl").is_file():
+            for line in (p / "series.jsonl").read_text().splitlines():
+                if line.strip():
+                    e = json.loads(line)
+                    extra[(e["field"], e["method"], int(e["seed"]))] = e
+        with open(p / "results.csv", newline="") as fh:
+            for r in csv.DictReader(fh):
+                row = dict(r)
+                for k in ("seed", "steps", "agents", "sources_found", "n_sources"):
+                    row[k] = int(row[k]) if row.get(k) not in (None, "") else 0
+                for k in ("w2_map_final", "w2_floor", "w2_over_floor", "w2_coverage_final", "w2_prior",
+                          "ms_per_agent_step", "wall_s"):
+                    row[k] = float(row[k]) if row.get(k) not in (None, "") else None
+                row.update(extra.get((row["field"], row["method"], row["seed"]), {}))
+                rows.append(row)
+    return rows
+
+
+def tabulate_main(argv: list[str]) -> int:
+    """``compare --tabulate DIR... --out OUT``: one table and the figures from earlier folders."""
+    p = argparse.ArgumentParser(prog="python -m experiments compare --tabulate")
+    p.add_argument("--tabulate", nargs="+", required=True, help="compare output folders to join")
+    p.add_argument("--out", required=True, help="folder for the joined table and figures")
+    p.add_argument("--fields", nargs="+", default=None)
+    p.add_argument("--methods", nargs="+", default=None)
+    a = p.parse_args(argv)
+    rows = load_rows(a.tabulate)
+    seen = {(r["field"], r["method"], r["seed"]): r for r in rows}  # later folders win
+    rows = list(seen.values())
+    fields = a.fields or list(dict.fromkeys(r["field"] for r in rows))
+    methods = a.methods or list(dict.fromkeys(r["method"] for r in rows))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = sorted({r["seed"] for r in rows})
+    steps = sorted({r["steps"] for r in rows})
+    head = (f"Compare (joined from {', '.join(a.tabulate)}): seeds {seeds[0]}..{seeds[-1]} "
+            f"({len(seeds)}), steps {', '.join(map(str, steps))}.\n\n") if rows else ""
+    with open(out / "results.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        wr.writeheader()
+        for r in sorted(rows, key=lambda r: (r["field"], r["method"], r["seed"])):
+            wr.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in CSV_FIELDS})
+    _report(out, rows, fields, methods, head)
+    return 0
 
 
 if __name__ == "__main__":
