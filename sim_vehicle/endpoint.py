@@ -233,7 +233,7 @@ class VehicleEndpoint(ProtocolMixin):
         """Velocity command (3,) in the field frame for the next physics step, and whether the
         vehicle is airborne (horizontal motion allowed)."""
         self.now_s = max(self.now_s, now_s)
-        pos = self.truth_pos
+        pos = self.est_pos  # the autopilot controls on its estimate (truth + --gps-noise-m error)
         max_xy, max_up, max_dn = self.limits()
         if not self.armed:
             return np.zeros(3), not self.landed
@@ -405,7 +405,7 @@ class VehicleEndpoint(ProtocolMixin):
         elif action == "terminate":
             self.disarm("geofence termination", force=True)
 
-    def clamp_to_fence(self, p: np.ndarray, margin_m: float = 1.0) -> np.ndarray:
+    def clamp_to_fence(self, p: np.ndarray, margin_m: float = 2.0) -> np.ndarray:
         x0, x1, y0, y1 = self.cfg.fence_extent_m
         q = p.copy()
         q[0] = min(max(q[0], x0 + margin_m), x1 - margin_m)

@@ -173,7 +173,18 @@ def test_position_setpoint_and_geofence_hold_at_boundary():
     texts = [o.msg.text for o in v.take() if o.msg.get_type() == "STATUSTEXT"]
     assert any("Geofence" in t for t in texts)
     sim.run_for(10.0)
-    assert 0.0 <= v.truth_pos[0] <= 2.0 and math.hypot(*v.truth_vel[:2]) < 0.2
+    assert 0.0 <= v.truth_pos[0] <= 3.0 and math.hypot(*v.truth_vel[:2]) < 0.2
+    # back to OFFBOARD and out again: the fence acts again
+    sp_vel(v, 0.0, -5.0, 0.0)
+    assert cmd(v, 176, 1, 6, 0)[0] == 0
+    for _ in range(30):
+        if v.mode != FlightMode.OFFBOARD:
+            break
+        sp_vel(v, 0.0, -5.0, 0.0)
+        sim.run_for(0.2)
+    assert v.mode == FlightMode.HOLD
+    sim.run_for(10.0)
+    assert 0.0 <= v.truth_pos[0] <= 3.0
 
 
 def test_battery_failsafe_returns_home_and_lands():
@@ -286,3 +297,20 @@ def test_global_int_position_setpoint():
     v.handle(_src(m.MAVLink_set_position_target_global_int_message(
         0, 1, 1, 6, 0x0DF8, 1_000_000_000, int(lon * 1e7), 8.0, 0, 0, 0, 0, 0, 0, 0, 0)), "api", v.now_s)
     assert v.counters["rejected_setpoint"] == before + 1
+
+
+def test_gps_noise_is_bounded_and_only_in_reported_position():
+    sim = make_sim(gps_noise_m=1.0)
+    v = sim.vehicles[0]
+    fly_to_hover(sim, v)
+    errs, truths = [], []
+    for _ in range(300):
+        sim.run_for(0.2)
+        errs.append(v.est_pos[:2] - v.truth_pos[:2])
+        truths.append(v.truth_pos[:2].copy())
+    errs = np.array(errs)
+    assert 0.3 < errs.std() < 2.0 and np.abs(errs).max() < 6.0
+    lp = [o.msg for o in v.take() if o.msg.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert lp.y == pytest.approx(v.est_pos[0], abs=0.3)  # NED y = east = est x
+    # Hold controls on the estimate: the true position wanders by about the estimate error
+    assert np.ptp(np.array(truths), axis=0).max() < 8.0
