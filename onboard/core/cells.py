@@ -3,8 +3,8 @@
 Each grid cell (``area_cell_m``) within ``support_radius_m`` of a sample belongs to its nearest
 sample; a sample's area A_j is its cell count × cell area (a Voronoi area clipped to the domain and
 to the radius). A full rebuild costs ~0.5 ms for 2 500 cells; renewal changes only a few samples
-per step, so :func:`update_after_renewal` re-assigns just the cells of dead samples and the cells
-near new ones (same result as a rebuild, tested).
+per step and a merge appends or drops a few, so :func:`update` re-assigns just the cells of
+removed samples and the cells near new ones (same result as a rebuild, tested).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from .config import D2ocConfig
 
-__all__ = ["CellMap", "Grid", "grid_for", "build", "update_after_renewal", "areas"]
+__all__ = ["CellMap", "Grid", "grid_for", "build", "update", "update_after_renewal", "areas"]
 
 
 @dataclass(frozen=True)
@@ -89,15 +89,15 @@ def _cells_near(points: np.ndarray, r: float, g: Grid) -> tuple[np.ndarray, np.n
     return (iy[ok] * g.nx + ix[ok]), pidx
 
 
-def update_after_renewal(cm: CellMap, keep_idx: np.ndarray, n_old: int, pos_new: np.ndarray,
-                         n_births: int, cfg: D2ocConfig) -> CellMap:
-    """Cell map for ``pos_new`` = old samples ``keep_idx`` (in order) followed by ``n_births`` new
-    samples, updated from the map of the old set."""
+def update(cm: CellMap, remap: np.ndarray, pos_new: np.ndarray, new_idx: np.ndarray,
+           cfg: D2ocConfig) -> CellMap:
+    """Cell map for ``pos_new`` from the map of an older set: ``remap[i]`` is the new index of old
+    sample i (−1 when it is gone); ``new_idx`` lists the samples of ``pos_new`` that did not exist
+    in the old set. Gives the same assignment as :func:`build` (up to ties)."""
     g = grid_for(cfg)
     r = cfg.support_radius_m
-    remap = np.full(n_old + 1, -1, np.intp)
-    remap[keep_idx] = np.arange(len(keep_idx))
-    owner = np.where(cm.owner >= 0, remap[cm.owner], -1)
+    remap = np.append(np.asarray(remap, np.intp), -1)  # owner −1 stays −1
+    owner = remap[cm.owner]
     dist = cm.dist.copy()
     lost = (cm.owner >= 0) & (owner < 0)
     n = len(pos_new)
@@ -107,19 +107,30 @@ def update_after_renewal(cm: CellMap, keep_idx: np.ndarray, n_old: int, pos_new:
         dist[lost] = d
     elif lost.any():
         dist[lost] = np.inf
-    if n_births:
-        born = pos_new[n - n_births:]
+    new_idx = np.asarray(new_idx, np.intp)
+    if len(new_idx):
+        born = pos_new[new_idx]
         cells, p = _cells_near(born, r, g)
         d = np.hypot(*(g.centres[cells] - born[p]).T)
         ok = d <= r
         cells, p, d = cells[ok], p[ok], d[ok]
-        # several births may reach one cell: keep the nearest of them
+        # several new samples may reach one cell: keep the nearest of them
         order = np.lexsort((d, cells))
         cells, p, d = cells[order], p[order], d[order]
         first = np.ones(len(cells), bool)
         first[1:] = cells[1:] != cells[:-1]
         cells, p, d = cells[first], p[first], d[first]
         win = d < dist[cells]
-        owner[cells[win]] = (n - n_births) + p[win]
+        owner[cells[win]] = new_idx[p[win]]
         dist[cells[win]] = d[win]
     return CellMap(owner, dist)
+
+
+def update_after_renewal(cm: CellMap, keep_idx: np.ndarray, n_old: int, pos_new: np.ndarray,
+                         n_births: int, cfg: D2ocConfig) -> CellMap:
+    """Cell map for ``pos_new`` = old samples ``keep_idx`` (in order) followed by ``n_births`` new
+    samples."""
+    remap = np.full(n_old, -1, np.intp)
+    remap[keep_idx] = np.arange(len(keep_idx))
+    n = len(pos_new)
+    return update(cm, remap, pos_new, np.arange(n - n_births, n), cfg)

@@ -9,8 +9,8 @@ From one footprint frame (reading positions in the agent's frame estimate and va
    the distance-dependent drop threshold τ(d) = τ_drop · (1 − ½ (d / r_s)²) die (the threshold is
    laxer toward the footprint's rim, where a real sensor's reading is least trustworthy);
 4. every sample inside the footprint is marked visited (``last_visit_s``);
-5. if births push the set past N_s·(1 + birth_buffer), it is thinned back to N_s by
-   farthest-point selection (the same rule as Stage C).
+5. if births push the set past N_s·(1 + birth_buffer), it is thinned back to N_s by removing
+   the less-observed sample of the closest pairs (``stage_c.thin_idx``).
 """
 from __future__ import annotations
 
@@ -122,15 +122,20 @@ def renew(s: SampleSet, frame: Readings, agent_pos_m: np.ndarray, t_s: float, sy
                          provenance=np.full(nb, int(sysid), np.int64), consumed=np.zeros((nb, a)),
                          area_m2=np.zeros(nb), map_w=np.zeros(nb), ledger=np.zeros(nb))
         new = concat([new, born])
+    if s.cells is not None and (nb or die.any()):
+        new = replace(new, cells=_cells.update_after_renewal(s.cells, keep_idx, n, new.pos_m, nb, cfg))
     thinned = 0
     cap = int(cfg.n_samples * (1.0 + cfg.birth_buffer))
     if new.n > cap:
-        from .stage_c import downsample
+        from .stage_c import thin_idx
         before = new.n
-        new = downsample(new, cfg.n_samples)  # cell map rebuilt by the next derive
+        cells = new.cells
+        new, kept = thin_idx(new, cfg.n_samples)
         thinned = before - new.n
-    elif s.cells is not None and (nb or die.any()):
-        new = replace(new, cells=_cells.update_after_renewal(s.cells, keep_idx, n, new.pos_m, nb, cfg))
+        if cells is not None:
+            remap = np.full(before, -1, np.intp)
+            remap[kept] = np.arange(len(kept))
+            new = replace(new, cells=_cells.update(cells, remap, new.pos_m, np.zeros(0, np.intp), cfg))
     return new, RenewalStats(births=nb, deaths=int(die.sum()), updates=updates, thinned=thinned)
 
 
@@ -141,6 +146,7 @@ def concat(sets: list[SampleSet]) -> SampleSet:
 
 def _drop(s: SampleSet, keep: np.ndarray) -> tuple[SampleSet, np.ndarray]:
     """Remove samples (returns the survivors and their indices in ``s``)."""
+    from .stage_c import drop_to
     if keep.all():
         return s, np.arange(s.n)
     if not keep.any():
@@ -148,13 +154,4 @@ def _drop(s: SampleSet, keep: np.ndarray) -> tuple[SampleSet, np.ndarray]:
         keep = keep.copy()
         keep[int(np.argmax(s.mu))] = True
     keep_idx = np.flatnonzero(keep)
-    kept = take(s, keep_idx)
-    gone = np.flatnonzero(~keep)
-    if s.consumed[gone].sum() > 0:
-        kp = kept.pos_m
-        d2 = ((s.pos_m[gone][:, None, :] - kp[None, :, :]) ** 2).sum(-1)
-        tgt = np.argmin(d2, axis=1)
-        consumed = kept.consumed.copy()
-        np.add.at(consumed, tgt, s.consumed[gone])
-        kept = replace(kept, consumed=consumed)
-    return kept, keep_idx
+    return drop_to(s, keep_idx), keep_idx

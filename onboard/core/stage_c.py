@@ -20,10 +20,11 @@ from dataclasses import replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import cells as _cells
 from .config import D2ocConfig
 from .samples import SampleSet, derive, take
 
-__all__ = ["merge", "downsample", "farthest_point_indices"]
+__all__ = ["merge", "downsample", "downsample_idx", "thin_idx", "drop_to", "farthest_point_indices"]
 
 
 def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np.ndarray:
@@ -52,15 +53,53 @@ def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np
 def downsample(s: SampleSet, k: int) -> SampleSet:
     """Farthest-point downsampling to k samples; consumed coverage of the dropped samples moves to
     their nearest kept sample. Derived fields must be refreshed by the caller."""
+    return downsample_idx(s, k)[0]
+
+
+def downsample_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
+    """:func:`downsample` that also returns the kept indices (sorted)."""
     if s.n <= k:
-        return s
+        return s, np.arange(s.n)
     mass = np.maximum(s.mu, 0.0)
     keep_idx = farthest_point_indices(s.pos_m, k, int(np.argmax(mass)))
+    return drop_to(s, keep_idx), keep_idx
+
+
+def thin_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
+    """Thin a set that is a little over k back to k by removing, pair by pair from the closest,
+    the less-observed sample of the closest pairs (cheap when few must go; used after births)."""
+    if s.n <= k:
+        return s, np.arange(s.n)
+    alive = np.ones(s.n, bool)
+    excess = s.n - k
+    while excess > 0:
+        idx = np.flatnonzero(alive)
+        d, nb = cKDTree(s.pos_m[idx]).query(s.pos_m[idx], k=2)
+        order = np.argsort(d[:, 1], kind="stable")
+        removed_any = False
+        for o in order:
+            a, b = idx[o], idx[nb[o, 1]]
+            if not (alive[a] and alive[b]):
+                continue
+            loser = a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b
+            alive[loser] = False
+            excess -= 1
+            removed_any = True
+            if excess == 0:
+                break
+        if not removed_any:
+            break
+    keep_idx = np.flatnonzero(alive)
+    return drop_to(s, keep_idx), keep_idx
+
+
+def drop_to(s: SampleSet, keep_idx: np.ndarray) -> SampleSet:
+    """Keep ``keep_idx``; the consumed coverage of the others moves to their nearest kept sample."""
     keep = np.zeros(s.n, bool)
     keep[keep_idx] = True
     kept = take(s, keep_idx)
     gone = np.flatnonzero(~keep)
-    if s.consumed[gone].sum() > 0:
+    if len(gone) and s.consumed[gone].sum() > 0:
         _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
         consumed = kept.consumed.copy()
         np.add.at(consumed, tgt, s.consumed[gone])
@@ -82,6 +121,7 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
     # the best-known coverage total of each agent's column: counters only grow, so the largest
     # report is the freshest one
     col_target = np.max(np.stack([own.consumed.sum(axis=0)] + [p.consumed.sum(axis=0) for p in peers]), axis=0)
+    n_own = own.n
     acc = own
     for peer in peers:
         if acc.n == 0:
@@ -93,9 +133,17 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
             acc = _unify(acc, peer, np.flatnonzero(hit), near[hit])
         if (~hit).any():
             acc = concat([acc, take(peer, np.flatnonzero(~hit))])
+    keep_idx = np.arange(acc.n)
     if acc.n > cfg.n_samples:
-        acc = downsample(acc, cfg.n_samples)
+        acc, keep_idx = downsample_idx(acc, cfg.n_samples)
     acc = _rescale_columns(acc, col_target)
+    if own.cells is not None and n_own and (keep_idx >= n_own).sum() <= 64:
+        # own samples keep their cells; a few appended peer samples claim theirs incrementally
+        # (for many, the rebuild in derive is cheaper)
+        remap = np.full(n_own, -1, np.intp)
+        is_own = keep_idx < n_own
+        remap[keep_idx[is_own]] = np.flatnonzero(is_own)
+        acc = replace(acc, cells=_cells.update(own.cells, remap, acc.pos_m, np.flatnonzero(~is_own), cfg))
     return derive(acc, cfg)
 
 

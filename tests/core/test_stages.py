@@ -102,3 +102,14 @@ def test_incremental_cell_map_equals_a_rebuild():
         from onboard.core import derive
         s = derive(s2, cfg)
         pos = np.clip(pos + rng.normal(0, 4, 2), 0, 200)
+
+
+def test_cell_map_after_merge_equals_a_rebuild():
+    from onboard.core import cells as C
+    cfg = D2ocConfig()
+    rng = np.random.default_rng(12)
+    a = from_prior(rng.uniform(0, 200, (300, 2)), rng.random(300), cfg)
+    b = from_prior(rng.uniform(0, 200, (250, 2)), rng.random(250), cfg)
+    m = merge(a, [b, a], cfg)
+    full = C.build(m.pos_m, cfg)
+    assert np.array_equal(C.areas(m.cells, m.n, cfg), C.areas(full, m.n, cfg))
