@@ -109,7 +109,9 @@ def test_cell_map_after_merge_equals_a_rebuild():
     cfg = D2ocConfig()
     rng = np.random.default_rng(12)
     a = from_prior(rng.uniform(0, 200, (300, 2)), rng.random(300), cfg)
-    b = from_prior(rng.uniform(0, 200, (250, 2)), rng.random(250), cfg)
-    m = merge(a, [b, a], cfg)
-    full = C.build(m.pos_m, cfg)
-    assert np.array_equal(C.areas(m.cells, m.n, cfg), C.areas(full, m.n, cfg))
+    for n_new in (20, 250):  # few new samples: incremental path; many: rebuild
+        pts = np.vstack([a.pos_m[:200], rng.uniform(0, 200, (n_new, 2))])
+        b = from_prior(pts, rng.random(len(pts)), cfg)
+        m = merge(a, [b, a], cfg)
+        full = C.build(m.pos_m, cfg)
+        assert np.array_equal(C.areas(m.cells, m.n, cfg), C.areas(full, m.n, cfg))
