@@ -29,7 +29,7 @@ class FakeAgent:
         self.sysid = sysid
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", api_out_port))
-        self.sock.settimeout(0.05)
+        self.sock.settimeout(0.01)
         self.vehicle = ("127.0.0.1", api_in_port)
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=191)
         self.parser = mavlink.MAVLink(None)
@@ -84,11 +84,11 @@ class FakeAgent:
         p = list(params) + [0.0] * (7 - len(params))
         self._send(mavlink.MAVLink_command_long_message(self.sysid, 1, cmd, 0, *p))
 
-    def _read(self) -> None:
+    def _read(self) -> bool:
         try:
             data, _ = self.sock.recvfrom(65536)
         except (socket.timeout, OSError):
-            return
+            return False
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception:
@@ -103,13 +103,15 @@ class FakeAgent:
             elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
                 self.custom_mode = m.custom_mode
                 self.armed = bool(m.base_mode & 128)
+        return True
 
     def _run(self) -> None:
         phase, t_next_cmd, t_last_sp, t_pub_status, t_pub_samples = "arm", 0.0, 0.0, -1.0, -1.0
         t0_sim = None
         while not self._stop.is_set():
-            for _ in range(20):
-                self._read()
+            for _ in range(50):
+                if not self._read():
+                    break
             now = time.monotonic()
             main = (self.custom_mode >> 16) & 0xFF
             if self.pos is not None and not self.stopped.is_set():
@@ -129,10 +131,8 @@ class FakeAgent:
                     elif phase == "arm":
                         self._command(22, *([math.nan] * 7))
                         phase = "takeoff"
-                    elif phase == "takeoff" and self.pos[2] > 2.0 and main != 6:
+                    elif self.pos[2] > 2.0 and main != 6:   # (re-)enter OFFBOARD, also after a failsafe
                         self._command(176, 1.0, 6.0, 0.0)
-                    elif main == 6:
-                        phase = "offboard"
             if self.net is not None and self.pos is not None:
                 if self.sim_t - t_pub_status >= 0.5:
                     t_pub_status = self.sim_t

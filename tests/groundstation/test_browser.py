@@ -1,0 +1,82 @@
+"""The dashboard in real headless Chromium (Debian's /usr/bin/chromium via Playwright) against a
+live short simulated mission: rows appear, a stale vehicle is flagged, markers move, the W2 chart
+updates, "land all" asks for confirmation and then every vehicle reports landing; no JS errors."""
+from __future__ import annotations
+
+import os
+import shutil
+
+import pytest
+
+from conftest import wait_for
+
+CHROMIUM = "/usr/bin/chromium"
+pytestmark = [pytest.mark.timeout(120),
+              pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium not installed")]
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def test_dashboard_live_mission(live_mission, tmp_path):
+    from playwright.sync_api import sync_playwright
+    from sim_vehicle.control import control_request
+
+    mon = live_mission.monitor
+    errors: list[str] = []
+    profile = tmp_path / "chromium-profile"
+    with sync_playwright() as pw:
+        ctx = pw.chromium.launch_persistent_context(str(profile), executable_path=CHROMIUM, headless=True,
+                                                    args=ARGS, viewport={"width": 1500, "height": 1000})
+        try:
+            page = ctx.new_page()
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(mon.url)
+            # vehicle rows appear
+            for sysid in (1, 2, 3):
+                page.wait_for_selector(f"#veh-row-{sysid}", timeout=20_000)
+            page.wait_for_function("window.__gs.last && window.__gs.last.agents.filter(a => a.alive).length === 3",
+                                   timeout=20_000)
+            # markers move (the fake agents fly circles in OFFBOARD)
+            page.wait_for_function("window.__gs.last.vehicles.every(v => v.mode === 'OFFBOARD')", timeout=40_000)
+            m0 = page.evaluate("JSON.stringify(window.__gs.markers)")
+            page.wait_for_timeout(1500)
+            m1 = page.evaluate("JSON.stringify(window.__gs.markers)")
+            assert m0 != m1, "vehicle markers did not move"
+            # the W2 chart updates
+            n0 = page.evaluate("window.__gs.w2Points")
+            page.wait_for_function(f"window.__gs.w2Points > {n0}", timeout=20_000)
+            assert page.evaluate("window.__gs.w2Points") > n0
+            # a stale vehicle is flagged (GCS link of vehicle 2 down for 40 s sim = 10 s wall)
+            assert control_request(live_mission.control_port,
+                                   {"op": "drop_link", "sysid": 2, "link": "gcs", "duration_s": 40.0})["ok"]
+            page.wait_for_selector("#veh-row-2.stale", timeout=10_000)
+            assert "STALE" in page.inner_text("#veh-row-2 td.hb")
+            assert page.query_selector("#veh-row-1.stale") is None
+            page.wait_for_selector("#veh-row-2:not(.stale)", timeout=20_000)
+            page.screenshot(path=str(tmp_path / "dashboard.png"))
+            # land all asks for confirmation first
+            assert mon.state.commands == []
+            page.click("#btn-land-all")
+            page.wait_for_selector("#confirm:not(.hidden)", timeout=5_000)
+            assert "LAND" in page.inner_text("#confirm-text") and "ALL" in page.inner_text("#confirm-text")
+            page.wait_for_timeout(500)
+            assert mon.state.commands == [], "a command went out before the operator confirmed"
+            page.click("#confirm-yes")
+            page.wait_for_selector("#confirm.hidden", state="attached", timeout=5_000)
+            # every vehicle acknowledges and reports landing / landed
+            page.wait_for_function(
+                "[1,2,3].every(i => { const r = document.querySelector('#veh-row-' + i);"
+                " return r && r.querySelector('td.ack').textContent.includes('LAND: ACCEPTED') &&"
+                " ['LANDING','ON_GROUND'].includes(r.querySelector('td.landed').textContent); })",
+                timeout=20_000)
+            page.wait_for_function(
+                "[1,2,3].every(i => document.querySelector('#veh-row-' + i + ' td.landed').textContent === 'ON_GROUND')",
+                timeout=30_000)
+            assert all(a.stopped.is_set() for a in live_mission.agents), "agents did not get the operator command"
+            assert sorted(c["sysid"] for c in mon.state.commands) == [1, 2, 3]
+            if os.environ.get("GS_SCREENSHOT_DIR"):
+                shutil.copy(tmp_path / "dashboard.png", os.environ["GS_SCREENSHOT_DIR"])
+            assert errors == [], f"JavaScript console errors: {errors}"
+        finally:
+            ctx.close()
