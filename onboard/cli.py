@@ -108,8 +108,13 @@ def main(argv: list[str] | None = None) -> int:
             except CommsConfigError as exc:
                 raise AgentConfigError(f"zenoh: {exc}") from exc
             transport = ZenohTransport(zc, name=f"agent{cfg.sysid}")
-        conn = MavConnection(cfg.connect_url, cfg.sysid)
         agent = Agent(cfg, scoring, method, transport)
+        try:
+            conn = MavConnection(cfg.connect_url, cfg.sysid)
+        except LinkError as exc:
+            agent.exit_reason = f"error: {exc}"
+            agent.save(2)
+            raise
         log.info("agent %d: %s, %d steps of %.2f s, link %s, zenoh %s", cfg.sysid, method, cfg.steps,
                  cfg.dt_s, cfg.connect_url, "off" if transport is None else ",".join(cfg.zenoh_connect))
         return agent.run(conn, stop)

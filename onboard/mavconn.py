@@ -65,7 +65,8 @@ class MavConnection:
             if baud:
                 kw["baud"] = baud
             if device.startswith("tcp:"):
-                kw.update(autoreconnect=True, retries=1000000)
+                # bounded: ~1.5 s to connect at start; a reconnect later blocks the loop as long
+                kw.update(autoreconnect=True, retries=3, reconnect_delay=0.5)
             self.conn = mavutil.mavlink_connection(device, **kw)
         except Exception as exc:
             raise LinkError(f"--connect {url}: {exc}") from exc
