@@ -74,7 +74,7 @@ class ArduVehicle(VehicleEndpoint):
         # GUIDED: stop and hold where it stopped; no mode change
         if not self.guided_holding:
             self.guided_holding = True
-            self.hold_target = self.truth_pos.copy()
+            self.hold_target = self.est_pos.copy()
             self.hold_brake = not self.landed
 
     def control(self, now_s: float):
@@ -99,7 +99,7 @@ class ArduVehicle(VehicleEndpoint):
         self.mode = FlightMode.OFFBOARD  # GUIDED; the custom_mode number does not change
         self.setpoint = None
         self.guided_holding = True
-        self.hold_target = self.truth_pos.copy()
+        self.hold_target = self.est_pos.copy()
         self.hold_target[2] = z
         self.hold_brake = False
 
@@ -182,7 +182,7 @@ class ArduVehicle(VehicleEndpoint):
         if mode == FlightMode.OFFBOARD:
             self.setpoint = None
             self.guided_holding = True
-            self.hold_target = self.truth_pos.copy()
+            self.hold_target = self.est_pos.copy()
             self.hold_brake = not self.landed
         self.set_mode(mode)
         return MAV_RESULT_ACCEPTED
@@ -204,7 +204,7 @@ class ArduVehicle(VehicleEndpoint):
             alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.default_takeoff_alt_m()
             self.takeoff_z_m = max(1.0, float(alt))
             self.mode = FlightMode.TAKEOFF  # still GUIDED on the wire
-            self.hold_target = self.truth_pos.copy()
+            self.hold_target = self.est_pos.copy()
             return MAV_RESULT_ACCEPTED
         if cmd == 21:
             self.set_mode(FlightMode.LAND)

@@ -180,7 +180,7 @@ class VehicleEndpoint(ProtocolMixin):
             return
         old = self.mode
         self.mode = mode
-        p = self.truth_pos
+        p = self.est_pos  # targets live in the estimate's frame, like the controller
         if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL,
                     FlightMode.BRAKE, FlightMode.READY, FlightMode.MISSION):
             self.hold_target = p.copy()
@@ -338,7 +338,7 @@ class VehicleEndpoint(ProtocolMixin):
             self.landed = True
             self.landed_since_s = self.now_s
             self.statustext(SEV_INFO, "Landing detected")
-            self.hold_target = self.truth_pos.copy()
+            self.hold_target = self.est_pos.copy()
             self.hold_target[2] = 0.0
 
     def _auto_disarm(self) -> None:
@@ -396,7 +396,7 @@ class VehicleEndpoint(ProtocolMixin):
         self.statustext(SEV_CRITICAL, "Geofence breached (field extent)")
         if action == "hold":
             self.set_mode(FlightMode.HOLD if self.autopilot_type == 12 else FlightMode.BRAKE, "Geofence")
-            self.hold_target = self.clamp_to_fence(p)
+            self.hold_target = self.clamp_to_fence(self.est_pos)
             self.hold_brake = False
         elif action == "rtl":
             self.set_mode(FlightMode.RTL, "Geofence")

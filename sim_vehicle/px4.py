@@ -179,7 +179,7 @@ class Px4Vehicle(VehicleEndpoint):
             return MAV_RESULT_DENIED
         self.takeoff_z_m = max(rel, 1.0)
         self.set_mode(FlightMode.TAKEOFF)
-        self.hold_target = self.truth_pos.copy()
+        self.hold_target = self.est_pos.copy()
         return MAV_RESULT_ACCEPTED
 
     def _reposition(self, p: list[float], frame: int | None) -> int:
@@ -189,7 +189,7 @@ class Px4Vehicle(VehicleEndpoint):
             lat, lon = p[4], p[5]
         else:
             lat, lon = p[4] / 1e7, p[5] / 1e7
-        tgt = self.truth_pos.copy()
+        tgt = self.est_pos.copy()
         if math.isfinite(lat) and math.isfinite(lon) and (lat != 0 or lon != 0):
             x, y, _ = self.cfg.origin.to_local(lat, lon, 0.0)
             tgt[0], tgt[1] = x, y

@@ -52,6 +52,8 @@ class ServerConfig:
     """Per-link socket backlog above which outgoing messages are dropped."""
     control_port: int = 0
     """UDP port of the JSON control channel on ``ports.host`` (0 = off)."""
+    min_sleep_s: float = 0.002
+    """Shortest sleep of the clock task (wall s); ticks that fall due meanwhile run in one batch."""
 
 
 class Link(asyncio.DatagramProtocol):
@@ -358,8 +360,14 @@ class SimServer:
                 log.warning("sim_vehicle: falling behind (%.2f s sim), re-anchoring the clock",
                             target - core.now_s)
                 wall0, sim0 = time.monotonic(), core.now_s
+            # wake at most every min_sleep_s of wall time (ticks due meanwhile run as one batch):
+            # fewer wake-ups at high speedup, at most min_sleep_s x speedup of extra latency
             next_wall = wall0 + (core.now_s + dt - sim0) / speedup
-            await asyncio.sleep(max(0.0, next_wall - time.monotonic()))
+            now = time.monotonic()
+            delay = next_wall - now
+            if delay > 0:
+                delay = max(delay, self.cfg.min_sleep_s)
+            await asyncio.sleep(max(0.0, delay))
 
     async def _stats_task(self) -> None:
         last_wall, last_sim = time.monotonic(), self.core.now_s
