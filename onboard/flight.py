@@ -371,6 +371,11 @@ class FlightSequence:
         if st.altitude_m >= self._takeoff_target_m() - 0.5:
             self._go(Phase.PRESTREAM, f"at {st.altitude_m:.1f} m", wall_s)
             return
+        if st.altitude_m > 1.0 and abs(st.vel_m_s[2]) < 0.1 and self._elapsed() > 5.0:
+            # the vehicle's own takeoff ended lower (e.g. its takeoff parameter could not be set):
+            # the altitude loop of the setpoints climbs the rest
+            self._go(Phase.PRESTREAM, f"takeoff ended at {st.altitude_m:.1f} m", wall_s)
+            return
         if self._elapsed() > self.cfg.takeoff_timeout_s:
             self._go(Phase.FAILED, "takeoff did not reach altitude", wall_s, warn=True)
             return

@@ -42,6 +42,8 @@ class MemWorld:
         self._parser.robust_parsing = True
         self.inbox: list[list] = [[] for _ in range(n)]
         self.sent_by_agent: list[list] = [[] for _ in range(n)]
+        self.drop_types: set[str] = set()
+        """Agent -> vehicle message types the link loses (a vehicle that never gets them)."""
 
     def _wire(self, msg, enc):
         return self._parser.parse_buffer(msg.pack(enc)) or []
@@ -57,7 +59,7 @@ class MemWorld:
             msgs, self.inbox[i] = self.inbox[i], []
             for m in ag.tick(now, msgs):
                 self.sent_by_agent[i].append((now, m))
-                if self.link_down[i]:
+                if self.link_down[i] or m.get_type() in self.drop_types:
                     continue
                 for parsed in self._wire(m, self._aenc[i]):
                     core.vehicles[i].handle(parsed, "api", now)

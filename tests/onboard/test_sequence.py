@@ -115,3 +115,13 @@ def test_two_agents_exchange_over_the_memory_bus_within_range():
     assert w.run_until(lambda: all(a.flight.finished for a in w.agents), 200)
     for a in w.agents:
         assert a.mission.merges and all(m["distance_m"] <= 20.0 for m in a.mission.merges)
+
+
+def test_takeoff_lower_than_asked_still_reaches_mission_altitude():
+    w = MemWorld(n=1, agent_kw=dict(steps=150, n_agents=1))
+    a, v = w.agents[0], w.vehicle()
+    w.drop_types.add("PARAM_SET")  # the vehicle never gets the agent's MIS_TAKEOFF_ALT (2.5 m default)
+    assert w.run_until(lambda: a.flight.phase == Phase.MISSION, 60)
+    assert any(t.reason.startswith("takeoff ended at 2.") for t in a.flight.transitions)
+    assert w.run_until(lambda: a.link.state.altitude_m > 9.0, 30)  # the setpoints' altitude loop
+    assert a.flight.phase == Phase.MISSION
