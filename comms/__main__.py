@@ -2,6 +2,7 @@
 
     python -m comms listen [--connect ENDPOINT ...] [--swarm NAME] [--summary-s 5] [--quiet]
     python -m comms seed [--listen tcp/127.0.0.1:7447] [--mode peer|router] [--multicast]
+    python -m comms keys init --out DIR --agents 1-5   (field-mode key material, docs/SECURITY.md)
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     se.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
     se.add_argument("--lease-ms", type=int, default=2000, help="link lease (ms, default 2000)")
     se.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    from .security.cli import add_keys_parser
+
+    add_keys_parser(sub)
     p.add_argument("-v", "--verbose", action="store_true", help="log comms internals to stderr")
     return p
 
@@ -90,8 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        if args.cmd == "keys":
+            from .security.cli import run_keys
+
+            return run_keys(args)
         return _listen(args) if args.cmd == "listen" else _seed(args)
-    except (CommsError, ValueError) as exc:
+    except (CommsError, ValueError, OSError) as exc:
         print(f"python -m comms {args.cmd}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -59,8 +59,13 @@ class ZenohConfig:
     cached_topics: tuple[str, ...] = ("samples", "status")  # last key chunks whose latest payload is cached
     open_retry_s: float = 2.0  # wait between zenoh.open retries when opening fails
     close_timeout_s: float = 5.0  # bound on session close (an upstream bug can stall it)
+    security: Any = None  # comms.security.FieldSecurity: mutual TLS + CN-keyed access control (None = off)
 
     def __post_init__(self) -> None:
+        if isinstance(self.security, Mapping):
+            from .security.field import FieldSecurity
+
+            object.__setattr__(self, "security", FieldSecurity.from_dict(self.security))
         if self.mode not in _MODES:
             raise ConfigError(f"zenoh mode {self.mode!r} not one of {_MODES}")
         for name in ("listen_endpoints", "connect_endpoints", "cached_topics"):
@@ -112,7 +117,17 @@ class ZenohConfig:
             },
             "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
             "transport": {"link": {"tx": {"lease": lease, "keep_alive": 4}}},
-        }
+        } if self.security is None else self._secured_dict(lease)
+
+    def _secured_dict(self, lease: int) -> dict[str, Any]:
+        from .security.field import access_control_dict, tls_dict
+
+        sec = self.security
+        out = dict(self.__class__.to_zenoh_dict(_replace_security(self, None)))
+        out["transport"] = {"link": {"tx": {"lease": lease, "keep_alive": 4}, "tls": tls_dict(sec)}}
+        if sec.access_control:
+            out["access_control"] = access_control_dict(sec, self.swarm)
+        return out
 
     def to_zenoh_config(self):
         import zenoh
@@ -121,6 +136,12 @@ class ZenohConfig:
             return zenoh.Config.from_json5(json.dumps(self.to_zenoh_dict()))
         except Exception as exc:  # zenoh raises its own error types
             raise ConfigError(f"zenoh rejected the configuration: {exc}") from exc
+
+
+def _replace_security(cfg: "ZenohConfig", security) -> "ZenohConfig":
+    import dataclasses
+
+    return dataclasses.replace(cfg, security=security)
 
 
 def add_zenoh_args(parser, prefix: str = "zenoh-") -> None:

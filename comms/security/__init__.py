@@ -1,0 +1,20 @@
+"""comms.security: field mode (mutual TLS + CN-keyed Zenoh access control) and MAVLink 2 signing.
+
+Light to import: ``cryptography`` is loaded only by the key generator functions, zenoh not at all.
+See docs/SECURITY.md.
+"""
+
+from __future__ import annotations
+
+from .errors import FieldProfileError, KeyMaterialError, SecurityError
+from .field import FieldSecurity, access_control_dict, check_field_profile, field_config, tls_dict
+from .keygen import KeyLayout, init_keys, load_signing_key, node_names, parse_sysids
+from .mavsign import (Reason, SignatureVerifier, TimestampStore, Verdict, VerifierConfig, mavlink_timestamp,
+                      setup_signing, sign_frame)
+from .cli import add_field_args, field_zenoh_config
+
+__all__ = ["FieldProfileError", "FieldSecurity", "KeyLayout", "KeyMaterialError", "Reason", "SecurityError",
+           "SignatureVerifier", "TimestampStore", "Verdict", "VerifierConfig", "access_control_dict",
+           "add_field_args", "check_field_profile", "field_config", "field_zenoh_config", "init_keys",
+           "load_signing_key", "mavlink_timestamp", "node_names", "parse_sysids", "setup_signing",
+           "sign_frame", "tls_dict"]
