@@ -21,8 +21,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, OperatorCommandMsg,
-                   Presence, Transport, encode_status)
+from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, LossyTransport,
+                   OperatorCommandMsg, Presence, Transport, encode_status)
 from comms.runfolder import write_run
 
 from .config import AgentConfig
@@ -85,7 +85,10 @@ class Agent:
         limits = DecodeLimits(extent_m=cfg.domain_m, max_agents=max(64, cfg.n_agents))
         self._cmd_inbox = Inbox(limits, self.keys)
         if transport is not None:
-            self.exchange = PeerExchange(transport, cfg.sysid, self.d2oc, self.keys,
+            ex_tr = transport
+            if cfg.comm_loss > 0:  # receive-side loss emulation, as in the in-process harness
+                ex_tr = LossyTransport(transport, cfg.comm_loss, np.random.default_rng([cfg.seed, 3, cfg.sysid]))
+            self.exchange = PeerExchange(ex_tr, cfg.sysid, self.d2oc, self.keys,
                                          lambda: self._pos_xy, limits)
             for target in (cfg.sysid, 0):
                 self._subs.append(transport.subscribe(self.keys.cmd(target), self._on_cmd))

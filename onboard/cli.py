@@ -43,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--zenoh-listen", action="append", default=None, help="zenoh listen endpoint (repeatable; default tcp/127.0.0.1:0)")
     a("--swarm", default="sim", help="swarm name: zenoh keys d2oc/<swarm>/ (default sim)")
     a("--no-zenoh", action="store_true", help="fly alone without a zenoh session")
+    a("--comm-loss", type=float, default=0.0, help="emulated loss probability on received peer sample sets (default 0)")
     a("--out", type=Path, default=None, help="run folder written on exit (summary.json, maps.npz, trajectories.npz)")
     a("--no-ai", action="store_true", help="fly D2OC without the MLPs")
     a("--mlp-weights", type=Path, default=None, help="MLP-MeanVar weights file (default: the shipped one)")
@@ -73,7 +74,7 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
         no_ai=args.no_ai, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
-        link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh)
+        link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss)
 
 
 class _Stop(threading.Event):

@@ -77,6 +77,8 @@ class AgentConfig:
     """Horizontal setpoint limit (m/s): the paper's v_max."""
     no_zenoh: bool = False
     """Fly alone without any Zenoh session (tests, bench)."""
+    comm_loss: float = 0.0
+    """Emulated loss probability on received peer sample sets (comms.LossyTransport), 0 = none."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -98,6 +100,8 @@ class AgentConfig:
             raise AgentConfigError(f"--domain needs X1 > X0 and Y1 > Y0, got {self.domain_m}")
         if self.setpoint_rate_hz < 5.0:
             raise AgentConfigError(f"setpoint rate must be >= 5 Hz, got {self.setpoint_rate_hz}")
+        if not 0.0 <= self.comm_loss < 1.0:
+            raise AgentConfigError(f"--comm-loss must be in [0, 1), got {self.comm_loss}")
         from .mavconn import parse_url
         parse_url(self.connect_url)  # AgentConfigError naming --connect when malformed
         if not self.link_timeout_s > 0:

@@ -125,3 +125,11 @@ def test_takeoff_lower_than_asked_still_reaches_mission_altitude():
     assert any(t.reason.startswith("takeoff ended at 2.") for t in a.flight.transitions)
     assert w.run_until(lambda: a.link.state.altitude_m > 9.0, 30)  # the setpoints' altitude loop
     assert a.flight.phase == Phase.MISSION
+
+
+def test_comm_loss_option_drops_received_peer_sets():
+    w = MemWorld(n=2, agent_kw=dict(steps=60, comm_loss=0.95))
+    assert w.run_until(lambda: all(a.flight.finished for a in w.agents), 200)
+    merged = sum(len(a.mission.merges) for a in w.agents)
+    published = sum(a.mission.counters["published"] for a in w.agents)
+    assert published >= 20 and merged <= 0.3 * published
