@@ -52,6 +52,8 @@ class ServerConfig:
     """Per-link socket backlog above which outgoing messages are dropped."""
     control_port: int = 0
     """UDP port of the JSON control channel on ``ports.host`` (0 = off)."""
+    max_datagram_bytes: int = 1400
+    """Messages of one tick are packed into datagrams up to this size (PX4 batches likewise)."""
     min_sleep_s: float = 0.002
     """Shortest sleep of the clock task (wall s); ticks that fall due meanwhile run in one batch."""
 
@@ -74,6 +76,8 @@ class Link(asyncio.DatagramProtocol):
         self.sent = 0
         self.dropped_tx = 0
         self.dropped_rx_outage = 0
+        self._pending: list[bytes] = []
+        self._pending_len = 0
 
     def connection_made(self, transport) -> None:
         self.transport = transport
@@ -115,8 +119,21 @@ class Link(asyncio.DatagramProtocol):
                 log.warning("vehicle %d %s link: send buffer full, dropped %d", self.index,
                             self.name, self.dropped_tx)
             return
-        self.transport.sendto(msg.pack(self.tx), self.remote)
+        buf = msg.pack(self.tx)
+        if self._pending_len + len(buf) > self.server.cfg.max_datagram_bytes:
+            self.flush()
+        self._pending.append(buf)
+        self._pending_len += len(buf)
         self.sent += 1
+
+    def flush(self) -> None:
+        """Send what this tick produced, several messages per datagram (as PX4 does)."""
+        if self._pending:
+            data = b"".join(self._pending) if len(self._pending) > 1 else self._pending[0]
+            self._pending.clear()
+            self._pending_len = 0
+            if self.transport is not None:
+                self.transport.sendto(data, self.remote)
 
 
 class TcpLink:
@@ -185,6 +202,9 @@ class TcpLink:
             return
         w.write(msg.pack(self.tx))
         self.sent += 1
+
+    def flush(self) -> None:
+        pass
 
 
 class SimServer:
@@ -328,12 +348,17 @@ class SimServer:
 
     def _flush_vehicle(self, index: int) -> None:
         pair = self.links[index]
-        for out in self.core.vehicles[index].take():
+        outs = self.core.vehicles[index].take()
+        if not outs:
+            return
+        for out in outs:
             if out.link is None:
                 for link in pair.values():
                     link.send(out.msg)
             else:
                 pair[out.link].send(out.msg)
+        for link in pair.values():
+            link.flush()
 
     def _flush_all(self) -> None:
         for i in range(len(self.core.vehicles)):

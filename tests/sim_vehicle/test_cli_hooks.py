@@ -60,7 +60,7 @@ def test_bad_flag_as_a_process():
 
 
 def test_cli_process_with_control_channel():
-    ctl = 29000 + OFFSET
+    ctl = GCS_IN + OFFSET + 9  # inside this module's GCS-in block, unused with --n 2
     args = ["--n", "2", "--speedup", "10", "--duration-s", "200", "--control-port", str(ctl),
             "--api-out-base", str(API_OUT + OFFSET), "--api-in-base", str(API_IN + OFFSET),
             "--gcs-out", str(GCS_OUT + OFFSET), "--gcs-in-base", str(GCS_IN + OFFSET), "--log-level", "WARNING"]
