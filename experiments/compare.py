@@ -72,9 +72,11 @@ def run_one(task: dict) -> dict:
     from .fields import resolve_field, sources_found
     from .harness import MissionConfig, run_mission, team_map
     row = {k: task[k] for k in ("field", "method", "seed", "steps", "agents")}
+    row["field_spec"] = task["field"]
     t0 = time.perf_counter()
     try:
         bf = resolve_field(task["field"])
+        row["field"] = bf.name
         steps, n = task["steps"], task["agents"]
         d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
         mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
@@ -223,7 +225,8 @@ def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str])
         rs = {r["method"]: r for r in rows if r["field"] == f and "map_points" in r}
         if not rs:
             continue
-        bf = resolve_field(f)
+        spec = next((r.get("field_spec") for r in rows if r["field"] == f and r.get("field_spec")), None)
+        bf = resolve_field(_FIELD_SPECS.get(f) or spec or f)
         fld = bf.scenario.field
         panels = ["truth"] + [m for m in methods if m in rs]
         fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.9), squeeze=False)
@@ -303,8 +306,13 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         if m not in known:
             raise CompareError(f"unknown method {m!r}; choose from {', '.join(known)}")
-    for f in a.fields:
-        resolve_field(f)  # fail before any run with a one-line error naming the entry
+    specs = {}
+    for f in a.fields:  # fail before any run with a one-line error naming the entry
+        name = resolve_field(f).name
+        if name in specs and specs[name] != f:
+            raise CompareError(f"--fields: two entries are both named {name!r} ({specs[name]}, {f})")
+        specs[name] = f
+    _FIELD_SPECS.update(specs)
     if not a.final_cell > 0:
         raise CompareError(f"--final-cell must be positive, got {a.final_cell}")
     out = Path(a.out)
@@ -335,11 +343,14 @@ def main(argv: list[str] | None = None) -> int:
     head = (f"Compare: {len(seeds)} seed(s) ({seeds[0]}..{seeds[-1]}), {a.steps} steps "
             f"({a.steps * 0.2:.0f} s), {a.agents} agents, final W2 on a {a.final_cell:g} m grid; "
             f"wall {time.perf_counter() - t0:.0f} s.\n\n")
-    _report(out, rows, list(a.fields), methods, head)
+    _report(out, rows, list(specs), methods, head)
     return 1 if rows and all(r.get("error") for r in rows) else 0
 
 
-_SERIES_KEYS = ("field", "method", "seed", "times_s", "w2_map_series", "w2_coverage_series",
+_FIELD_SPECS: dict[str, str] = {}
+"""Field name → the --fields entry it came from (figures rebuild the field from it)."""
+
+_SERIES_KEYS = ("field_spec", "field", "method", "seed", "times_s", "w2_map_series", "w2_coverage_series",
                 "map_points", "map_weights")
 
 

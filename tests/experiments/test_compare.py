@@ -1,0 +1,142 @@
+"""The benchmark fields and ``python -m experiments compare`` end to end (pool and Ray)."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import fields as F
+from experiments.compare import main
+from sim_vehicle.world import WorldError
+from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
+
+pytestmark = pytest.mark.timeout(240)
+
+NAMES = ["plumes", "ring", "weak", "compact"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_benchmark_field_is_deterministic_biased_and_has_sources(name):
+    a, _ = F._BUILDERS[name]()
+    b, src = F._BUILDERS[name]()
+    assert np.array_equal(a.field.density, b.field.density)
+    assert np.array_equal(a.prior.points_m, b.prior.points_m)
+    assert a.prior.points_m.shape == (300, 2)
+    g = grid_measure(a.field, 4.0)
+    floor = lloyd_floor(a.field, 300, 4.0).w2_m
+    assert w2(a.prior.points_m, a.prior.weights, g) > max(10.0, 3 * floor)  # the prior is wrong
+    bf = F.build_field(name)
+    assert len(bf.sources_m) >= 1 and a.field.contains(bf.sources_m).all()
+    assert F.sources_found(g.points_m, g.masses, bf) == len(bf.sources_m)  # the truth finds all
+    uni = np.stack(np.meshgrid(np.arange(2, 200, 4.0), np.arange(2, 200, 4.0)), -1).reshape(-1, 2)
+    assert F.sources_found(uni, np.ones(len(uni)), bf) == 0  # spreading mass evenly finds none
+
+
+def test_field_files_round_trip_and_prior_made_when_missing(tmp_path):
+    bf = F.build_field("ring")
+    p = F.save_benchmark(tmp_path / "myring.npz", bf)
+    got = F.resolve_field(str(p))
+    assert got.name == "myring"
+    assert np.allclose(got.scenario.field.density, bf.scenario.field.density)
+    assert np.allclose(got.scenario.prior.points_m, bf.scenario.prior.points_m)
+    assert np.allclose(got.sources_m, bf.sources_m)
+    (tmp_path / "myring_prior.npz").unlink()
+    F._from_path.cache_clear()
+    made = F.resolve_field(str(p))
+    assert made.scenario.prior.points_m.shape == (300, 2)
+    g = grid_measure(made.scenario.field, 4.0)
+    assert w2(made.scenario.prior.points_m, made.scenario.prior.weights, g) > 5.0  # biased, not the truth
+    F._from_path.cache_clear()
+    again = F.resolve_field(str(p))
+    assert np.array_equal(again.scenario.prior.points_m, made.scenario.prior.points_m)  # deterministic
+
+
+def test_bad_field_specs_raise_clear_errors(tmp_path):
+    with pytest.raises(F.FieldSpecError, match="nosuch"):
+        F.resolve_field("nosuch")
+    with pytest.raises(F.FieldSpecError, match="no such file"):
+        F.resolve_field(str(tmp_path / "missing.npz"))
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(WorldError):
+        F.resolve_field(str(bad))
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_compare_end_to_end_over_the_process_pool(tmp_path):
+    fpath = F.save_benchmark(tmp_path / "ring2.npz", F.build_field("ring"))
+    out = tmp_path / "cmp"
+    rc = main(["--fields", "compact", str(fpath), "--methods", "random", "lawnmower", "--seeds", "2",
+               "--steps", "20", "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--agents", "2",
+               "--out", str(out), "--no-progress"])
+    assert rc == 0
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 8 and not any(r["error"] for r in rows)
+    assert {(r["field"], r["method"], r["seed"]) for r in rows} == {
+        (f, m, s) for f in ("compact", "ring2") for m in ("random", "lawnmower") for s in ("0", "1")}
+    for r in rows:
+        assert 0 < float(r["w2_map_final"]) < 200 and float(r["ms_per_agent_step"]) > 0
+        assert int(r["n_sources"]) == (1 if r["field"] == "compact" else 8)
+    table = (out / "table.md").read_text()
+    assert "| compact | random | 2 |" in table and "| ring2 | lawnmower | 2 |" in table
+    assert (out / "w2_vs_time.png").stat().st_size > 5000
+    assert (out / "final_maps_compact.png").is_file() and (out / "final_maps_ring2.png").is_file()
+    series = [json.loads(x) for x in (out / "series.jsonl").read_text().splitlines()]
+    assert len(series) == 8 and all(len(s["w2_map_series"]) == 3 for s in series)
+    # joining folders reproduces the table
+    joined = tmp_path / "joined"
+    assert main(["--tabulate", str(out), "--out", str(joined)]) == 0
+    assert len(_rows(joined / "results.csv")) == 8
+    assert "| compact | random | 2 |" in (joined / "table.md").read_text()
+
+
+def test_compare_runs_are_deterministic_in_process(tmp_path):
+    args = ["--fields", "compact", "--methods", "lloyd", "--seeds", "1", "--steps", "20", "--agents", "2",
+            "--eval-every", "10", "--final-cell", "4", "--workers", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b")]) == 0
+    ra, rb = _rows(tmp_path / "a" / "results.csv"), _rows(tmp_path / "b" / "results.csv")
+    assert ra[0]["w2_map_final"] == rb[0]["w2_map_final"]
+
+
+def test_cli_rejects_a_bad_method_with_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "experiments", "compare", "--methods", "nope",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2
+    assert "unknown method 'nope'" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "o").exists()  # nothing written before the arguments are checked
+
+
+def test_bad_arguments_are_rejected_before_any_run(tmp_path):
+    from experiments.compare import CompareError
+    with pytest.raises(F.FieldSpecError, match="nowhere"):
+        main(["--fields", "nowhere", "--out", str(tmp_path / "o")])
+    with pytest.raises(CompareError, match="unknown method"):
+        main(["--methods", "d2oc", "bogus", "--out", str(tmp_path / "o")])
+    with pytest.raises(SystemExit) as e:
+        main(["--seeds", "0", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    with pytest.raises(CompareError, match="no results.csv"):
+        main(["--tabulate", str(tmp_path), "--out", str(tmp_path / "t")])
+    assert not (tmp_path / "o").exists()
+
+
+def test_compare_on_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray", reason="Ray is an optional extra (pip install ray)")
+    out = tmp_path / "ray"
+    rc = main(["--fields", "compact", "--methods", "random", "--seeds", "2", "--steps", "20", "--agents", "2",
+               "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--ray", "auto",
+               "--out", str(out), "--no-progress"])
+    assert rc == 0
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 2 and not any(r["error"] for r in rows)
+    assert {r["seed"] for r in rows} == {"0", "1"}
