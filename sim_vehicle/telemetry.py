@@ -162,6 +162,7 @@ class StreamSchedule:
         self.defaults_hz = dict(defaults_hz)
         self.interval_s: dict[str, float] = {}
         self.next_due_s: dict[str, float] = {}
+        self.earliest_s = math.inf
         for name, hz in defaults_hz.items():
             self.set_rate(name, hz, now_s)
 
@@ -169,9 +170,10 @@ class StreamSchedule:
         if hz <= 0 or not math.isfinite(hz):
             self.interval_s.pop(name, None)
             self.next_due_s.pop(name, None)
-            return
-        self.interval_s[name] = 1.0 / hz
-        self.next_due_s[name] = now_s
+        else:
+            self.interval_s[name] = 1.0 / hz
+            self.next_due_s[name] = now_s
+        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
 
     def set_interval_us(self, name: str, interval_us: float, now_s: float) -> None:
         """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in microseconds."""
@@ -187,8 +189,10 @@ class StreamSchedule:
         return -1 if iv is None else int(iv * 1e6)
 
     def due(self, now_s: float) -> list[str]:
-        out = []
         eps = 1e-9
+        if now_s + eps < self.earliest_s:
+            return []
+        out = []
         for name, t in self.next_due_s.items():
             if now_s + eps >= t:
                 out.append(name)
@@ -197,6 +201,7 @@ class StreamSchedule:
                 if t < now_s - iv:  # fell far behind (e.g. after a link outage): no burst
                     t = now_s + iv
                 self.next_due_s[name] = t
+        self.earliest_s = min(self.next_due_s.values(), default=math.inf)
         return out
 
 
