@@ -205,3 +205,34 @@ def test_commands_missions_and_two_vehicles_on_own_ports(sim2):
     assert clients[0].command(2, 400, 0, timeout_s=1.0) is None
     assert st.call(lambda s: s.core.vehicles[1].armed) is True
     assert st.call(lambda s: s.core.vehicles[0].counters["wrong_target"]) >= 1
+
+
+def test_gas_footprint_on_the_wire_split_and_on_gcs(sim_factory):
+    from comms.dialect import FootprintAssembler
+
+    off = OFFSET + 50
+    sim_factory(1, off, "--speedup", "10", "--sensor-points", "40", "--sensor-on-gcs", "--sensor-radius-m", "8")
+    api = MavClient(API_OUT + off, API_IN + off)
+    gcs = MavClient(GCS_OUT + off, GCS_IN + off)
+    try:
+        for c in (api, gcs):
+            asm = FootprintAssembler()
+            frames = []
+            t_end = 50
+            while len(frames) < 5 and t_end:
+                m = c.match("GAS_FOOTPRINT", 2)
+                assert m is not None
+                f = asm.add(m)
+                if f is not None:
+                    frames.append(f)
+                t_end -= 1
+            assert len(frames) == 5 and asm.rejected == 0
+            for f in frames:
+                assert f.sysid == 1 and f.offsets_m.shape == (40, 2) and f.radius_m == 8.0
+                assert (f.offsets_m ** 2).sum(axis=1).max() <= 64.0 + 1e-3
+            # one frame per 0.2 s of sim time
+            dts = [(b.time_usec - a.time_usec) / 1e6 for a, b in zip(frames, frames[1:])]
+            assert all(abs(dt - 0.2) < 1e-6 or abs(dt - 0.4) < 1e-6 for dt in dts)
+    finally:
+        api.close()
+        gcs.close()
