@@ -24,11 +24,12 @@ from .state import StateConfig, SwarmState
 from .web import WebConfig, WebServer
 from .zenoh_link import ZenohIngest, ZenohMonitor
 
-__all__ = ["MonitorConfig", "Monitor", "TLOG_NAME", "ZLOG_NAME"]
+__all__ = ["MonitorConfig", "Monitor", "TLOG_NAME", "ZLOG_NAME", "AGENT_ONLY_ACTIONS"]
 
 log = logging.getLogger(__name__)
 TLOG_NAME = "mavlink.tlog"
 ZLOG_NAME = "zenoh.log"
+AGENT_ONLY_ACTIONS = ("resume",)
 
 
 @dataclass(frozen=True)
@@ -118,8 +119,17 @@ class Monitor:
 
     def command(self, action: str, sysid: int = 0) -> dict:
         """Operator command to every vehicle (0) or one: MAVLink to vehicles, Zenoh to agents."""
-        if action not in ACTIONS:
-            raise CommandError(f"unknown action {action!r}; one of {', '.join(ACTIONS)}")
+        if action not in ACTIONS + AGENT_ONLY_ACTIONS:
+            raise CommandError(f"unknown action {action!r}; one of {', '.join(ACTIONS + AGENT_ONLY_ACTIONS)}")
+        if action in AGENT_ONLY_ACTIONS:     # RESUME: the agent itself re-enters OFFBOARD
+            if self.p.zmon is None:
+                raise CommandError(f"{action} needs the Zenoh link to the agents")
+            self.p.zmon.send_command(action, sysid)
+            with self.state.lock:
+                targets = sorted(self.state.agents) if sysid == 0 else [int(sysid)]
+            self.state.alert(time.time(), "info", "operator",
+                             f"{action.upper()} sent to {'all agents' if sysid == 0 else f'agent {sysid}'}")
+            return {"action": action, "targets": targets}
         if self.p.zmon is not None:
             self.p.zmon.send_command(action, sysid)     # first: agents stop commanding
         targets = self.p.gcs.send_action(action, sysid) if self.p.gcs else []
@@ -183,6 +193,11 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
             summary["events"] = list(v) + summary["events"]
         else:
             summary[k] = v
+    summary["events"].sort(key=lambda e: (e.get("sim_time_s") is not None, e.get("sim_time_s") or 0.0)
+                           if isinstance(e, dict) else (False, 0.0))
+    t0 = summary.get("mission_start_sim_s")
+    if t0 is not None:      # time axis: mission time (0 = first vehicle in OFFBOARD), as in-process
+        _shift_times(summary, float(t0))
     if field is not None and maps:
         from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
         truth2 = grid_measure(field, cfg.scorer.final_cell_m)
@@ -202,3 +217,17 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
     (d / "monitor_state.json").write_text(json.dumps(
         {"counters": state.counters, "events": state.events}, default=str))
     return d
+
+
+def _shift_times(summary: dict, t0: float) -> None:
+    ser = summary["series"]
+    keep = [i for i, t in enumerate(ser["t_s"]) if t - t0 >= -1e-6]
+    for k in list(ser):
+        ser[k] = [ser[k][i] for i in keep] if k != "t_s" else [round(ser[k][i] - t0, 2) for i in keep]
+    agents = summary["extras"].get("w2_agents_series", {})
+    for k, pts in agents.items():
+        agents[k] = [(round(t - t0, 2), v) for t, v in pts if t - t0 >= -1e-6]
+    for ev in summary.get("events", []):
+        if isinstance(ev, dict) and isinstance(ev.get("sim_time_s"), (int, float)):
+            ev["sim_time_s"] = round(ev["sim_time_s"] - t0, 2)
+    summary["time_base"] = f"mission time: vehicle time minus {t0:.2f} s (first vehicle in OFFBOARD)"
