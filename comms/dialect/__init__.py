@@ -28,6 +28,7 @@ __all__ = [
     "FootprintAssembler",
     "FootprintFrame",
     "footprint_messages",
+    "mavutil_connection",
 ]
 
 GAS_FOOTPRINT_ID = 44100
@@ -40,3 +41,22 @@ DIALECT_NAME = "d2oc_mavlink"
 def load_mavlink() -> ModuleType:
     """Return the generated dialect module (imported on first call; MAVLink 2 framing)."""
     return importlib.import_module(f"{__name__}.d2oc_mavlink")
+
+
+def mavutil_connection(device: str, **kwargs):
+    """A ``pymavlink.mavutil`` connection that parses and sends with our dialect (MAVLink 2).
+
+    ``mavutil.mavlink_connection(device, **kwargs)`` with its parser swapped for the dialect's
+    (so ``recv_match(type="GAS_FOOTPRINT")`` works) and its automatic protocol switch disabled
+    (it would reinstall pymavlink's global dialect). No global state of pymavlink is changed.
+    """
+    from pymavlink import mavutil
+
+    mod = load_mavlink()
+    conn = mavutil.mavlink_connection(device, **kwargs)
+    old = conn.mav
+    conn.mav = mod.MAVLink(conn, srcSystem=old.srcSystem, srcComponent=old.srcComponent)
+    conn.mav.robust_parsing = conn.robust_parsing
+    conn.WIRE_PROTOCOL_VERSION = "2.0"
+    conn.first_byte = False
+    return conn

@@ -236,3 +236,22 @@ def test_gas_footprint_on_the_wire_split_and_on_gcs(sim_factory):
     finally:
         api.close()
         gcs.close()
+
+
+def test_pymavlink_mavutil_with_the_dialect(sim2):
+    from comms.dialect import mavutil_connection
+
+    st, clients = sim2
+    clients[0].close()  # free vehicle 1's API port for mavutil
+    conn = mavutil_connection(f"udpin:127.0.0.1:{API_OUT + OFFSET}", source_system=246, source_component=191)
+    try:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == 12
+        fp = conn.recv_match(type="GAS_FOOTPRINT", blocking=True, timeout=5)
+        assert fp is not None and fp.count == 16 and fp.frame_count == 1
+        conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+        assert ack is not None and ack.command == 400 and ack.result == 0
+        assert ack.target_system == 246 and ack.target_component == 191
+    finally:
+        conn.close()
