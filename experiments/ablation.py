@@ -238,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="fly the static missions too (their map is the prior, so by default its W2 is computed directly)")
     ap.add_argument("--adaptive", default=None, help="JSON dict of AdaptiveStdConfig overrides (AI methods)")
     ap.add_argument("--fresh", action="store_true", help="ignore cached per-mission results in OUT/missions")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="run nothing: tabulate the missions already cached in OUT/missions")
     ap.add_argument("--workers", type=int, default=2, help="worker processes")
     ap.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights (default: shipped)")
     ap.add_argument("--out", default="runs/ablation", help="output folder")
@@ -282,6 +284,12 @@ def main(argv: list[str] | None = None) -> int:
             for s in range(a.seed0, a.seed0 + a.seeds) for f in fields for m in methods]
     # cheap jobs first is useless for the ETA; run the slow AI missions first so stragglers are short
     jobs.sort(key=lambda j: ({"d2oc-ai": 0, "d2oc-adaptive": 1, "d2oc-meanvar": 1}.get(j["method"], 2), j["seed"]))
+    if a.cached_only:
+        jobs = [j for j in jobs if (cache / (_job_key({k: v for k, v in j.items() if k != "cache_dir"}) + ".json")).is_file()
+                or (j["method"] == "static" and not j["run_static"])]
+        if not jobs:
+            print(f"error: no cached missions in {cache}", file=sys.stderr)
+            return 1
     print(f"ablation: {len(fields)} fields x {a.seeds} seeds x {len(methods)} methods = {len(jobs)} "
           f"missions of {a.steps} steps on {a.workers} processes", flush=True)
     rows: list[dict] = []
