@@ -12,9 +12,10 @@ from .keygen import KeyLayout, init_keys, load_signing_key, node_names, parse_sy
 from .mavsign import (Reason, SignatureVerifier, TimestampStore, Verdict, VerifierConfig, mavlink_timestamp,
                       setup_signing, sign_frame)
 from .cli import add_field_args, field_zenoh_config
+from .link import LinkSigning, gate_mavutil
 
-__all__ = ["FieldProfileError", "FieldSecurity", "KeyLayout", "KeyMaterialError", "Reason", "SecurityError",
+__all__ = ["FieldProfileError", "FieldSecurity", "KeyLayout", "LinkSigning", "KeyMaterialError", "Reason", "SecurityError",
            "SignatureVerifier", "TimestampStore", "Verdict", "VerifierConfig", "access_control_dict",
-           "add_field_args", "check_field_profile", "field_config", "field_zenoh_config", "init_keys",
+           "add_field_args", "check_field_profile", "field_config", "field_zenoh_config", "gate_mavutil", "init_keys",
            "load_signing_key", "mavlink_timestamp", "node_names", "parse_sysids", "setup_signing",
            "sign_frame", "tls_dict"]
