@@ -137,11 +137,18 @@ def run_replay(argv: list[str]) -> int:
     fp = a.field
     if fp is None and (run_dir / "summary.json").is_file():
         import json
-        fp = json.loads((run_dir / "summary.json").read_text()).get("field")
+        try:
+            fp = json.loads((run_dir / "summary.json").read_text()).get("field")
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+            log.warning("%s/summary.json unreadable: replay without the ground truth", run_dir)
     field = None
     if fp:
         from sim_vehicle.world import load_field
         field = load_field(fp)
+    from .monitor import TLOG_NAME, ZLOG_NAME
+    from .errors import RecordingError
+    if not (run_dir / TLOG_NAME).is_file() and not (run_dir / ZLOG_NAME).is_file():
+        raise RecordingError(f"{run_dir}: no {TLOG_NAME} or {ZLOG_NAME} to replay")
     rep = Replayer(ReplayConfig(run_dir, a.speed, a.swarm), StateConfig(stale_after_s=a.stale_after_s))
     scorer = Scorer(rep.state, field).start() if field is not None else None
     web = WebServer(WebConfig(a.http_host, a.http_port), rep.state, field, commander=None,

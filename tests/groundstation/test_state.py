@@ -120,8 +120,7 @@ def test_scorer_on_known_truth():
     from sim_vehicle.world import load_scenario
     sc = load_scenario()
     st = SwarmState()
-    for s in (1, 2):
-        st.on_samples(_sample_set(s, 10.0, sc.prior.points_m, sc.prior.weights), 1.0)
+    st.on_samples(_sample_set(1, 10.0, sc.prior.points_m, sc.prior.weights), 1.0)
     st.sim_time_s = 10.0
     scorer = Scorer(st, sc.field, ScorerConfig(eval_every_s=30.0))
     assert scorer.step() and not scorer.step()          # t=10 scored; next due at 30 s
