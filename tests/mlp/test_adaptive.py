@@ -71,10 +71,11 @@ def test_losses_recorded_every_update_period(prior_set, cfg):
 def test_deterministic_under_a_seed(prior_set, cfg):
     runs = []
     for seed in (5, 5, 6):
-        sc = AiScoring(seed, meanvar=True)
+        sc = AiScoring(seed, adaptive=AdaptiveStdConfig(tau_visit_s=5.0), meanvar=True)
         s, out = _run(sc, prior_set, cfg, 120)
         est = sc.estimate(s, _view(120, cfg), cfg)
         runs.append((s.sigma_v, est.mu, [vu.loss for vu in out if vu.loss is not None]))
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
     assert runs[0][2] == runs[1][2]
+    assert runs[0][0].max() > 0                     # σ_v did grow (beyond τ_visit)
     assert not np.array_equal(runs[0][0], runs[2][0])
