@@ -3,6 +3,7 @@
     python -m comms listen [--connect ENDPOINT ...] [--swarm NAME] [--summary-s 5] [--quiet]
     python -m comms seed [--listen tcp/127.0.0.1:7447] [--mode peer|router] [--multicast]
     python -m comms keys init --out DIR --agents 1-5   (field-mode key material, docs/SECURITY.md)
+    python -m comms sign-proxy --key FILE [--vehicle-listen H:P --vehicle H:P --app H:P]
 """
 
 from __future__ import annotations
@@ -42,8 +43,10 @@ def _parser() -> argparse.ArgumentParser:
     se.add_argument("--lease-ms", type=int, default=2000, help="link lease (ms, default 2000)")
     se.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
     from .security.cli import add_keys_parser
+    from .security.proxy import add_proxy_parser
 
     add_keys_parser(sub)
+    add_proxy_parser(sub)
     p.add_argument("-v", "--verbose", action="store_true", help="log comms internals to stderr")
     return p
 
@@ -98,6 +101,10 @@ def main(argv: list[str] | None = None) -> int:
             from .security.cli import run_keys
 
             return run_keys(args)
+        if args.cmd == "sign-proxy":
+            from .security.proxy import run_proxy
+
+            return run_proxy(args)
         return _listen(args) if args.cmd == "listen" else _seed(args)
     except (CommsError, ValueError, OSError) as exc:
         print(f"python -m comms {args.cmd}: error: {exc}", file=sys.stderr)
