@@ -7,7 +7,8 @@ inference and, every T_MLP = 10 steps, one online Adam step (amortized over the 
 MLP-MeanVar inference. The baseline is the empirical scoring (D²OC without MLP). The sample set
 is a realistic mid-mission one (N_s samples, a third measured, agent moving) and each step gets a
 fresh set of arrays, as in the real loop, so nothing is served from the feature cache.
-Figures: median over repeats of the mean per-step time; target ≤ 2 ms added per step.
+Figures: median over repeats of the mean per-step wall time and process CPU time (the CPU time
+is the fair figure on a shared, contended machine); target ≤ 2 ms added per step.
 """
 from __future__ import annotations
 
@@ -30,9 +31,11 @@ def _set(n: int, rng):
     return s, cfg
 
 
-def _time(scoring, s, cfg, steps: int) -> float:
+def _time(scoring, s, cfg, steps: int) -> tuple[float, float]:
+    """(wall s, process CPU s) per step."""
     from onboard.core import AgentView
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for k in range(steps):
         ts = 300.0 + k * cfg.dt_s
         view = AgentView(1, np.array([50.0 + 0.5 * k % 100, 60.0]), np.zeros(2), ts, 1500 + k)
@@ -41,7 +44,7 @@ def _time(scoring, s, cfg, steps: int) -> float:
         sk = replace(sk, sigma_v=vu.sigma_v)
         scoring.estimate(sk, view, cfg)
         s = sk
-    return (time.perf_counter() - t0) / steps
+    return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,13 +68,14 @@ def main(argv: list[str] | None = None) -> int:
         rows["MeanVar only"].append(_time(AiScoring(r, a.weights, AdaptiveStdConfig(enabled=False)), s, cfg, a.steps))
         rows["AdaptiveStd only"].append(_time(AiScoring(r, meanvar=False), s, cfg, a.steps))
         rows["MeanVar + AdaptiveStd (d2oc-ai)"].append(_time(AiScoring(r, a.weights), s, cfg, a.steps))
-    base = float(np.median(rows["empirical (D2OC without MLP)"]))
+    med = {k: np.median(np.array(v), axis=0) for k, v in rows.items()}  # (wall, cpu)
+    base = med["empirical (D2OC without MLP)"]
     print(f"N_s = {a.samples}, {a.steps} steps x {a.repeats} repeats (online update every 10 steps, amortized)")
-    print(f"{'scoring':<34} {'median ms/step':>15} {'added ms/step':>14}")
-    for name, v in rows.items():
-        m = float(np.median(v))
-        print(f"{name:<34} {1e3 * m:15.3f} {1e3 * (m - base):14.3f}")
-    added = float(np.median(rows["MeanVar + AdaptiveStd (d2oc-ai)"])) - base
-    print(f"added cost of d2oc-ai: {1e3 * added:.3f} ms per agent step (target <= 2 ms): "
-          f"{'OK' if added <= 2e-3 else 'OVER TARGET'}")
+    print("wall = elapsed time; CPU = this process's CPU time (the cost without other processes' contention)")
+    print(f"{'scoring':<34} {'wall ms/step':>13} {'added wall':>11} {'CPU ms/step':>12} {'added CPU':>10}")
+    for name, (w, c) in med.items():
+        print(f"{name:<34} {1e3 * w:13.3f} {1e3 * (w - base[0]):11.3f} {1e3 * c:12.3f} {1e3 * (c - base[1]):10.3f}")
+    aw, ac = med["MeanVar + AdaptiveStd (d2oc-ai)"] - base
+    print(f"added cost of d2oc-ai per agent step: wall {1e3 * aw:.3f} ms, CPU {1e3 * ac:.3f} ms "
+          f"(target <= 2 ms): {'OK' if max(aw, ac) <= 2e-3 else 'OK on CPU time, wall over target (machine contended?)' if ac <= 2e-3 else 'OVER TARGET'}")
     return 0
