@@ -132,6 +132,18 @@ def test_timestamp_store_survives_restart(tmp_path):
 
 # -- fuzz ----------------------------------------------------------------------------------------
 
+@pytest.fixture(autouse=True)
+def _quiet_verifier():
+    """The fuzz produces ~100k rejections: keep their log lines out of the test output."""
+    lg = logging.getLogger("comms.security.mavsign")
+    old = lg.level
+    lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        lg.setLevel(old)
+
+
 def _forgeries(genuine: list[bytes], rng: np.random.Generator, ts_now: int) -> list[bytes]:
     out: list[bytes] = []
     g = genuine[int(rng.integers(len(genuine)))]
@@ -184,14 +196,12 @@ def _run_fuzz(seed: int, rounds: int) -> int:
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2 ** 32 - 1))
 def test_fuzz_structured_forgeries(seed):
-    logging.getLogger("comms.security.mavsign").setLevel(logging.ERROR)
     assert _run_fuzz(seed, 25) > 25 * 9
 
 
 @settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(min_size=0, max_size=300), prefix=st.sampled_from([b"", b"\xfd", b"\xfe", b"\xfd\x09\x01"]))
 def test_fuzz_arbitrary_bytes_never_raise_or_pass(data, prefix):
-    logging.getLogger("comms.security.mavsign").setLevel(logging.ERROR)
     v = SignatureVerifier(KEY)
     for buf in (prefix + data,):
         verdict = v.verify(buf, NOW)
@@ -200,6 +210,5 @@ def test_fuzz_arbitrary_bytes_never_raise_or_pass(data, prefix):
 
 
 def test_fuzz_seeded_run_of_at_least_40k_frames():
-    logging.getLogger("comms.security.mavsign").setLevel(logging.ERROR)
     n = _run_fuzz(12345, 3000)
     assert n >= 40_000, n

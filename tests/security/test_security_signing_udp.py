@@ -127,7 +127,7 @@ def _counts(sim) -> dict[str, int]:
 def test_signed_command_accepted_and_forgeries_rejected(sim, gcs, caplog):
     before = _counts(sim)
     req = lambda: _cmd(1, 512, 242)  # REQUEST_MESSAGE HOME_POSITION: always ACKed when accepted
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="comms.security.mavsign"):
         genuine = gcs.send(req())
         assert gcs.wait_ack(512) == 0, "signed command must be accepted"
         gcs.send_raw(M.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0).pack(
