@@ -2,7 +2,7 @@
 
     python -m comms keys init --out DIR --agents 1-5 [--days 365] [--force] [--host IP ...]
 
-Programs add ``add_field_args(parser)`` (``--field``, ``--keys-dir``, ``--field-agents``) and call
+Programs add ``add_field_args(parser)`` (``--field``/``--field-profile``, ``--keys-dir``, ``--field-agents``) and call
 ``field_zenoh_config(args, base_config, node_cn)``: without ``--field`` it returns ``base_config``
 unchanged; with it, the tls/ + access-control profile, checked by ``check_field_profile`` (a
 FieldProfileError names the open setting).
@@ -44,9 +44,10 @@ def run_keys(args) -> int:
     return 0
 
 
-def add_field_args(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("field mode")
-    g.add_argument("--field", action="store_true",
+def add_field_args(parser: argparse.ArgumentParser, flags: tuple[str, ...] = ("--field", "--field-profile")) -> None:
+    """``flags`` name the switch (programs whose ``--field`` means something else pass ``("--field-profile",)``)."""
+    g = parser.add_argument_group("field mode (docs/SECURITY.md)")
+    g.add_argument(*flags, dest="field_profile", action="store_true",
                    help="field profile: tls/ endpoints, mutual TLS, CN-keyed access control; refuses open settings")
     g.add_argument("--keys-dir", default=None, metavar="DIR", help="key directory from `python -m comms keys init`")
     g.add_argument("--field-agents", default="1-5", metavar="RANGE",
@@ -54,11 +55,11 @@ def add_field_args(parser: argparse.ArgumentParser) -> None:
 
 
 def field_zenoh_config(args, base, node_cn: str):
-    """``base`` unchanged without ``--field``; else the checked field profile for ``node_cn``."""
-    if not getattr(args, "field", False):
+    """``base`` unchanged without the field switch; else the checked field profile for ``node_cn``."""
+    if not getattr(args, "field_profile", False):
         return base
     if not getattr(args, "keys_dir", None):
-        raise SecurityError("--field needs --keys-dir DIR (from `python -m comms keys init`)")
+        raise SecurityError("the field profile needs --keys-dir DIR (from `python -m comms keys init`)")
     sec = FieldSecurity.from_key_dir(args.keys_dir, node_cn, getattr(args, "field_agents", "1-5"))
     cfg = field_config(base, sec)
     check_field_profile(cfg)
