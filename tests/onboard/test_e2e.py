@@ -37,9 +37,11 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
     from comms.runfolder import read_run
     from sim_vehicle.world.metrics import w2
 
-    steps = 700
+    steps = 1000
     procs.start("seed", ["-m", "comms", "seed", "--listen", "tcp/127.0.0.1:17501", "--duration-s", "140"])
-    procs.start("sim", sim_args(2, 10))
+    # the simulated sensor's noise is set to what the agent's model of its sensor assumes
+    # (D2ocConfig.sensor_noise_rel = 0.15, the in-process harness's sensor)
+    procs.start("sim", sim_args(2, 10, "--sensor-noise-rel", "0.15", "--sensor-noise-mult", "0.1"))
     wait_for(lambda: vehicle_status(2), 10, what="sim_vehicle up")
     for sysid in (1, 2):
         set_vehicle_param(sysid, "COM_OF_LOSS_T", 2.5)
@@ -81,11 +83,17 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
             own_then = _interp(own_t, runs[s].trajectories[s], m["t_s"])
             assert math.dist(own_then, m["own_pos_m"]) < 3.0
     assert n_merges > 0
+    # never merged while truly farther apart than r_c (+ 1 s of flight of each at 5 m/s)
+    t1, t2 = sums[1]["trajectory_times_s"], sums[2]["trajectory_times_s"]
+    for m in sums[1]["merges"]:  # never merged while truly farther apart than r_c (+ 1 s of flight)
+        d_true = math.dist(_interp(t1, runs[1].trajectories[1], m["t_s"]),
+                           _interp(t2, runs[2].trajectories[2], m["t_s"]))
+        assert d_true <= R_C + 2 * 5.0, (m, d_true)
     # the maps improve on the prior
+    w2_maps = {s: w2(*runs[s].maps[s], truth) for s in (1, 2)}
+    print(f"W2 prior {w2_prior:.2f} m, maps {w2_maps}, merges {n_merges}")
     for s in (1, 2):
-        pts, w = runs[s].maps[s]
-        w2_map = w2(pts, w, truth)
-        assert w2_map < w2_prior, (s, w2_map, w2_prior)
+        assert w2_maps[s] < w2_prior, (s, w2_maps[s], w2_prior)
 
 
 def test_ardupilot_vehicle_flown_in_guided_with_no_zenoh_seed_reachable(procs, tmp_path):
