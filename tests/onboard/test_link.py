@@ -167,3 +167,14 @@ def test_setpoints_are_finite_limited_and_fenced(vx, vy, px, py, pz):
             assert v[i] <= 1e-9
         else:
             assert v[i] >= -1e-9
+
+
+def test_sequence_fails_on_an_unsupported_autopilot_and_never_commands(link):
+    from onboard.flight import FlightConfig, FlightSequence, Phase
+    seq = FlightSequence(FlightConfig(), link)
+    link.feed(hb(autopilot=4), 0.0)  # MAV_AUTOPILOT_OPENPILOT
+    link.feed(lpn(1000), 0.0)
+    out = seq.update(0.0)
+    assert out.phase == Phase.FAILED and not out.stream_setpoints and not out.run_mission
+    sent = [m.get_type() for m in link.poll(0.0)]
+    assert "COMMAND_LONG" not in sent and "STATUSTEXT" in sent
