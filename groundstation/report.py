@@ -133,6 +133,34 @@ def _fmt(v, unit=" m"):
     return "n/a" if v is None else f"{v:.2f}{unit}"
 
 
+def _group_events(events: list) -> list[dict]:
+    """Merge events with the same text (e.g. one STATUSTEXT from five vehicles, repeated)."""
+    groups: dict[tuple, dict] = {}
+    for ev in events:
+        if not isinstance(ev, dict):
+            ev = {"text": str(ev)}
+        key = (ev.get("text", ""), ev.get("level"), str(ev.get("source", "")).split(" ")[0])
+        t = ev.get("sim_time_s")
+        g = groups.get(key)
+        if g is None:
+            groups[key] = {"t": t, "t_last": t, "n": 1, "text": ev.get("text", ""), "level": ev.get("level"),
+                           "src": [str(ev.get("source", ""))]}
+        else:
+            g["n"] += 1
+            g["t_last"] = t
+            if str(ev.get("source", "")) not in g["src"]:
+                g["src"].append(str(ev.get("source", "")))
+    out = list(groups.values())
+    for g in out:
+        kinds = {x.split(" ")[0] for x in g["src"]}
+        if len(g["src"]) > 1 and len(kinds) == 1 and all(" " in x for x in g["src"]):
+            ids = sorted(x.split(" ", 1)[1] for x in g["src"])
+            g["sources"] = f"{kinds.pop()}s {', '.join(ids)}"
+        else:
+            g["sources"] = ", ".join(g["src"])
+    return out
+
+
 def write_report(run_dir, field=None, prior=None) -> Path:
     """Figures + ``report.md`` for one run folder; returns the report path."""
     from comms.runfolder import read_run
@@ -177,16 +205,17 @@ def write_report(run_dir, field=None, prior=None) -> Path:
     events = s.get("events", [])
     if events:
         lines += ["", "## What happened", ""]
-        for ev in events[:80]:
-            if isinstance(ev, dict):
-                t = ev.get("sim_time_s")
-                ts = f"t = {t:.1f} s" if isinstance(t, (int, float)) else "t = ?"
-                lines.append(f"- {ts} · {ev.get('source', '')}: {ev.get('text', '')}"
-                             + (f" ({ev['level']})" if ev.get("level") not in (None, "info") else ""))
-            else:
-                lines.append(f"- {ev}")
-        if len(events) > 80:
-            lines.append(f"- ... {len(events) - 80} more events in summary.json")
+        groups = _group_events(events)
+        for g in groups[:60]:
+            t = g["t"]
+            ts = f"t = {t:.1f} s" if isinstance(t, (int, float)) else "t = ?"
+            if g["n"] > 1:
+                ts += f" (first of {g['n']}, last t = {g['t_last']:.1f} s)" if isinstance(g["t_last"], (int, float)) \
+                    else f" (x{g['n']})"
+            lvl = f" ({g['level']})" if g["level"] not in (None, "info") else ""
+            lines.append(f"- {ts} · {g['sources']}: {g['text']}{lvl}")
+        if len(groups) > 60:
+            lines.append(f"- ... {len(groups) - 60} more in summary.json (events)")
     lines += [""] + [f"![{p.stem}](figures/{p.name})" for p in out] + [""]
     rp = Path(run.path) / "report.md"
     rp.write_text("\n".join(lines))
