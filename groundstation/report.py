@@ -7,6 +7,7 @@ same figures. Matplotlib runs headless (Agg).
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -133,13 +134,22 @@ def _fmt(v, unit=" m"):
     return "n/a" if v is None else f"{v:.2f}{unit}"
 
 
+_AGENT_IN_TEXT = re.compile(r"\bagent (\d+)\b")
+
+
 def _group_events(events: list) -> list[dict]:
     """Merge events with the same text (e.g. one STATUSTEXT from five vehicles, repeated)."""
     groups: dict[tuple, dict] = {}
     for ev in events:
         if not isinstance(ev, dict):
             ev = {"text": str(ev)}
-        key = (ev.get("text", ""), ev.get("level"), str(ev.get("source", "")).split(" ")[0])
+        text = str(ev.get("text", ""))
+        m = _AGENT_IN_TEXT.search(text)
+        src = str(ev.get("source", ""))
+        if m and src in ("launcher", "operator"):       # "agent 3 paused ..." -> source "agent 3"
+            src, text = f"agent {m.group(1)}", _AGENT_IN_TEXT.sub("agent", text, count=1)
+            ev = {**ev, "text": f"[{ev.get('source')}] {text}", "source": src}
+        key = (ev.get("text", ""), ev.get("level"), src.split(" ")[0])
         t = ev.get("sim_time_s")
         g = groups.get(key)
         if g is None:

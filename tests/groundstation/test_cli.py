@@ -48,7 +48,8 @@ def test_report_cli_writes_figures_and_says_what_happened(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "report:" in r.stdout
     md = (d / "report.md").read_text()
-    assert "20.00 m" in md and "35.00 m" in md and "What happened" in md and "agent 2 killed" in md
+    assert "20.00 m" in md and "35.00 m" in md and "What happened" in md
+    assert "agent 2: [launcher] fault: agent killed" in md
     assert "Fault injection" in md
     for name in ("panels.png", "w2.png", "mlp_loss.png"):
         png = (d / "figures" / name).read_bytes()

@@ -35,7 +35,7 @@ def test_short_mission_with_faults_completes_and_reports(tmp_path):
     assert s["w2_map_final"] is not None and 1.0 < s["w2_map_final"] < 80.0
     assert len(s["series"]["t_s"]) >= 2 and s["timings"]["speedup_held"] > 1.0
     md = (out / "report.md").read_text()
-    assert "agent 2 killed" in md and "Fault injection" in md
+    assert "agent 2: [launcher] fault: agent killed" in md and "Fault injection" in md
     assert (out / "figures" / "w2.png").is_file() and (out / "mavlink.tlog").stat().st_size > 10_000
     assert (out / "agents" / "agent1" / "summary.json").is_file()
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
