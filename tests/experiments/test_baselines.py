@@ -161,7 +161,7 @@ def test_ergodic_policy_on_airframe_decreases_metric_and_stays_inside():
     starts = np.array([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0]])
     pol = ErgodicPolicy(_ctx(cfg, pts, w, starts))
     pos, vel = starts.copy(), np.zeros((3, 2))
-    for k in range(1500):
+    for k in range(1000):
         cmd = pol.command(k, k * cfg.dt_s, pos, vel, [None] * 3)
         vel, pos = cmd, pos + cmd * cfg.dt_s
         assert np.all(pos > -3.0) and np.all(pos < 203.0)

@@ -133,10 +133,10 @@ def test_bad_arguments_are_rejected_before_any_run(tmp_path):
 def test_compare_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray", reason="Ray is an optional extra (pip install ray)")
     out = tmp_path / "ray"
-    rc = main(["--fields", "compact", "--methods", "random", "--seeds", "2", "--steps", "20", "--agents", "2",
+    rc = main(["--fields", "compact", "--methods", "random", "lloyd", "--seeds", "1", "--steps", "20", "--agents", "2",
                "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--ray", "auto",
                "--out", str(out), "--no-progress"])
     assert rc == 0
     rows = _rows(out / "results.csv")
     assert len(rows) == 2 and not any(r["error"] for r in rows)
-    assert {r["seed"] for r in rows} == {"0", "1"}
+    assert {r["method"] for r in rows} == {"random", "lloyd"}
