@@ -86,10 +86,13 @@ def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None
     """Fig. 3 style: W2 vs time, one curve per series, the prior level and the floor."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for name, (t, v) in series.items():
+    fixed = {"team map": ("tab:blue", "-"), "coverage": ("tab:gray", "--")}
+    others = iter(["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"] * 10)
+    for name, (t, v) in sorted(series.items(), key=lambda kv: (kv[0] not in fixed, kv[0])):
         if len(t):
             thin = name.startswith("agent")
-            ax.plot(t, v, lw=0.9 if thin else 1.8, alpha=0.75 if thin else 1.0, label=name)
+            color, ls = fixed.get(name, (next(others), "-"))
+            ax.plot(t, v, lw=0.9 if thin else 1.8, alpha=0.75 if thin else 1.0, label=name, color=color, ls=ls)
     if prior_level is not None:
         ax.axhline(prior_level, color="tab:orange", ls="-", lw=1.5, label="static prior")
     if floor is not None:

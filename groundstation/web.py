@@ -130,10 +130,13 @@ class WebServer:
         period = 1.0 / self.cfg.rate_hz
         while True:
             await asyncio.sleep(period)
+            try:
+                self.state.tick(self.clock())      # stale checks run with or without a browser
+            except Exception:
+                log.exception("state tick failed")
             if not self.clients:
                 continue
             try:
-                self.state.tick(self.clock())
                 text = self._snapshot_json()
             except Exception:
                 log.exception("snapshot failed")
