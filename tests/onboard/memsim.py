@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from comms import MemoryBus, MemoryTransport
 from comms.dialect import load_mavlink
 from onboard.agent import Agent
