@@ -201,6 +201,9 @@ def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str])
             rs = [r for r in ok if r["field"] == f and r["method"] == m]
             if not rs:
                 continue
+            # joined sweeps may mix series resolutions: plot the finest one available
+            longest = max(len(r["w2_map_series"]) for r in rs)
+            rs = [r for r in rs if len(r["w2_map_series"]) == longest]
             n = min(len(r["w2_map_series"]) for r in rs)
             t = np.asarray(rs[0]["times_s"][:n])
             y = np.array([r["w2_map_series"][:n] for r in rs])
