@@ -166,7 +166,7 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
     """The team run folder: maps from the agents' own final run folders when given (else the last
     sample sets heard), trajectories from MAVLink positions, W2 computed here against the GT."""
     from comms.runfolder import write_run
-    maps = agent_maps if agent_maps else state.maps()
+    maps = dict(sorted((agent_maps if agent_maps else state.maps()).items()))
     traj = state.trajectories()
     summary = {"method": summary_extra.pop("method", "d2oc"), "seed": summary_extra.pop("seed", None),
                "harness": "networked", "field": cfg.field_path, "prior": cfg.prior_path,
