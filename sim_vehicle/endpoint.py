@@ -49,6 +49,7 @@ class VehicleEndpoint(ProtocolMixin):
         self.enc = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=1)
         self.outbox: list[Out] = []
         self._after_ack: list[Out] = []
+        self.rejected_by_kind: dict[str, int] = {}
         self.now_s = 0.0
         self.home_m = (float(cfg.start_pos_m[0]), float(cfg.start_pos_m[1]))
         self.truth_pos = np.array([self.home_m[0], self.home_m[1], 0.0])
@@ -63,6 +64,8 @@ class VehicleEndpoint(ProtocolMixin):
         self.landed = True
         self.landed_since_s = 0.0
         self.mode = FlightMode.HOLD
+        self.mode_since_s = 0.0
+        """Sim time of the last mode change (for tests and the status)."""
         self.hold_target = self.truth_pos.copy()
         self.takeoff_z_m = 0.0
         self.hold_brake = False
@@ -180,6 +183,7 @@ class VehicleEndpoint(ProtocolMixin):
             return
         old = self.mode
         self.mode = mode
+        self.mode_since_s = self.now_s
         p = self.est_pos  # targets live in the estimate's frame, like the controller
         if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.MANUAL,
                     FlightMode.BRAKE, FlightMode.READY, FlightMode.MISSION):

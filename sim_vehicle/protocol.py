@@ -18,6 +18,8 @@ log = logging.getLogger(__name__)
 class ProtocolMixin:
     """Message handlers; the state they act on lives in VehicleEndpoint."""
 
+    rejected_by_kind: dict[str, int]
+
     def handle(self, msg, link: str, now_s: float) -> None:
         """Process one decoded message that arrived on ``link`` at sim time ``now_s``."""
         self.now_s = max(self.now_s, now_s)
@@ -29,8 +31,10 @@ class ProtocolMixin:
         try:
             getattr(self, handler)(msg, link)
         except RejectedMessage as exc:
-            log.warning("sysid %d: rejected %s from %d/%d on %s: %s", self.sysid, kind,
-                        msg.get_srcSystem(), msg.get_srcComponent(), link, exc)
+            n = self.rejected_by_kind[kind] = self.rejected_by_kind.get(kind, 0) + 1
+            if n <= 20 or n % 1000 == 0:  # a hostile flood must not flood the log
+                log.warning("sysid %d: rejected %s #%d from %d/%d on %s: %s", self.sysid, kind, n,
+                            msg.get_srcSystem(), msg.get_srcComponent(), link, exc)
 
     def _target_ok(self, msg, allow_broadcast: bool = True) -> bool:
         ts = getattr(msg, "target_system", self.sysid)

@@ -12,7 +12,7 @@ GUIDED, LAND = 4, 9
 
 
 def test_ardupilot_guided_flight(sim_factory):
-    st = sim_factory(1, OFFSET, "--speedup", "10", "--autopilot", "ardupilot", "--ekf-wait-s", "3")
+    st = sim_factory(1, OFFSET, "--speedup", "5", "--autopilot", "ardupilot", "--ekf-wait-s", "3")
     c = MavClient(API_OUT + OFFSET, API_IN + OFFSET)
     gcs = MavClient(GCS_OUT + OFFSET, GCS_IN + OFFSET)
     try:

@@ -11,7 +11,7 @@ from mavclient import API_IN, API_OUT, GCS_IN, GCS_OUT, MavClient, mavlink, nan_
 
 pytestmark = pytest.mark.timeout(90)
 OFFSET = 100
-SPEEDUP = "10"
+SPEEDUP = "5"  # 1 s of sim (COM_OF_LOSS_T) = 200 ms of wall: survives a loaded machine
 
 
 @pytest.fixture
@@ -104,11 +104,15 @@ def test_arm_takeoff_offboard_failsafe_land(sim2):
         c.drain(0.02)
     lp = c.match("LOCAL_POSITION_NED", 2)
     assert lp.y - x0 > 2.0 and lp.vy > 1.0
-    # setpoints stopped at t_last: the vehicle leaves OFFBOARD within COM_OF_LOSS_T + 0.2 s sim
+    # setpoints stopped: the vehicle leaves OFFBOARD within COM_OF_LOSS_T + 0.2 s of sim time,
+    # judged on the vehicle's clock (last accepted setpoint -> mode change) ...
     hb = c.match("HEARTBEAT", 10, cond=lambda m: px4_mode(m) != (6, 0))
     t_fs = c.sim_time_s(1)
     assert hb is not None and px4_mode(hb) == (4, 3)  # Hold (COM_OBL_RC_ACT = 5)
-    assert 0.8 <= t_fs - t_last <= 1.0 + 0.2
+    v_sp, v_mode = st.call(lambda s: (s.core.vehicles[0].setpoint_time_s, s.core.vehicles[0].mode_since_s))
+    assert 1.0 <= v_mode - v_sp <= 1.0 + 0.2
+    # ... and as the client sees it (its clock reading lags by up to a telemetry period + scheduling)
+    assert 0.8 <= t_fs - t_last <= 1.0 + 1.0
     assert any("Offboard lost" in t for t in c.texts())
     # hold: it stops
     c.wait_sim(1, 2.0)
