@@ -342,6 +342,8 @@ def run_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
         if run.stop.is_set():
             event("interrupted by the operator (Ctrl-C): shutting down", mon.state.sim_time_s)
     finally:
+        if mon is not None:
+            mon.state.frozen = True
         for i in range(1, cfg.n + 1):
             pr = run.procs.get(f"agent{i}")
             if pr is not None:
@@ -389,7 +391,9 @@ def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_p
         if loss:
             mlp_loss[f"agent{i}"] = loss
         agents_info[f"agent{i}"] = {"run_folder": str(d), "exit_code": agent_exit.get(i),
-                                    "exit": r.summary.get("exit"), "steps_done": r.summary.get("steps_done")}
+                                    "exit": r.summary.get("exit"), "steps_done": r.summary.get("steps_done"),
+                                    "merges": r.summary.get("merges"),
+                                    "peer_gated_out": (r.summary.get("counters") or {}).get("peer_gated_out")}
     heard = mon.state.maps() if mon is not None else {}
     for s, m in heard.items():       # killed agents: the last sample set the ground station heard
         if s not in agent_maps:

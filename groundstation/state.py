@@ -117,6 +117,7 @@ class SwarmState:
         self.pending_cmds: dict[tuple[int, int], dict] = {}
         self.commands: list[dict] = []
         self.counters = {"mavlink_msgs": 0, "zenoh_msgs": 0, "zenoh_dropped": 0}
+        self.frozen = False   # set when the mission is over: no more stale alerts while shutting down
 
     # ------------------------------------------------------------------ alerts
     def alert(self, now_s: float, level: str, source: str, text: str) -> None:
@@ -267,6 +268,8 @@ class SwarmState:
     def tick(self, now_s: float) -> None:
         """Time-driven checks (stale heartbeats); call a few times a second."""
         with self.lock:
+            if self.frozen:
+                return
             for v in self.vehicles.values():
                 stale = now_s - v.last_hb_wall_s > self.cfg.stale_after_s
                 if stale and not v.stale:
