@@ -356,6 +356,10 @@ def run_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
     return _finish(cfg, mon, run, out_dir, agent_exit, wall_mission, t_wall0, field_path, prior_path, out)
 
 
+def _count(v):
+    return len(v) if isinstance(v, list) else v
+
+
 def _auto_resume(mon, run, agent_exit, last_resume, every_s, sim_t, event) -> None:
     from comms import FlightState
     st = mon.state
@@ -392,7 +396,7 @@ def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_p
             mlp_loss[f"agent{i}"] = loss
         agents_info[f"agent{i}"] = {"run_folder": str(d), "exit_code": agent_exit.get(i),
                                     "exit": r.summary.get("exit"), "steps_done": r.summary.get("steps_done"),
-                                    "merges": r.summary.get("merges"),
+                                    "merges": _count(r.summary.get("merges")),
                                     "peer_gated_out": (r.summary.get("counters") or {}).get("peer_gated_out")}
     heard = mon.state.maps() if mon is not None else {}
     for s, m in heard.items():       # killed agents: the last sample set the ground station heard
