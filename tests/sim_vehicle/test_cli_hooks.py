@@ -22,7 +22,9 @@ def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
 
 
 def test_help_documents_every_flag_with_units():
-    out = run_cli("--help").stdout
+    from sim_vehicle.cli import build_parser
+
+    out = build_parser().format_help()
     for flag in ("--n", "--field", "--speedup", "--host", "--api-out-base", "--api-in-base", "--gcs-out",
                  "--gcs-in-base", "--seed", "--start", "--wind-speed-m-s", "--sensor-noise-rel",
                  "--gps-noise-m", "--battery-mah", "--autopilot", "--control-port", "--duration-s"):
