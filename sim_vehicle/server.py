@@ -460,7 +460,8 @@ class SimServer:
         for i, v in enumerate(self.core.vehicles):
             lk = self.links[i] if i < len(self.links) else {}
             vs.append({
-                "sysid": v.sysid, "mode": v.mode.name, "armed": v.armed, "landed": v.landed,
+                "sysid": v.sysid, "mode": v.mode.name, "mode_since_s": v.mode_since_s,
+                "custom_mode": v.custom_mode(), "armed": v.armed, "landed": v.landed,
                 "pos_m": [round(float(x), 3) for x in v.truth_pos],
                 "battery": round(v.battery.remaining, 4), "counters": dict(v.counters),
                 "inbox_dropped": self.inbox_dropped[i],
