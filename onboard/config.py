@@ -71,7 +71,7 @@ class AgentConfig:
     """Setpoint stream rate in Hz of vehicle time (>= 5)."""
     status_rate_hz: float = 2.0
     """AgentStatusMsg rate in Hz of vehicle time."""
-    geofence_margin_m: float = 2.0
+    geofence_margin_m: float = 5.0
     """Setpoints keep the vehicle this far inside the domain."""
     max_speed_m_s: float = 5.0
     """Horizontal setpoint limit (m/s): the paper's v_max."""

@@ -2,9 +2,11 @@
 
 ``safe_velocity`` turns the D²OC command (east, north) and the altitude target into a 3-D velocity
 (x east, y north, z up) that is always finite, never faster than the limits, and never carries
-the vehicle out of the geofence: the position ``lookahead_s`` ahead must stay inside the domain
-shrunk by ``margin_m``; a component that would leave it is cut to reach the boundary (and points
-back inside when the vehicle is already outside). Altitude is held by a P-loop on vz.
+the vehicle out of the geofence: per axis, the speed toward an edge of the domain shrunk by
+``margin_m`` is at most sqrt(2·a·d) for the distance d left (a = ``brake_accel_m_s2``, below the
+vehicle's tilt-limited deceleration), so the vehicle can always stop before the margin; beyond the
+margin the component points back inside (reaching it in ``lookahead_s``). Altitude is held by a
+P-loop on vz.
 """
 from __future__ import annotations
 
@@ -22,10 +24,13 @@ class SetpointLimits:
 
     domain_m: tuple[float, float, float, float] = (0.0, 200.0, 0.0, 200.0)
     """Geofence (xmin, xmax, ymin, ymax) in metres: the mission domain."""
-    margin_m: float = 2.0
+    margin_m: float = 5.0
     """Keep this far inside the domain edge."""
     lookahead_s: float = 1.0
-    """Check the position the setpoint reaches after this long."""
+    """Beyond the margin, head back to it within this long."""
+    brake_accel_m_s2: float = 1.0
+    """Deceleration the fence plans with (the vehicle manages g·tan 10° ≈ 1.7 m/s²; the rest
+    covers its response lag)."""
     max_speed_m_s: float = 5.0
     """Horizontal speed limit (m/s)."""
     max_climb_m_s: float = 1.5
@@ -65,14 +70,15 @@ def safe_velocity(cmd_xy_m_s, pos_m, alt_target_m: float, lim: SetpointLimits) -
     fenced = False
     if np.all(np.isfinite(pos[:2])):
         x0, x1, y0, y1 = lim.domain_m
-        m, la = lim.margin_m, lim.lookahead_s
+        m, la, a = lim.margin_m, lim.lookahead_s, lim.brake_accel_m_s2
         for i, (lo, hi) in enumerate(((x0 + m, x1 - m), (y0 + m, y1 - m))):
-            ahead = pos[i] + v[i] * la
-            if ahead > hi and v[i] > (hi - pos[i]) / la:
-                v[i] = (hi - pos[i]) / la
+            up = _toward_limit(hi - pos[i], a, la)     # largest allowed velocity toward hi
+            down = _toward_limit(pos[i] - lo, a, la)   # largest allowed speed toward lo
+            if v[i] > up:
+                v[i] = up
                 fenced = True
-            elif ahead < lo and v[i] < (lo - pos[i]) / la:
-                v[i] = (lo - pos[i]) / la
+            elif v[i] < -down:
+                v[i] = -down
                 fenced = True
         sp = math.hypot(v[0], v[1])
         if sp > lim.max_speed_m_s:
@@ -88,3 +94,10 @@ def safe_velocity(cmd_xy_m_s, pos_m, alt_target_m: float, lim: SetpointLimits) -
         out = np.zeros(3)
         non_finite = True
     return SetpointCheck(out, non_finite, speed_limited, fenced)
+
+
+def _toward_limit(d_m: float, a_m_s2: float, lookahead_s: float) -> float:
+    """Velocity bound toward an edge d_m away: sqrt(2·a·d) inside, −overshoot/lookahead beyond."""
+    if d_m >= 0:
+        return math.sqrt(2.0 * a_m_s2 * d_m)
+    return d_m / lookahead_s

@@ -143,7 +143,8 @@ def test_stacks_mode_numbers():
     assert ARDUPILOT.takeoff_params(12.0)[6] == 12.0 and math.isnan(PX4.takeoff_params(12.0)[6])
 
 
-LIM = SetpointLimits(domain_m=(0.0, 200.0, 0.0, 200.0), margin_m=2.0, lookahead_s=1.0, max_speed_m_s=5.0)
+LIM = SetpointLimits(domain_m=(0.0, 200.0, 0.0, 200.0), margin_m=2.0, lookahead_s=1.0, max_speed_m_s=5.0,
+                     brake_accel_m_s2=1.0)
 num = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
@@ -160,9 +161,9 @@ def test_setpoints_are_finite_limited_and_fenced(vx, vy, px, py, pz):
         if 2.0 <= px <= 198.0 and 2.0 <= py <= 198.0:
             assert v[0] == 0.0 and v[1] == 0.0
     for i, p in enumerate((px, py)):
-        ahead = p + v[i] * LIM.lookahead_s
-        if 2.0 <= p <= 198.0:  # inside: never heads out of the fence
-            assert 2.0 - 1e-6 <= ahead <= 198.0 + 1e-6
+        stop = p + np.sign(v[i]) * v[i] ** 2 / (2 * LIM.brake_accel_m_s2)
+        if 2.0 <= p <= 198.0:  # inside: can always brake before the margin
+            assert 2.0 - 1e-6 <= stop <= 198.0 + 1e-6
         elif p > 198.0:  # outside: never heads further out
             assert v[i] <= 1e-9
         else:

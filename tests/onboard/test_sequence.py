@@ -133,3 +133,17 @@ def test_comm_loss_option_drops_received_peer_sets():
     merged = sum(len(a.mission.merges) for a in w.agents)
     published = sum(a.mission.counters["published"] for a in w.agents)
     assert published >= 20 and merged <= 0.3 * published
+
+
+def test_a_map_pulling_at_the_edge_never_breaches_the_geofence(tmp_path):
+    prior = tmp_path / "edge_prior.npz"
+    pts = np.column_stack([np.linspace(60, 140, 30), np.full(30, 0.5)])  # all mass on the south edge
+    np.savez(prior, points=pts, weights=np.ones(30))
+    w = MemWorld(n=1, agent_kw=dict(steps=150, n_agents=1, prior_path=prior))
+    a, v = w.agents[0], w.vehicle()
+    min_y = []
+    assert w.run_until(lambda: a.flight.phase == Phase.MISSION, 60)
+    w.run_until(lambda: (min_y.append(v.truth_pos[1]) and False) or a.mission.done, 60)
+    assert a.mission.done and v.mode == FlightMode.OFFBOARD and not v.fence_breached
+    assert min(min_y) >= 3.5, min(min_y)  # stopped near the 5 m margin (braking planned), not at the edge
+    assert a.setpoint_counters["fenced"] > 0 and min(min_y) < 12.0  # it did push toward the edge
