@@ -240,8 +240,14 @@ def run_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
                                     swarm=cfg.swarm, field_path=field_path, prior_path=prior_path,
                                     title=f"D2OC mission · {cfg.n} agents · {cfg.speedup:g}x")).start()
         print(f"[mission] dashboard: {mon.url}   output: {out_dir}", file=out, flush=True)
+        from sim_vehicle.world import SensorConfig
+        sens = SensorConfig()    # the in-process harness's sensor (Table 1), not the CLI's defaults
         _spawn(run, "sim_vehicle", [py, "-m", "sim_vehicle", "--n", str(cfg.n), "--speedup", str(cfg.speedup),
                                     "--field", field_path, "--seed", str(cfg.seed),
+                                    "--sensor-radius-m", str(sens.radius_m),
+                                    "--sensor-points", str(sens.points_per_frame),
+                                    "--sensor-noise-rel", str(sens.noise_rel),
+                                    "--sensor-noise-mult", str(sens.noise_mult),
                                     "--api-out-base", str(api_out), "--api-in-base", str(api_in),
                                     "--gcs-out", str(gcs_out), "--gcs-in-base", str(gcs_in),
                                     "--control-port", str(control), "--log-level", "WARNING"], logs, env)
