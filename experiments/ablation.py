@@ -56,15 +56,20 @@ def _truth(field_name: str, sc):
     return _TRUTH_CACHE[field_name]
 
 
+_CORE_HASH: list[str] = []
+
+
 def core_source_hash() -> str:
-    """Hash of the D²OC core's source files, recorded with every mission (runs are comparable
-    only when they used the same core)."""
-    import hashlib
-    import onboard.core
-    h = hashlib.sha256()
-    for f in sorted(Path(onboard.core.__file__).parent.glob("*.py")):
-        h.update(f.read_bytes())
-    return h.hexdigest()[:12]
+    """Hash of the D²OC core's source files as this process first imported them, recorded with
+    every mission (runs are comparable only when they used the same core)."""
+    if not _CORE_HASH:
+        import hashlib
+        import onboard.core
+        h = hashlib.sha256()
+        for f in sorted(Path(onboard.core.__file__).parent.glob("*.py")):
+            h.update(f.read_bytes())
+        _CORE_HASH.append(h.hexdigest()[:12])
+    return _CORE_HASH[0]
 
 
 def run_one(job: dict) -> dict:
@@ -83,6 +88,7 @@ def run_one(job: dict) -> dict:
                 "w2_map_series": [], "mlp_loss": {}, "direct": True}
     from onboard.mlp.torch_models import configure_torch
     configure_torch()
+    core_hash = core_source_hash()
     opts = {"mlp_weights": job["weights"]} if job.get("weights") else {}
     if job.get("adaptive"):
         opts["adaptive"] = job["adaptive"]
@@ -95,7 +101,7 @@ def run_one(job: dict) -> dict:
             "w2_prior": w2_prior, "w2_floor": floor, "wall_s": time.perf_counter() - t0,
             "times_s": r.times_s, "w2_map_series": r.w2_map_series,
             "mlp_loss": {k: [list(x) for x in v] for k, v in loss.items()}, "direct": False,
-            "core_hash": core_source_hash()}
+            "core_hash": core_hash}
 
 
 def _job_key(job: dict) -> str:
@@ -132,7 +138,7 @@ def run_cached(job: dict) -> dict:
 def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> tuple[list[dict], str]:
     """Per (field, method) statistics and the Markdown report."""
     stats = []
-    md = ["| field | method | final W2 (m) mean ± sd | W2 / floor | prior W2 (m) | floor (m) | AI wins vs d2oc | median AI gain vs d2oc |",
+    md = ["| field | method | final W2 (m) mean ± sd | W2 / floor | prior W2 (m) | floor (m) | wins vs d2oc (same seed) | median gain vs d2oc |",
           "|---|---|---|---|---|---|---|---|"]
     for f in fields:
         by = {m: {r["seed"]: r for r in rows if r["field"] == f and r["method"] == m} for m in methods}
@@ -309,6 +315,16 @@ def main(argv: list[str] | None = None) -> int:
                     _progress(rows[-1], len(rows), len(jobs), t0)
     except KeyboardInterrupt:
         print(f"interrupted after {len(rows)} missions; writing what is done", file=sys.stderr)
+    # tabulate only (field, seed) pairs on which every method finished (like-for-like)
+    done = {(r["field"], r["seed"], r["method"]) for r in rows}
+    complete = {(f, s) for (f, s, _) in done if all((f, s, m) in done for m in methods)}
+    dropped = len(rows) - sum((r["field"], r["seed"]) in complete for r in rows)
+    if dropped:
+        print(f"note: {dropped} mission(s) left out of the table: their seed lacks another method's result")
+    rows = [r for r in rows if (r["field"], r["seed"]) in complete]
+    if not rows:
+        print("error: no seed has results for every method", file=sys.stderr)
+        return 1
     rows.sort(key=lambda r: (fields.index(r["field"]), r["seed"], methods.index(r["method"])))
     cols = ["field", "seed", "method", "steps", "w2_map_final", "w2_coverage_final", "w2_prior",
             "w2_floor", "wall_s"]
@@ -319,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
             w.writerow([r[c] if not isinstance(r[c], float) else f"{r[c]:.4f}" for c in cols])
     stats, md = summarize(rows, fields, methods)
     cmd = "python -m experiments ablation " + " ".join(argv if argv is not None else sys.argv[2:])
-    text = (f"# Ablation: final team-map W2 (2 m grid), {a.steps} steps, seeds {a.seed0}..{a.seed0 + a.seeds - 1}\n\n"
+    seeds_by_field = {f: sorted({r["seed"] for r in rows if r["field"] == f}) for f in fields}
+    text = (f"# Ablation: final team-map W2 (2 m grid), {a.steps} steps\n\n"
+            f"Seeds per field: {', '.join(f'{f}: {s}' for f, s in seeds_by_field.items())}\n\n"
             f"Command: `{cmd.strip()}`\n\n{md}\n\n"
             "AI wins = seeds on which the method's final W2 is lower than d2oc's on the same seed; "
             "gain = median over seeds of 1 − W2(method)/W2(d2oc).\n")
