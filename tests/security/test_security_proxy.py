@@ -1,0 +1,88 @@
+"""The signing proxy lets MAVSDK 4.x (no signing support) fly a signed vehicle; without it, it cannot.
+
+Ports: vehicle API out 54542 (the proxy listens there), API in 54582, GCS 54552 / 58572, MAVSDK app
+side 54546.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from comms.security.proxy import ProxyCore, SigningProxy
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+from sim_vehicle.cli import build_parser, config_from_args  # noqa: E402
+from sim_vehicle.runner import ServerThread  # noqa: E402
+
+pytestmark = pytest.mark.timeout(60)
+API_OUT, API_IN, GCS_OUT, GCS_IN, APP = 54542, 54582, 54552, 58572, 54546
+
+
+def _wait(pred, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return bool(pred())
+
+
+@pytest.fixture
+def keyed_sim(keydir):
+    if "--signing-key" not in build_parser()._option_string_actions:
+        pytest.skip("sim_vehicle has no --signing-key yet")
+    args = build_parser().parse_args(["--n", "1", "--api-out-base", str(API_OUT), "--api-in-base", str(API_IN),
+                                      "--gcs-out", str(GCS_OUT), "--gcs-in-base", str(GCS_IN), "--tcp-base", "0",
+                                      "--speedup", "4", "--signing-key", str(keydir / "mavlink.key")])
+    cfg, field = config_from_args(args)
+    st = ServerThread(cfg, field).start()
+    try:
+        yield st
+    finally:
+        st.stop()
+
+
+def _mavsdk(port: int):
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    assert int(m.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
+    return m
+
+
+def test_mavsdk_arms_a_signed_vehicle_only_through_the_proxy(keyed_sim, keydir):
+    key = (keydir / "mavlink.key").read_bytes()
+    # 1) MAVSDK straight on the vehicle's port: it sees the vehicle but its (unsigned) arm is dropped
+    m = _mavsdk(API_OUT)
+    try:
+        system = m.first_autopilot(10.0)
+        assert system is not None
+        action = Action(system)
+        with pytest.raises(Exception):
+            action.arm()
+        assert not keyed_sim.call(lambda s: s.core.vehicles[0].armed)
+        rejected = keyed_sim.call(lambda s: s.signing[0].counts().get("unsigned", 0))
+        assert rejected > 0
+    finally:
+        m.destroy()
+    # 2) through the signing proxy: telemetry verified on the way in, commands signed on the way out
+    core = ProxyCore(key, link_id=7)
+    proxy = SigningProxy(core, ("127.0.0.1", API_OUT), ("127.0.0.1", API_IN), ("127.0.0.1", APP)).start()
+    m = _mavsdk(APP)
+    try:
+        system = m.first_autopilot(10.0)
+        assert system is not None and system.get_system_id() == 1
+        tel, action = Telemetry(system), Action(system)
+        assert _wait(lambda: (p := tel.position()) and p.latitude_deg == p.latitude_deg, 5.0)
+        action.arm()
+        assert _wait(tel.armed, 3.0) and keyed_sim.call(lambda s: s.core.vehicles[0].armed)
+        action.disarm()
+        assert _wait(lambda: not tel.armed(), 3.0)
+        assert core.stats["to_vehicle"] > 0 and core.verifier.counts.get("signed_ok", 0) > 0
+    finally:
+        m.destroy()
+        proxy.close()
