@@ -2,6 +2,7 @@
 
     python -m comms listen [--connect ENDPOINT ...] [--swarm NAME] [--summary-s 5] [--quiet]
     python -m comms seed [--listen tcp/127.0.0.1:7447] [--mode peer|router] [--multicast]
+                         [--field --keys-dir DIR --field-agents 1-5]   (tls/ + CN access control)
     python -m comms keys init --out DIR --agents 1-5   (field-mode key material, docs/SECURITY.md)
     python -m comms sign-proxy --key FILE [--vehicle-listen H:P --vehicle H:P --app H:P]
 """
@@ -42,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     se.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
     se.add_argument("--lease-ms", type=int, default=2000, help="link lease (ms, default 2000)")
     se.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
+    from .security.cli import add_field_args
+
+    add_field_args(se)
     from .security.cli import add_keys_parser
     from .security.proxy import add_proxy_parser
 
@@ -83,9 +87,18 @@ def _listen(args) -> int:
 def _seed(args) -> int:
     from .session import open_seed
 
+    security = None
+    if args.field_profile:
+        from .security import FieldSecurity, SecurityError
+
+        if not args.keys_dir:
+            raise SecurityError("--field needs --keys-dir DIR (from `python -m comms keys init`)")
+        security = FieldSecurity.from_key_dir(args.keys_dir, "sim", args.field_agents)
     stop = _stop_event(args.duration_s)
-    with open_seed(args.listen, mode=args.mode, multicast_scouting=args.multicast, link_lease_ms=args.lease_ms):
-        print(f"seed listening on {args.listen} (mode {args.mode}, multicast "
+    with open_seed(args.listen, mode=args.mode, multicast_scouting=args.multicast, link_lease_ms=args.lease_ms,
+                   security=security):
+        listen = args.listen.replace("tcp/", "tls/", 1) if security is not None else args.listen
+        print(f"seed listening on {listen} (mode {args.mode}, multicast "
               f"{'on' if args.multicast else 'off'}); Ctrl-C to stop", flush=True)
         stop.wait()
     print("seed closed", flush=True)

@@ -508,12 +508,18 @@ class SeedSession:
 
 
 def open_seed(endpoint: str = DEFAULT_SEED_ENDPOINT, mode: str = "peer", multicast_scouting: bool = False,
-              link_lease_ms: int = 2000) -> SeedSession:
+              link_lease_ms: int = 2000, security=None) -> SeedSession:
     """Open a zenoh peer (or router) listening on ``endpoint`` and connecting nowhere.
 
     Agents and the ground station connect to it; with gossip on they then mesh directly. The
     seed carries no application traffic of its own. TransportError when the port is taken.
+    ``security`` (a comms.security.FieldSecurity) opens it with the field profile (tls/, checked).
     """
     cfg = ZenohConfig(mode=mode, listen_endpoints=(endpoint,), connect_endpoints=(),
                       multicast_scouting=multicast_scouting, link_lease_ms=link_lease_ms)
+    if security is not None:
+        from .security.field import check_field_profile, field_config
+
+        cfg = field_config(cfg, security)
+        check_field_profile(cfg)
     return SeedSession(endpoint=endpoint, mode=mode, session=open_session(cfg))

@@ -91,3 +91,31 @@ def test_cli_helper_refuses_field_without_keys(keydir):
     open_base = dataclasses.replace(base, multicast_scouting=True)
     with pytest.raises(FieldProfileError, match="multicast"):
         field_zenoh_config(p.parse_args(["--field", "--keys-dir", str(keydir)]), open_base, "gcs")
+
+
+def test_seed_cli_refuses_an_open_field_seed(keydir, capsys):
+    from comms.__main__ import main as comms_main
+
+    assert comms_main(["seed", "--listen", "tcp/127.0.0.1:17794", "--field", "--multicast",
+                       "--keys-dir", str(keydir)]) == 2
+    assert "multicast_scouting is on" in capsys.readouterr().err
+    assert comms_main(["seed", "--listen", "tcp/127.0.0.1:17794", "--field"]) == 2
+    assert "--keys-dir" in capsys.readouterr().err
+
+
+def test_open_seed_with_security_listens_on_tls(keydir):
+    import time
+
+    from comms.session import ZenohTransport, open_seed
+
+    sec = FieldSecurity.from_key_dir(keydir, "sim", "1-5")
+    with open_seed("tcp/127.0.0.1:17795", security=sec) as seed:
+        cfg = field_config(ZenohConfig(listen_endpoints=("tcp/127.0.0.1:17796",),
+                                       connect_endpoints=("tcp/127.0.0.1:17795",), history=False),
+                           FieldSecurity.from_key_dir(keydir, "agent1", "1-5"))
+        with ZenohTransport(cfg, "agent1") as tr:
+            seed_zid = str(seed.session.info.zid())
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end and seed_zid not in {str(z) for z in tr.session.info.peers_zid()}:
+                time.sleep(0.05)
+            assert seed_zid in {str(z) for z in tr.session.info.peers_zid()}, "a tls/ agent must reach the tls seed"
