@@ -59,6 +59,7 @@ class MavConnection:
         self.url = url
         self.max_batch = max_batch
         self.send_errors = 0
+        self.parse_errors = 0
         try:
             kw: dict[str, Any] = dict(source_system=sysid, source_component=COMPANION_COMPID,
                                       dialect=DIALECT_NAME, robust_parsing=True)
@@ -87,9 +88,18 @@ class MavConnection:
         for _ in range(self.max_batch):
             try:
                 m = self.conn.recv_msg()
+                if m is None:
+                    # a datagram may carry several messages (PX4 packs them): recv_msg returns one
+                    # per call and gives up when the socket is empty, so drain the parser too
+                    m = self.conn.mav.parse_char(b"")
             except (OSError, ConnectionError) as exc:
                 log.warning("%s: receive failed: %s", self.url, exc)
                 break
+            except Exception as exc:  # pymavlink parser errors on garbage: skip, never kill the loop
+                self.parse_errors += 1
+                if self.parse_errors == 1 or self.parse_errors % 1000 == 0:
+                    log.warning("%s: undecodable input (%d so far): %s", self.url, self.parse_errors, exc)
+                continue
             if m is None:
                 break
             if m.get_type() == "BAD_DATA":
