@@ -119,3 +119,18 @@ def test_open_seed_with_security_listens_on_tls(keydir):
             while time.monotonic() < end and seed_zid not in {str(z) for z in tr.session.info.peers_zid()}:
                 time.sleep(0.05)
             assert seed_zid in {str(z) for z in tr.session.info.peers_zid()}, "a tls/ agent must reach the tls seed"
+
+
+def test_every_listener_defaults_to_loopback():
+    from comms.session import DEFAULT_SEED_ENDPOINT
+    from groundstation.cli import monitor_parser
+    from onboard.config import default_connect_url
+    from sim_vehicle.cli import build_parser as sim_parser
+
+    z = ZenohConfig()
+    assert all("127.0.0.1" in ep for ep in z.listen_endpoints + z.connect_endpoints) and not z.multicast_scouting
+    assert "127.0.0.1" in DEFAULT_SEED_ENDPOINT
+    assert sim_parser().parse_args([]).host == "127.0.0.1"
+    g = monitor_parser().parse_args([])
+    assert g.http_host == "127.0.0.1" and g.mavlink_host == "127.0.0.1" and "127.0.0.1" in g.zenoh_listen
+    assert default_connect_url(3).startswith("udpin://127.0.0.1:")
