@@ -143,3 +143,31 @@ def test_land_all_race_20_runs_zero_failures():
         if r["late"] or any(d > 1.0 for d in r["landing_delay_s"].values()):
             failures.append((run, r))
     assert not failures, failures
+
+
+def test_spoofed_unsigned_heartbeats_do_not_keep_a_lost_link_alive():
+    """Unsigned HEARTBEATs pass the verifier (as in PX4), so an attacker can fake them: the agent's
+    own watchdog needs fresh (signed) position too. Cut the vehicle's stream, keep forged
+    heartbeats coming: the agent must declare the link lost and stop commanding."""
+    from onboard.flight import Phase
+
+    w = SignedWorld(1, 7)
+    a = w.agents[0]
+    assert w.run_until(lambda: a.mission.k >= 3, 200.0)
+    forger = M.MAVLink(None, srcSystem=1, srcComponent=1)  # no key: what an attacker can send
+    mode = w.core.vehicles[0].custom_mode()
+    t_cut = w.core.now_s
+    timeout_s = a.cfg.link_timeout_s
+    end = t_cut + timeout_s + 1.5
+    while w.core.now_s < end:
+        w.core.step()
+        w.core.take_outgoing()  # the genuine stream is lost
+        now = w.core.now_s
+        hb = M.MAVLink_heartbeat_message(2, 12, 128 | 1 | 8, mode, 4, 3).pack(forger)
+        msgs = w._wire(hb, w.a_gate[0])
+        assert msgs, "an unsigned HEARTBEAT is let through (allowlist)"
+        for m in a.tick(now, msgs):
+            w.sent[0].append((now, m.get_type(), getattr(m, "command", None)))
+    assert a.flight.phase == Phase.LINK_LOST
+    late = [t for t, typ, _ in w.sent[0] if typ in SETPOINT_TYPES and t > t_cut + timeout_s + w.dt_s + 0.05]
+    assert not late, f"setpoints after the watchdog should have fired: {late[:3]}"
