@@ -91,7 +91,7 @@ def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None
     for name, (t, v) in sorted(series.items(), key=lambda kv: (kv[0] not in fixed, kv[0])):
         if len(t):
             thin = name.startswith("agent")
-            color, ls = fixed.get(name, (next(others), "-"))
+            color, ls = fixed[name] if name in fixed else (next(others), "-")
             ax.plot(t, v, lw=0.9 if thin else 1.8, alpha=0.75 if thin else 1.0, label=name, color=color, ls=ls)
     if prior_level is not None:
         ax.axhline(prior_level, color="tab:orange", ls="-", lw=1.5, label="static prior")
