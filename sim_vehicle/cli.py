@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--spacing-m", type=float, default=12.0, help="spacing of line/grid start positions in metres (default 12)")
     w.add_argument("--wind-speed-m-s", type=float, default=0.0, help="steady wind speed in m/s (default 0)")
     w.add_argument("--wind-from-deg", type=float, default=235.0, help="direction the wind blows from, degrees clockwise from north (default 235)")
+    w.add_argument("--fence-margin-m", type=float, default=10.0, help="geofence = the field extent grown by this margin in metres (default 10; the survey area sits inside the fence as in a field setup)")
     w.add_argument("--physics-rate-hz", type=float, default=50.0, help="fixed physics rate in Hz of sim time (default 50)")
     w.add_argument("--max-speed-m-s", type=float, default=5.0, help="horizontal speed limit in m/s (default 5)")
     w.add_argument("--home-lat-deg", type=float, default=47.397742, help="latitude of the field origin (x=0, y=0) in degrees (default 47.397742)")
@@ -61,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sense-dt-s", type=float, default=0.2, help="gas-sensor frame period in seconds of sim time (default 0.2)")
     s.add_argument("--sensor-radius-m", type=float, default=10.0, help="footprint radius r_s in metres (default 10)")
     s.add_argument("--sensor-points", type=int, default=16, help="readings per footprint frame (default 16)")
-    s.add_argument("--sensor-noise-rel", type=float, default=0.5, help="additive sensor noise std in multiples of the uniform density (default 0.5)")
-    s.add_argument("--sensor-noise-mult", type=float, default=0.05, help="multiplicative sensor noise std, fraction of the value (default 0.05)")
+    s.add_argument("--sensor-noise-rel", type=float, default=SensorConfig().noise_rel, help=f"additive sensor noise std in multiples of the uniform density (default {SensorConfig().noise_rel}, the world's sensor model)")
+    s.add_argument("--sensor-noise-mult", type=float, default=SensorConfig().noise_mult, help=f"multiplicative sensor noise std, fraction of the value (default {SensorConfig().noise_mult})")
     s.add_argument("--sensor-on-gcs", action="store_true", help="also stream GAS_FOOTPRINT on the GCS link")
     s.add_argument("--gps-noise-m", type=float, default=0.0, help="std of the slowly varying position-estimate error in metres (default 0)")
     s.add_argument("--battery-mah", type=float, default=8000.0, help="battery capacity in mAh (default 8000: ~30 min of flight at 16 A)")
@@ -156,9 +157,13 @@ def config_from_args(args: argparse.Namespace):
                     quad=QuadParams(max_speed_m_s=args.max_speed_m_s), sensor=sensor, seed=args.seed,
                     autopilot=args.autopilot)
     origin = GeoOrigin(args.home_lat_deg, args.home_lon_deg, args.home_alt_m)
+    _check(math.isfinite(args.fence_margin_m) and args.fence_margin_m >= 0, f"--fence-margin-m must be >= 0, got {args.fence_margin_m}")
+    gm = float(args.fence_margin_m)
+    x0, x1, y0, y1 = (float(e) for e in field.extent)
+    fence = (x0 - gm, x1 + gm, y0 - gm, y1 + gm)
     vehicles = tuple(
         VehicleConfig(sysid=i + 1, start_pos_m=(float(pts[i, 0]), float(pts[i, 1])),
-                      fence_extent_m=tuple(float(e) for e in field.extent), origin=origin,
+                      fence_extent_m=fence, origin=origin,
                       uid=vehicle_uid(args.seed, i + 1), battery_capacity_mah=args.battery_mah,
                       sense_dt_s=args.sense_dt_s, sensor_radius_m=args.sensor_radius_m,
                       gps_noise_m=args.gps_noise_m, max_speed_m_s=args.max_speed_m_s,

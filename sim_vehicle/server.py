@@ -368,7 +368,10 @@ class SimServer:
         core, speedup = self.core, self.cfg.speedup
         dt = core.dt_s
         wall0, sim0 = time.monotonic(), core.now_s
-        max_batch = max(1, int(0.05 * speedup / dt) + 1)  # at most ~50 ms of wall time per batch
+        # at most 0.1 s of SIM time per batch between reads of the links: a longer batch makes
+        # fresh setpoints look stale to the vehicle (COM_OF_LOSS_T is 1 s of sim time) and lets
+        # it fly on old commands; when the machine cannot keep up the sim runs slower instead
+        max_batch = max(1, int(round(0.1 / dt)))
         while True:
             target = sim0 + (time.monotonic() - wall0) * speedup
             n = 0
