@@ -68,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gps-noise-m", type=float, default=0.0, help="std of the slowly varying position-estimate error in metres (default 0)")
     s.add_argument("--battery-mah", type=float, default=8000.0, help="battery capacity in mAh (default 8000: ~30 min of flight at 16 A)")
     s.add_argument("--ekf-wait-s", type=float, default=2.0, help="ArduPilot only: sim seconds until arming is allowed (default 2)")
+    k = p.add_argument_group("security (docs/SECURITY.md)")
+    k.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="32-byte MAVLink 2 signing key (mode 600, from `python -m comms keys init`): vehicles sign "
+                        "what they send and drop unsigned commands and setpoints (HEARTBEAT, RADIO_STATUS allowed)")
     o = p.add_argument_group("logging")
     o.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     o.add_argument("--stats-period-s", type=float, default=10.0, help="wall seconds between sim/wall ratio log lines (default 10)")
@@ -170,9 +174,18 @@ def config_from_args(args: argparse.Namespace):
                       sensor_on_gcs=args.sensor_on_gcs, ekf_wait_s=args.ekf_wait_s,
                       tcp_link=ports.tcp_base > 0)
         for i in range(args.n))
+    signing_key = None
+    if getattr(args, "signing_key", None) is not None:
+        from comms.security import KeyMaterialError, load_signing_key
+
+        try:
+            signing_key = load_signing_key(args.signing_key)
+        except KeyMaterialError as exc:
+            raise ConfigError(f"--signing-key: {exc}") from exc
+        _check(ports.tcp_base == 0, "--signing-key: signing is not supported on the ArduPilot TCP link; add --tcp-base 0")
     cfg = ServerConfig(sim=sim, vehicles=vehicles, ports=ports, speedup=args.speedup,
                        duration_s=args.duration_s, stats_period_s=args.stats_period_s,
-                       control_port=args.control_port)
+                       control_port=args.control_port, signing_key=signing_key)
     return cfg, field
 
 

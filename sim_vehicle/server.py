@@ -20,6 +20,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from comms.security.link import LinkSigning
+
 from .config import PortConfig, VehicleConfig
 from .decode import DatagramDecoder
 from .endpoint import VehicleEndpoint, mavlink
@@ -52,6 +54,9 @@ class ServerConfig:
     """Per-link socket backlog above which outgoing messages are dropped."""
     control_port: int = 0
     """UDP port of the JSON control channel on ``ports.host`` (0 = off)."""
+    signing_key: bytes | None = field(default=None, repr=False)
+    """32-byte MAVLink 2 signing key: every vehicle signs what it sends and drops unsigned frames
+    except HEARTBEAT / RADIO_STATUS (comms.security; None = signing off, SETUP_SIGNING may set one)."""
     max_datagram_bytes: int = 1400
     """Messages of one tick are packed into datagrams up to this size (PX4 batches likewise)."""
     min_sleep_s: float = 0.002
@@ -71,6 +76,7 @@ class Link(asyncio.DatagramProtocol):
         self.peer_locked = False
         self.transport: asyncio.DatagramTransport | None = None
         self.tx = mavlink.MAVLink(None, srcSystem=server.cfg.vehicles[index].sysid, srcComponent=1)
+        server.signing[index].attach(self.tx, link_id=0 if name == "api" else 1)
         self.decoder = DatagramDecoder()
         self.down_until_s = -math.inf
         self.sent = 0
@@ -94,6 +100,9 @@ class Link(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr) -> None:
         if self.is_down():
             self.dropped_rx_outage += 1
+            return
+        data = self.server.signing[self.index].gate(data)  # unchanged when signing is off
+        if not data:
             return
         msgs = self.decoder.decode(data)
         if not msgs:
@@ -215,6 +224,12 @@ class SimServer:
             raise ConfigError(f"speedup must be a positive number, got {cfg.speedup}")
         self.cfg = cfg
         self.core = SimCore(cfg.sim, field, list(cfg.vehicles))
+        # one signing state per vehicle (its verifier's counters are the per-vehicle rejection log)
+        self.signing = [LinkSigning(cfg.signing_key, f"vehicle{v.sysid}", own_sysid=v.sysid,
+                                    may_rekey=lambda i=i: not self.core.vehicles[i].armed)
+                        for i, v in enumerate(cfg.vehicles)]
+        if cfg.signing_key is not None and cfg.ports.tcp_base and cfg.sim.autopilot == "ardupilot":
+            raise ConfigError("MAVLink signing is not supported on the ArduPilot TCP link: use --tcp-base 0")
         self.links: list[dict[str, Link]] = []
         self.inboxes: list[deque] = [deque(maxlen=cfg.inbox_size) for _ in cfg.vehicles]
         self.inbox_events: list[asyncio.Event] = []
