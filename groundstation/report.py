@@ -211,6 +211,11 @@ def write_report(run_dir, field=None, prior=None) -> Path:
     if agents:
         lines += ["", "| agent | final map W2 |", "|---|---|"]
         lines += [f"| {k} | {_fmt(v)} |" for k, v in agents.items()]
+    ag = (s.get("extras") or {}).get("agents") or {}
+    if ag and all(isinstance(v, dict) for v in ag.values()):
+        lines += ["", "| agent process | exit code | steps done | sample sets merged |", "|---|---|---|---|"]
+        for k, v in ag.items():
+            lines.append(f"| {k} | {v.get('exit_code', '?')} | {v.get('steps_done', '?')} | {v.get('merges', '?')} |")
     faults = s.get("faults") or {}
     if faults:
         lines += ["", "## Fault injection", ""]
