@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")
     a("--link-timeout-s", type=float, default=1.5, help="link watchdog in wall seconds (default 1.5)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
+    a("--signing-key", type=Path, default=None, metavar="FILE",
+      help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
+           "frames from it (HEARTBEAT, RADIO_STATUS excepted; UDP links); docs/SECURITY.md")
+    from comms.security.cli import add_field_args
+    add_field_args(p)
     return p
 
 
@@ -75,6 +80,22 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
         no_ai=args.no_ai, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
         link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss)
+
+
+def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> None:
+    """Sign what the agent sends; on UDP links also gate what it receives through our verifier."""
+    from comms.security import KeyMaterialError, LinkSigning, gate_mavutil, load_signing_key
+    try:
+        key = load_signing_key(key_path)
+    except KeyMaterialError as exc:
+        raise AgentConfigError(f"--signing-key: {exc}") from exc
+    signing = LinkSigning(key, f"agent{cfg.sysid}")
+    if cfg.connect_url.startswith("udp"):
+        gate_mavutil(conn.conn, signing)
+    else:
+        signing.attach(conn.conn.mav)
+        log.warning("agent %d: %s is not UDP: frames are signed but received frames are not verified",
+                    cfg.sysid, cfg.connect_url)
 
 
 class _Stop(threading.Event):
@@ -108,10 +129,17 @@ def main(argv: list[str] | None = None) -> int:
                                  swarm=cfg.swarm)
             except CommsConfigError as exc:
                 raise AgentConfigError(f"zenoh: {exc}") from exc
+            from comms.security import SecurityError, field_zenoh_config
+            try:
+                zc = field_zenoh_config(args, zc, f"agent{cfg.sysid}")
+            except SecurityError as exc:
+                raise AgentConfigError(f"field profile: {exc}") from exc
             transport = ZenohTransport(zc, name=f"agent{cfg.sysid}")
         agent = Agent(cfg, scoring, method, transport)
         try:
             conn = MavConnection(cfg.connect_url, cfg.sysid)
+            if args.signing_key is not None:
+                _sign_link(conn, args.signing_key, cfg)
         except LinkError as exc:
             agent.exit_reason = f"error: {exc}"
             agent.save(2)
