@@ -51,7 +51,26 @@ def monitor_parser() -> argparse.ArgumentParser:
     p.add_argument("--prior", default=None, help="prior .npz (report)")
     p.add_argument("--out", default="runs/groundstation", help="run folder for recordings and report")
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many wall seconds (0 = Ctrl-C)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="32-byte MAVLink 2 signing key (mode 600): sign commands, drop unsigned vehicle frames")
+    from comms.security.cli import add_field_args
+    add_field_args(p, ("--field-profile",))  # --field is the ground-truth file here
     return p
+
+
+def _security(a):
+    """(signing key, FieldSecurity) from the monitor's flags; GroundStationError on bad key material."""
+    from comms.security import FieldSecurity, SecurityError, load_signing_key
+    try:
+        key = load_signing_key(a.signing_key) if a.signing_key else None
+        sec = None
+        if a.field_profile:
+            if not a.keys_dir:
+                raise SecurityError("--field-profile needs --keys-dir DIR (from `python -m comms keys init`)")
+            sec = FieldSecurity.from_key_dir(a.keys_dir, "gcs", a.field_agents)
+    except (SecurityError, ValueError) as exc:
+        raise GroundStationError(f"security: {exc}") from exc
+    return key, sec
 
 
 def _setup_logging(level: str) -> None:
@@ -75,13 +94,15 @@ def run_monitor(argv: list[str]) -> int:
     from .web import WebConfig
     a = monitor_parser().parse_args(argv)
     _setup_logging(a.log_level)
+    signing_key, zenoh_security = _security(a)
     cfg = MonitorConfig(out_dir=Path(a.out),
                         gcs=GcsLinkConfig(host=a.mavlink_host, port=a.mavlink_port, gcs_in_base=a.gcs_in_base),
                         web=WebConfig(host=a.http_host, port=a.http_port),
                         state=StateConfig(stale_after_s=a.stale_after_s),
                         zenoh_connect=tuple(a.zenoh_connect or ("tcp/127.0.0.1:7447",)),
                         zenoh_listen=(a.zenoh_listen,), swarm=a.swarm, field_path=a.field,
-                        prior_path=a.prior, zenoh_enabled=not a.no_zenoh)
+                        prior_path=a.prior, zenoh_enabled=not a.no_zenoh,
+                        signing_key=signing_key, zenoh_security=zenoh_security)
     stop = _stop_event(a.duration_s)
     try:
         mon = Monitor(cfg).start()

@@ -67,7 +67,7 @@ class GcsLink:
 
     def __init__(self, cfg: GcsLinkConfig, state: SwarmState,
                  on_raw: Callable[[bytes, float], None] | None = None,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, signing=None) -> None:
         self.cfg = cfg
         self.state = state
         self.on_raw = on_raw
@@ -80,6 +80,9 @@ class GcsLink:
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.tx = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid)
+        self.signing = signing  # comms.security.LinkSigning: sign commands, verify what vehicles send
+        if signing is not None:
+            signing.attach(self.tx, link_id=2)
         self.tx_lock = threading.Lock()
         self.stop_evt = threading.Event()
         self.stats = {"datagrams": 0, "messages": 0, "bad": 0, "sent": 0}
@@ -124,6 +127,8 @@ class GcsLink:
     def handle_datagram(self, data: bytes, addr, now_s: float) -> None:
         """Parse one datagram; every message goes to the recorder and the state. Never raises."""
         self.stats["datagrams"] += 1
+        if self.signing is not None:
+            data = self.signing.gate(data)  # our verifier: unsigned / forged / replayed frames dropped
         try:
             msgs = self.parser.parse_buffer(data) or []
         except Exception as exc:  # third-party parser: never let it kill the link

@@ -62,6 +62,10 @@ class MonitorConfig:
     """Shown in the page header."""
     zenoh_enabled: bool = True
     """Open a Zenoh session (off for MAVLink-only monitoring)."""
+    signing_key: bytes | None = field(default=None, repr=False)
+    """32-byte MAVLink 2 signing key: commands are signed, unsigned vehicle frames dropped (docs/SECURITY.md)."""
+    zenoh_security: object = None
+    """comms.security.FieldSecurity: Zenoh field profile (mTLS + CN access control); None = off."""
 
 
 @dataclass
@@ -98,11 +102,19 @@ class Monitor:
         p = self.p
         p.tlog = TlogWriter(self.out / TLOG_NAME)
         p.zlog = ZenohLogWriter(self.out / ZLOG_NAME)
-        p.gcs = GcsLink(self.cfg.gcs, self.state, on_raw=p.tlog.write).start()
+        signing = None
+        if self.cfg.signing_key is not None:
+            from comms.security import LinkSigning
+            signing = LinkSigning(self.cfg.signing_key, "gcs")
+        p.gcs = GcsLink(self.cfg.gcs, self.state, on_raw=p.tlog.write, signing=signing).start()
         if self.cfg.zenoh_enabled and self.cfg.zenoh_connect is not None:
             from comms import ZenohConfig, ZenohTransport
             zc = ZenohConfig(swarm=self.cfg.swarm, connect_endpoints=tuple(self.cfg.zenoh_connect),
                              listen_endpoints=tuple(self.cfg.zenoh_listen))
+            if self.cfg.zenoh_security is not None:
+                from comms.security import check_field_profile, field_config
+                zc = field_config(zc, self.cfg.zenoh_security)
+                check_field_profile(zc)
             p.net = ZenohTransport(zc, name="groundstation")
             ingest = ZenohIngest(self.state, zc.keys, DecodeLimits(extent_m=self.cfg.extent_m))
             p.zmon = ZenohMonitor(p.net, ingest, on_raw=lambda k, b, t: p.zlog.write(k, b, t),

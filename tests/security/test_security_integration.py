@@ -1,0 +1,124 @@
+"""Field mode through the real programs: signed ground station and agent against a keyed sim_vehicle.
+
+Ports: MAVLink 54541 (API out), 54581 (API in), 54551 (GCS out), 58571 (GCS in); Zenoh 17740-17749.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from comms.security import LinkSigning
+from groundstation.gcs_link import GcsLink, GcsLinkConfig
+from groundstation.state import SwarmState
+from sim_vehicle.cli import build_parser, config_from_args
+from sim_vehicle.runner import ServerThread
+
+pytestmark = pytest.mark.timeout(80)
+ROOT = Path(__file__).resolve().parents[2]
+API_OUT, API_IN, GCS_OUT, GCS_IN = 54541, 54581, 54551, 58571
+
+
+def _wait(pred, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def keyed_sim(keydir):
+    args = build_parser().parse_args(["--n", "1", "--api-out-base", str(API_OUT), "--api-in-base", str(API_IN),
+                                      "--gcs-out", str(GCS_OUT), "--gcs-in-base", str(GCS_IN), "--tcp-base", "0",
+                                      "--speedup", "10", "--signing-key", str(keydir / "mavlink.key")])
+    cfg, field = config_from_args(args)
+    st = ServerThread(cfg, field).start()
+    try:
+        yield st
+    finally:
+        st.stop()
+
+
+def _counts(st) -> dict[str, int]:
+    return st.call(lambda srv: srv.signing[0].counts())
+
+
+def test_groundstation_signs_commands_and_an_unkeyed_one_is_refused(keyed_sim, keydir):
+    key = (keydir / "mavlink.key").read_bytes()
+    for signing, expect_ack in ((None, False), (LinkSigning(key, "gcs"), True)):
+        state = SwarmState()
+        link = GcsLink(GcsLinkConfig(port=GCS_OUT, gcs_in_base=GCS_IN, command_retry_s=5.0), state,
+                       signing=signing).start()
+        try:
+            assert _wait(lambda: 1 in state.vehicles, 5.0), "the GCS must see the vehicle's signed telemetry"
+            before = _counts(keyed_sim)
+            link.send_action("hold", 1)
+            acked = _wait(lambda: (1, 176) not in link._retry, 1.5)
+            assert acked == expect_ack
+            after = _counts(keyed_sim)
+            if not expect_ack:
+                assert after.get("unsigned", 0) > before.get("unsigned", 0)
+        finally:
+            link.close()
+
+
+def test_signed_agent_flies_a_short_mission_on_the_keyed_vehicle(keyed_sim, keydir, tmp_path):
+    """onboard --signing-key --field: signed MAVLink to the vehicle, status over mTLS Zenoh to the gcs."""
+    from comms import DecodeLimits, Keys, decode_status
+    from comms.security import FieldSecurity, field_config
+    from comms.session import ZenohConfig, ZenohTransport
+
+    out = tmp_path / "agent1"
+    gcs_cfg = field_config(ZenohConfig(listen_endpoints=("tcp/127.0.0.1:17741",), connect_endpoints=(),
+                                       history=False), FieldSecurity.from_key_dir(keydir, "gcs", "1"))
+    gcs = ZenohTransport(gcs_cfg, "gcs")
+    statuses = []
+    gcs.subscribe(Keys("sim").status(1), lambda k, p: statuses.append(decode_status(p, DecodeLimits())), history=False)
+    cmd = [sys.executable, "-m", "onboard", "--sysid", "1", "--connect", f"udpin://127.0.0.1:{API_OUT}",
+           "--zenoh-connect", "tcp/127.0.0.1:17741", "--zenoh-listen", "tcp/127.0.0.1:17742",
+           "--field", "--keys-dir", str(keydir), "--field-agents", "1",
+           "--no-ai", "--agents", "1", "--steps", "15", "--takeoff-alt", "3",
+           "--signing-key", str(keydir / "mavlink.key"), "--out", str(out), "--log-level", "INFO"]
+    before = _counts(keyed_sim)
+    try:
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired as exc:
+        raise AssertionError((exc.stderr or b"")[-3000:].decode(errors="replace")) from None
+    finally:
+        gcs.close()
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    text = json.dumps(summary)
+    assert "mission" in text and "done" in text
+    after = _counts(keyed_sim)
+    assert after.get("signed_ok", 0) - before.get("signed_ok", 0) > 50  # its setpoints and commands
+    assert after.get("unsigned", 0) == before.get("unsigned", 0)  # the agent sent nothing unsigned
+    assert statuses and statuses[-1].sender_sysid == 1, "agent status must reach the gcs over mTLS"
+
+
+@pytest.mark.parametrize("prog, argv, words", [
+    ("onboard", ["--sysid", "1", "--field", "--no-ai"], "--keys-dir"),
+    ("groundstation", ["--field-profile", "--no-zenoh", "--mavlink-port", "54559"], "--keys-dir"),
+    ("groundstation", ["--signing-key", "/nonexistent/mavlink.key", "--mavlink-port", "54559"], "signing key"),
+])
+def test_cli_refuses_bad_security_settings_in_one_line(prog, argv, words, capsys):
+    import importlib
+    import signal
+
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rc = importlib.import_module(f"{prog}.cli").main(argv)
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    err = capsys.readouterr().err
+    assert rc == 2, (rc, err[-800:])
+    assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err[-800:]
