@@ -87,6 +87,9 @@ class MissionConfig:
     vehicle and agent are up: send it RESUME (at most every ``resume_every_s`` of sim time)."""
     resume_every_s: float = 10.0
     """Sim seconds between automatic RESUMEs to the same agent."""
+    secure_dir: Path | None = None
+    """Key directory from ``python -m comms keys init`` (None = off): field mode for every process,
+    signed MAVLink (sim, agents, GCS) and mTLS Zenoh with CN access control (docs/SECURITY.md)."""
 
 
 def parse_kill(text: str) -> Fault:
@@ -232,13 +235,15 @@ def run_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
     wall_mission = {"start": None, "end": None, "sim_start": None, "sim_end": None}
     agent_exit: dict[int, int | None] = {}
     try:
-        seed = _spawn(run, "zenoh_seed", [py, "-m", "comms", "seed", "--listen", zep], logs, env)
+        sec_args, sim_sec, mon_sec = _security_args(cfg)
+        seed = _spawn(run, "zenoh_seed", [py, "-m", "comms", "seed", "--listen", zep, *sec_args], logs, env)
         if not _wait_port(cfg.zenoh_port, 20.0):
             raise LaunchError(f"zenoh seed did not open {zep}: {_tail(seed.log_path)}")
         mon = Monitor(MonitorConfig(out_dir=out_dir, gcs=GcsLinkConfig(port=gcs_out, gcs_in_base=gcs_in),
                                     web=WebConfig(port=cfg.http_port), zenoh_connect=(zep,),
                                     swarm=cfg.swarm, field_path=field_path, prior_path=prior_path,
-                                    title=f"D2OC mission · {cfg.n} agents · {cfg.speedup:g}x")).start()
+                                    title=f"D2OC mission · {cfg.n} agents · {cfg.speedup:g}x",
+                                    **mon_sec)).start()
         print(f"[mission] dashboard: {mon.url}   output: {out_dir}", file=out, flush=True)
         from sim_vehicle.world import SensorConfig
         sens = SensorConfig()    # the in-process harness's sensor (Table 1), not the CLI's defaults
@@ -250,13 +255,14 @@ def run_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
                                     "--sensor-noise-mult", str(sens.noise_mult),
                                     "--api-out-base", str(api_out), "--api-in-base", str(api_in),
                                     "--gcs-out", str(gcs_out), "--gcs-in-base", str(gcs_in),
-                                    "--control-port", str(control), "--log-level", "WARNING"], logs, env)
+                                    "--control-port", str(control), "--log-level", "WARNING", *sim_sec], logs, env)
         for i in range(1, cfg.n + 1):
             argv = [py, "-m", "onboard", "--sysid", str(i), "--connect", f"udpin://127.0.0.1:{api_out + i - 1}",
                     "--prior", prior_path, "--agents", str(cfg.n), "--steps", str(cfg.steps),
                     "--dt", str(cfg.dt_s), "--takeoff-alt", str(cfg.takeoff_alt_m),
                     "--zenoh-connect", zep, "--swarm", cfg.swarm, "--seed", str(cfg.seed),
                     "--out", str(out_dir / "agents" / f"agent{i}"), "--log-level", "WARNING"]
+            argv += sim_sec + sec_args
             if not cfg.ai:
                 argv.append("--no-ai")
             if cfg.comm_loss > 0:
@@ -474,7 +480,25 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-auto-resume", action="store_true",
                    help="do not RESUME agents paused by a failsafe (default: the launcher does, as an operator would)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--secure", default=None, metavar="KEYS_DIR",
+                   help="field mode: signed MAVLink + mTLS Zenoh for every process, keys from `python -m comms keys init`")
     return p
+
+
+def _security_args(cfg: MissionConfig) -> tuple[list[str], list[str], dict]:
+    """(zenoh field flags, signing flags, MonitorConfig security fields) for ``cfg.secure_dir``."""
+    if cfg.secure_dir is None:
+        return [], [], {}
+    from comms.security import FieldSecurity, SecurityError, load_signing_key
+    d = Path(cfg.secure_dir)
+    agents = f"1-{cfg.n}"
+    try:
+        key = load_signing_key(d / "mavlink.key")
+    except SecurityError as exc:
+        raise LaunchError(f"--secure {d}: {exc}") from exc
+    return (["--field", "--keys-dir", str(d), "--field-agents", agents],
+            ["--signing-key", str(d / "mavlink.key")],
+            {"signing_key": key, "zenoh_security": FieldSecurity.from_key_dir(d, "gcs", agents)})
 
 
 def run_mission_cli(argv: list[str]) -> int:
@@ -486,6 +510,7 @@ def run_mission_cli(argv: list[str]) -> int:
                         prior_path=a.prior, steps=a.steps, dt_s=a.dt, ai=not a.no_ai,
                         comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
                         zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,
-                        report=not a.no_report, auto_resume=not a.no_auto_resume)
+                        report=not a.no_report, auto_resume=not a.no_auto_resume,
+                        secure_dir=Path(a.secure) if a.secure else None)
     run_mission(cfg)
     return 0

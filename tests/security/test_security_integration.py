@@ -122,3 +122,17 @@ def test_cli_refuses_bad_security_settings_in_one_line(prog, argv, words, capsys
     err = capsys.readouterr().err
     assert rc == 2, (rc, err[-800:])
     assert words in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err[-800:]
+
+
+def test_mission_launcher_secure_flags_reach_every_process(keydir, tmp_path):
+    from groundstation.errors import GroundStationError
+    from groundstation.mission import MissionConfig, _security_args
+
+    zen, sig, mon = _security_args(MissionConfig(n=3, secure_dir=keydir))
+    assert zen == ["--field", "--keys-dir", str(keydir), "--field-agents", "1-3"]
+    assert sig == ["--signing-key", str(keydir / "mavlink.key")]
+    assert mon["signing_key"] == (keydir / "mavlink.key").read_bytes()
+    assert mon["zenoh_security"].cert_path.endswith("gcs.pem") and mon["zenoh_security"].agent_sysids == (1, 2, 3)
+    assert _security_args(MissionConfig(n=3)) == ([], [], {})
+    with pytest.raises(GroundStationError, match="--secure"):
+        _security_args(MissionConfig(n=3, secure_dir=tmp_path))
