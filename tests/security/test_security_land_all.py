@@ -108,7 +108,7 @@ class SignedWorld:
 def _race(seed: int) -> dict:
     rng = np.random.default_rng(seed)
     w = SignedWorld(N, seed)
-    k0 = int(rng.integers(2, 6))
+    k0 = int(rng.integers(1, 4))
     assert w.run_until(lambda: all(a.mission.k >= k0 for a in w.agents), 200.0), "agents never reached the mission"
     assert all(v.mode == FlightMode.OFFBOARD for v in w.core.vehicles)
     ticks_per_step = max(1, int(round(w.dt_s / w.core.dt_s)))
@@ -116,7 +116,7 @@ def _race(seed: int) -> dict:
         w.step()
     t_cmd = w.land_all()
     landing_by = {}
-    end = t_cmd + 1.5
+    end = t_cmd + 1.2
     while w.core.now_s < end:
         w.step()
         for i, v in enumerate(w.core.vehicles):

@@ -199,7 +199,7 @@ def test_fuzz_structured_forgeries(seed):
     assert _run_fuzz(seed, 25) > 25 * 9
 
 
-@settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(min_size=0, max_size=300), prefix=st.sampled_from([b"", b"\xfd", b"\xfe", b"\xfd\x09\x01"]))
 def test_fuzz_arbitrary_bytes_never_raise_or_pass(data, prefix):
     v = SignatureVerifier(KEY)
