@@ -6,7 +6,6 @@ Ports: MAVLink 54541 (API out), 54581 (API in), 54551 (GCS out), 58571 (GCS in);
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time

@@ -10,8 +10,6 @@ timestamp never blocks the genuine sender).
 from __future__ import annotations
 
 import logging
-import secrets
-import struct
 
 import numpy as np
 import pytest
