@@ -48,7 +48,7 @@ class MissionConfig:
     """Team run folder (agents' own folders under agents/, process logs under logs/)."""
     n: int = 5
     """Vehicles and agents."""
-    speedup: float = 20.0
+    speedup: float = 6.0
     """Sim time runs this many times faster than wall time."""
     seed: int = 0
     """Seed of the simulator's noise streams and of every agent."""
@@ -458,7 +458,7 @@ def mission_parser() -> argparse.ArgumentParser:
                                 description="One-command simulated mission: zenoh seed + sim_vehicle + "
                                             "N onboard agents + the monitor; report at the end.")
     p.add_argument("--n", type=int, default=5, help="vehicles / agents (default 5)")
-    p.add_argument("--speedup", type=float, default=20.0, help="sim time / wall time (default 20)")
+    p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
     p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sim and the agents (default 0)")
     p.add_argument("--field", default=None, help="ground-truth .npz (default: the shipped landfill scenario)")
