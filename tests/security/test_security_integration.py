@@ -18,6 +18,7 @@ from groundstation.gcs_link import GcsLink, GcsLinkConfig
 from groundstation.state import SwarmState
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.runner import ServerThread
+from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(80)
 ROOT = Path(__file__).resolve().parents[2]

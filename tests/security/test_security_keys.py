@@ -13,6 +13,7 @@ from cryptography.x509.oid import NameOID
 from comms.__main__ import main as comms_main
 from comms.security import KeyMaterialError, load_signing_key, parse_sysids
 from comms.security.keygen import KeyLayout
+from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 
 def _mode(p) -> int:

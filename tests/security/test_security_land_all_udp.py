@@ -29,6 +29,7 @@ from groundstation.zenoh_link import ZenohIngest, ZenohMonitor
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.modes import FlightMode
 from sim_vehicle.runner import ServerThread
+from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(90)
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,6 +9,7 @@ import pytest
 
 from comms.security import FieldProfileError, FieldSecurity, check_field_profile, field_config
 from comms.session import ZenohConfig
+from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 
 def _good(keydir) -> ZenohConfig:

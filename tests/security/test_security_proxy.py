@@ -11,6 +11,7 @@ import time
 import pytest
 
 from comms.security.proxy import ProxyCore, SigningProxy
+from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402

@@ -18,6 +18,7 @@ import pytest
 from comms.security import FieldSecurity, field_config
 from comms.security.keygen import KeyLayout, issue_node_cert
 from comms.session import ZenohConfig, ZenohTransport
+from security_fixtures import keydir, other_ca_keydir  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 SWARM = "sec"

@@ -1,4 +1,9 @@
-"""Shared fixtures of the security tests: one key directory per session."""
+"""Shared fixtures of the security tests (one key directory per session).
+
+Not a conftest.py on purpose: other test folders do ``from conftest import ...``, and a second
+conftest module on the path can shadow theirs when folders are collected together. Test modules
+here import the fixtures by name: ``from security_fixtures import keydir``.
+"""
 
 from __future__ import annotations
 
