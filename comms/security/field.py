@@ -100,13 +100,13 @@ def access_control_dict(sec: FieldSecurity, swarm: str) -> dict[str, Any]:
     everyone = ["gcs", "sim"] + agents + vehicles + list(sec.extra_cns)
     rules: list[dict[str, Any]] = [
         {"id": "egress_all", "messages": list(_ALL_MSGS), "flows": ["egress"], "permission": "allow",
-         "key_exprs": ["**"]},
+         "key_exprs": ["**", "**/@adv/**"]},
         {"id": "read_all", "messages": list(_READ_MSGS), "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{p}/**"]},
+         "key_exprs": [f"{p}/**", f"{p}/**/@adv/**"]},
         {"id": "gcs_cmd", "messages": list(_OWN_MSGS), "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{p}/agent/*/cmd", f"{p}/agent/*/cmd/**"]},
+         "key_exprs": [f"{p}/agent/*/cmd", f"{p}/agent/*/cmd/**", f"{p}/agent/*/cmd/@adv/**"]},
         {"id": "sim_side", "messages": list(_OWN_MSGS), "flows": ["ingress"], "permission": "allow",
-         "key_exprs": [f"{p}/sim/**"]},
+         "key_exprs": [f"{p}/sim/**", f"{p}/sim/**/@adv/**"]},
     ]
     subjects: list[dict[str, Any]] = [
         {"id": "egress_any", "cert_common_names": everyone},
@@ -123,7 +123,7 @@ def access_control_dict(sec: FieldSecurity, swarm: str) -> dict[str, Any]:
     for i in sec.agent_sysids:
         keys = []
         for topic in ("samples", "status"):
-            keys += [f"{p}/agent/{i}/{topic}", f"{p}/agent/{i}/{topic}/**"]
+            keys += [f"{p}/agent/{i}/{topic}", f"{p}/agent/{i}/{topic}/**", f"{p}/agent/{i}/{topic}/@adv/**"]
         rules.append({"id": f"own{i}", "messages": list(_OWN_MSGS), "flows": ["ingress"],
                       "permission": "allow", "key_exprs": keys})
         subjects.append({"id": f"agent{i}", "cert_common_names": [f"agent{i}"]})

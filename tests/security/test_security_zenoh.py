@@ -224,3 +224,27 @@ def test_without_rules_the_same_spoof_is_delivered(keydir):
     finally:
         for t in made:
             t.close()
+
+
+def test_late_joiner_gets_the_cached_sample_through_the_rules(keydir):
+    """zenoh's advanced publisher cache (late-joining ground station) lives under verbatim '@adv'
+    chunks that '**' does not match: the rules must allow it explicitly."""
+    made = []
+    try:
+        cfg = dataclasses.replace(_cfg(17731, (), FieldSecurity.from_key_dir(keydir, "agent1", "1-5")), history=True)
+        a1 = ZenohTransport(cfg, "agent1-hist")
+        made.append(a1)
+        assert a1.wait_open(5)
+        for i in range(3):
+            a1.put(f"d2oc/{SWARM}/agent/1/samples", b"hist%d" % i)
+        assert a1.flush(3.0)
+        time.sleep(0.3)
+        gcfg = dataclasses.replace(_cfg(17732, (17731,), FieldSecurity.from_key_dir(keydir, "gcs", "1-5")), history=True)
+        gcs = ZenohTransport(gcfg, "gcs-late")
+        made.append(gcs)
+        got = Sink()
+        gcs.subscribe(f"d2oc/{SWARM}/agent/*/samples", got)
+        assert _wait(lambda: b"hist2" in got.payloads(), 8.0), got.items
+    finally:
+        for t in made:
+            t.close()
