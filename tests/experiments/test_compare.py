@@ -131,10 +131,11 @@ def test_bad_arguments_are_rejected_before_any_run(tmp_path):
 
 
 def test_compare_on_a_local_ray_instance(tmp_path):
+    # "local", not "auto": a private instance, so a concurrent test run's instance is never joined
     pytest.importorskip("ray", reason="Ray is an optional extra (pip install ray)")
     out = tmp_path / "ray"
     rc = main(["--fields", "compact", "--methods", "random", "lloyd", "--seeds", "1", "--steps", "20", "--agents", "2",
-               "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--ray", "auto",
+               "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--ray", "local",
                "--out", str(out), "--no-progress"])
     assert rc == 0
     rows = _rows(out / "results.csv")

@@ -8,7 +8,7 @@ import shutil
 
 import pytest
 
-from conftest import wait_for
+from gs_helpers import wait_for
 
 CHROMIUM = "/usr/bin/chromium"
 pytestmark = [pytest.mark.timeout(120),

@@ -12,7 +12,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from conftest import wait_for
+from gs_helpers import wait_for
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -7,7 +7,7 @@ from collections import Counter
 
 import pytest
 
-from conftest import GCS_IN, GCS_OUT, start_sim, stop_proc, wait_for
+from gs_helpers import GCS_IN, GCS_OUT, start_sim, stop_proc, wait_for
 
 pytestmark = pytest.mark.timeout(60)
 

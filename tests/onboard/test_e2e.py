@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import (agent_args, phases, read_summary, set_vehicle_param, sim_args, vehicle_status,
+from onboard_helpers import (agent_args, phases, read_summary, set_vehicle_param, sim_args, vehicle_status,
                       wait_for)
 
 pytestmark = pytest.mark.timeout(150)

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from comms import CommandCode, FlightState
-from conftest import (agent_args, control, phases, read_summary, set_vehicle_param, sim_args,
+from onboard_helpers import (agent_args, control, phases, read_summary, set_vehicle_param, sim_args,
                       vehicle_status, wait_for)
 
 pytestmark = pytest.mark.timeout(120)
