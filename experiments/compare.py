@@ -130,7 +130,10 @@ def _iter_ray(tasks: list[dict], address: str, workers: int):
     started = False
     if not ray.is_initialized():
         env = {"env_vars": {v: "1" for v in _THREAD_VARS}}
-        if address == "auto":
+        if address == "local":  # always a fresh private instance (never joins another one)
+            ray.init(address="local", num_cpus=max(1, workers), runtime_env=env, log_to_driver=False,
+                     include_dashboard=False)
+        elif address == "auto":
             try:
                 ray.init(address="auto", runtime_env=env, log_to_driver=False)
             except ConnectionError:
@@ -293,8 +296,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=_pos_int, default=150, help="steps between W2 time-series points")
     p.add_argument("--final-cell", type=float, default=2.0, help="grid cell (m) of the final W2 figures")
     p.add_argument("--workers", type=_pos_int, default=os.cpu_count() or 1, help="local worker processes")
-    p.add_argument("--ray", default=None, metavar="auto|ADDRESS",
-                   help="run on Ray: 'auto' joins a running instance or starts a local one")
+    p.add_argument("--ray", default=None, metavar="auto|local|ADDRESS",
+                   help="run on Ray: 'auto' joins a running instance or starts a local one, "
+                        "'local' always starts a private local one, else a cluster address")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
