@@ -20,12 +20,20 @@ pytestmark = pytest.mark.timeout(150)
 R_C = 20.0
 
 
-def _w2_setup():
-    from sim_vehicle.world import default_scenario_path, load_field
+def _scenario(tmp_path):
+    """A compact plume the prior misses by ~35 m (its samples sit on empty ground south-east of it):
+    within 200 s two agents sense the empty prior cluster and find the plume on the way, so the
+    maps improve on the prior by a wide margin (in-process: 48 m -> 29 m on seeds 0-2). The shipped
+    landfill scenario needs the full 600 s mission for that (its W2 is not monotonic early on)."""
+    from sim_vehicle.world import Scenario, generate_gmm_field, make_prior, save_scenario
     from sim_vehicle.world.metrics import grid_measure
-    field = load_field(default_scenario_path())
-    prior = np.load(default_scenario_path().with_name("landfill_prior.npz"))
-    return grid_measure(field, 4.0), prior["points"], prior["weights"]
+    field = generate_gmm_field([[70, 70]], [np.eye(2) * 144], [1.0])
+    rng = np.random.default_rng(3)
+    pts = np.vstack([rng.normal([100, 45], 8, (225, 2)), rng.uniform(0, 200, (75, 2))])
+    prior = make_prior(np.clip(pts, 0, 200), np.full(300, 1 / 300), field)
+    path = tmp_path / "e2e.npz"
+    save_scenario(path, Scenario("e2e", field, prior, np.array([[45.0, 45.0], [57.0, 45.0]])))
+    return path, path.with_name("e2e_prior.npz"), grid_measure(field, 4.0), prior
 
 
 def _interp(times, traj, t):
@@ -41,19 +49,21 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
     procs.start("seed", ["-m", "comms", "seed", "--listen", "tcp/127.0.0.1:17501", "--duration-s", "140"])
     # the simulated sensor's noise is set to what the agent's model of its sensor assumes
     # (D2ocConfig.sensor_noise_rel = 0.15, the in-process harness's sensor)
-    procs.start("sim", sim_args(2, 10, "--sensor-noise-rel", "0.15", "--sensor-noise-mult", "0.1"))
+    field_path, prior_path, truth, prior = _scenario(tmp_path)
+    procs.start("sim", sim_args(2, 10, "--sensor-noise-rel", "0.15", "--sensor-noise-mult", "0.1",
+                                "--field", str(field_path)))
     wait_for(lambda: vehicle_status(2), 10, what="sim_vehicle up")
     for sysid in (1, 2):
         set_vehicle_param(sysid, "COM_OF_LOSS_T", 2.5)
-    agents = {s: procs.start(f"agent{s}", agent_args(s, 17501, tmp_path / f"agent{s}", "--steps", str(steps)))
+    agents = {s: procs.start(f"agent{s}", agent_args(s, 17501, tmp_path / f"agent{s}", "--steps", str(steps),
+                                                  "--prior", str(prior_path)))
               for s in (1, 2)}
     for s, p in agents.items():
         assert p.wait(120) == 0, procs.log(f"agent{s}")[-3000:]
     for s in (1, 2):
         v = vehicle_status(s)
         assert v["armed"] is False and v["landed"] is True, v
-    truth, prior_pts, prior_w = _w2_setup()
-    w2_prior = w2(prior_pts, prior_w, truth)
+    w2_prior = w2(prior.points_m, prior.weights, truth)
     runs = {s: read_run(tmp_path / f"agent{s}") for s in (1, 2)}
     sums = {s: read_summary(tmp_path / f"agent{s}") for s in (1, 2)}
     for s in (1, 2):
