@@ -15,7 +15,7 @@ import numpy as np
 
 from comms import DecodeLimits, Inbox, Keys, RangeGate, SampleSetMsg, Transport, encode_sample_set
 
-from .core import D2ocConfig, SampleSet, derive
+from .core import D2ocConfig, SampleSet
 
 __all__ = ["to_msg", "from_msg", "PeerExchange"]
 
@@ -35,7 +35,9 @@ def to_msg(s: SampleSet, sysid: int, seq: int, t_s: float, pos_m) -> SampleSetMs
 
 
 def from_msg(m: SampleSetMsg, cfg: D2ocConfig) -> SampleSet:
-    """A received set as a core SampleSet (ledger columns padded/cut to this team's size)."""
+    """A received set as a core SampleSet for Stage C (ledger columns padded/cut to this team's
+    size). Its derived fields (areas, ledger) are left empty: ``merge`` derives the merged set,
+    and deriving every received set first would cost a support-area rebuild each."""
     n = m.n_samples
     a = cfg.n_agents
     consumed = np.zeros((n, a))
@@ -47,7 +49,7 @@ def from_msg(m: SampleSetMsg, cfg: D2ocConfig) -> SampleSet:
                   sigma_v=np.array(m.sigma_v, float), last_visit_s=np.array(m.last_visit_s, float),
                   provenance=m.provenance.astype(np.int64), consumed=consumed,
                   area_m2=np.zeros(n), map_w=np.array(m.map_weights, float), ledger=np.zeros(n))
-    return derive(s, cfg)
+    return s
 
 
 class PeerExchange:
