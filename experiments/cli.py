@@ -11,6 +11,7 @@ from pathlib import Path
 from onboard.core import D2ocConfig
 from sim_vehicle.world import WorldError, load_scenario
 
+from .argtypes import nonneg_int, pos_int
 from .errors import ExperimentError
 from .harness import MissionConfig, run_mission
 from .policy import method_names
@@ -22,30 +23,13 @@ class CliError(ValueError):
     """A bad command-line value."""
 
 
-def _nonneg_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
-def _pos_int(s: str) -> int:
-    v = _nonneg_int(s)
-    if v == 0:
-        raise argparse.ArgumentTypeError("must be >= 1")
-    return v
-
-
 def add_mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--field", default=None, help="ground-truth field .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz beside the field)")
-    p.add_argument("--seed", type=_nonneg_int, default=0, help="seed of every random stream")
-    p.add_argument("--steps", type=_nonneg_int, default=3000, help="control steps (M; 3000 = 600 s at 0.2 s)")
-    p.add_argument("--agents", type=_pos_int, default=5, help="number of agents N_a")
-    p.add_argument("--eval-every", type=_nonneg_int, default=150, help="steps between W2 evaluations (0: none)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of every random stream")
+    p.add_argument("--steps", type=nonneg_int, default=3000, help="control steps (M; 3000 = 600 s at 0.2 s)")
+    p.add_argument("--agents", type=pos_int, default=5, help="number of agents N_a")
+    p.add_argument("--eval-every", type=nonneg_int, default=150, help="steps between W2 evaluations (0: none)")
     p.add_argument("--comm-loss", type=float, default=0.0, help="random loss probability on the exchange")
     p.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights file (d2oc-ai)")
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .argtypes import nonneg_int, pos_int
 from .errors import ExperimentError
 
 __all__ = ["main", "run_one", "make_tasks", "summarize", "CSV_FIELDS"]
@@ -259,26 +260,6 @@ def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str])
     return paths
 
 
-def _pos_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _nonneg_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m experiments compare",
                                 description="Run every method x field x seed and tabulate team-map W2, "
@@ -288,14 +269,14 @@ def _parser() -> argparse.ArgumentParser:
                         "(prior X_prior.npz beside it when present)")
     p.add_argument("--methods", nargs="+", default=None, help="methods (default: d2oc, d2oc-ai if "
                    "available, d2oc-known and every baseline)")
-    p.add_argument("--seeds", type=_pos_int, default=3, help="seeds 0..K-1 per method and field")
-    p.add_argument("--seed-offset", type=_nonneg_int, default=0, help="first seed")
+    p.add_argument("--seeds", type=pos_int, default=3, help="seeds 0..K-1 per method and field")
+    p.add_argument("--seed-offset", type=nonneg_int, default=0, help="first seed")
     p.add_argument("--out", default="runs/compare", help="output folder")
-    p.add_argument("--steps", type=_nonneg_int, default=3000, help="control steps per mission (3000 = 600 s)")
-    p.add_argument("--agents", type=_pos_int, default=5, help="agents per mission")
-    p.add_argument("--eval-every", type=_pos_int, default=150, help="steps between W2 time-series points")
+    p.add_argument("--steps", type=nonneg_int, default=3000, help="control steps per mission (3000 = 600 s)")
+    p.add_argument("--agents", type=pos_int, default=5, help="agents per mission")
+    p.add_argument("--eval-every", type=pos_int, default=150, help="steps between W2 time-series points")
     p.add_argument("--final-cell", type=float, default=2.0, help="grid cell (m) of the final W2 figures")
-    p.add_argument("--workers", type=_pos_int, default=os.cpu_count() or 1, help="local worker processes")
+    p.add_argument("--workers", type=pos_int, default=os.cpu_count() or 1, help="local worker processes")
     p.add_argument("--ray", default=None, metavar="auto|local|ADDRESS",
                    help="run on Ray: 'auto' joins a running instance or starts a local one, "
                         "'local' always starts a private local one, else a cluster address")
