@@ -76,6 +76,7 @@ class PeerExchange:
         self.last_taken: list[tuple[int, float, tuple[float, float]]] = []
         """(sender sysid, sender sim time, sender's tagged position) of the sets the last
         ``take_fresh`` returned, in the same order (for logs and range checks)."""
+        self._peer_pos: dict[int, tuple[float, np.ndarray]] = {}
         self._sub = self.gate.subscribe(keys.all_samples(), self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
@@ -85,6 +86,13 @@ class PeerExchange:
         with self._lock:
             self._fresh[msg.sender_sysid] = msg
             self.received += 1
+            self._peer_pos[msg.sender_sysid] = (float(msg.sim_time_s), np.array(msg.sender_pos_m, float))
+
+    def known_peer_positions(self) -> dict[int, np.ndarray]:
+        """Last tagged position of every peer heard through the gate (all a decentralized agent
+        knows about its neighbours)."""
+        with self._lock:
+            return {k: v[1].copy() for k, v in self._peer_pos.items()}
 
     def publish(self, s: SampleSet, t_s: float, pos_m) -> None:
         self.seq += 1

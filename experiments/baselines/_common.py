@@ -12,33 +12,11 @@ import time
 
 import numpy as np
 
-from comms import Keys, LossyTransport, MemoryBus, MemoryTransport, SampleSetMsg
+from comms import Keys, LossyTransport, MemoryBus, MemoryTransport
 from onboard.core import D2ocConfig, Readings, SampleSet, derive, from_prior, limit_command, merge, renew
 from onboard.wire import PeerExchange
 
-__all__ = ["MapEstimator", "Limiter", "PositionExchange", "waypoint_velocity"]
-
-
-class PositionExchange(PeerExchange):
-    """A PeerExchange that also remembers each peer's last reported position and time (what a
-    decentralized baseline may know about its neighbours: only what reached it through the gate)."""
-
-    def __init__(self, *args, **kwargs):
-        self.peer_pos: dict[int, tuple[float, np.ndarray]] = {}
-        super().__init__(*args, **kwargs)
-
-    def _on_payload(self, key: str, payload: bytes) -> None:
-        msg = self.inbox.receive(key, payload)
-        if not isinstance(msg, SampleSetMsg) or msg.sender_sysid == self.sysid:
-            return
-        with self._lock:
-            self._fresh[msg.sender_sysid] = msg
-            self.received += 1
-            self.peer_pos[msg.sender_sysid] = (float(msg.sim_time_s), np.array(msg.sender_pos_m, float))
-
-    def known_peer_positions(self) -> dict[int, np.ndarray]:
-        with self._lock:
-            return {k: v[1].copy() for k, v in self.peer_pos.items()}
+__all__ = ["MapEstimator", "Limiter", "waypoint_velocity"]
 
 
 class MapEstimator:
@@ -53,12 +31,12 @@ class MapEstimator:
         self._pos = np.array(start_positions_m, float)
         bus = MemoryBus()
         keys = Keys("sim")
-        self.exchange: list[PositionExchange] = []
+        self.exchange: list[PeerExchange] = []
         for i in range(n):
             tr = MemoryTransport(bus)
             if comm_loss > 0:
                 tr = LossyTransport(tr, comm_loss, np.random.default_rng([seed, 3, i]))
-            self.exchange.append(PositionExchange(tr, i + 1, cfg, keys, self._own_pos(i)))
+            self.exchange.append(PeerExchange(tr, i + 1, cfg, keys, self._own_pos(i)))
         self.counters = {"births": 0, "deaths": 0, "merges": 0, "peer_sets": 0}
         self.wall_s = 0.0
 
