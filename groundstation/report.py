@@ -24,6 +24,16 @@ def _plt():
     return plt
 
 
+def _save(fig, path) -> Path:
+    """Lay out, write (creating the folder) and close a figure."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    _plt().close(fig)
+    return p
+
+
 def team_map_arrays(maps: dict[int, tuple[np.ndarray, np.ndarray]]):
     pts = np.vstack([m[0] for m in maps.values()])
     w = np.concatenate([np.asarray(m[1], float) / max(float(np.sum(m[1])), 1e-300) for m in maps.values()])
@@ -73,12 +83,7 @@ def fig_panels(path, field, prior_pts, prior_w, maps, trajectories, title: str =
         ax.set_aspect("equal")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None = None,
@@ -103,12 +108,7 @@ def fig_w2(path, series: dict[str, tuple[list, list]], prior_level: float | None
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title)
-    fig.tight_layout()
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def fig_mlp_loss(path, losses: dict[str, list]) -> Path | None:
@@ -126,11 +126,7 @@ def fig_mlp_loss(path, losses: dict[str, list]) -> Path | None:
     ax.set_title("MLP-AdaptiveStd online loss")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = Path(path)
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    return p
+    return _save(fig, path)
 
 
 def _fmt(v, unit=" m"):

@@ -16,9 +16,7 @@ import pytest
 from comms.security import LinkSigning
 from groundstation.gcs_link import GcsLink, GcsLinkConfig
 from groundstation.state import SwarmState
-from sim_vehicle.cli import build_parser, config_from_args
-from sim_vehicle.runner import ServerThread
-from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
+from security_fixtures import keydir, start_keyed_sim  # noqa: F401 (keydir: a pytest fixture)
 
 pytestmark = pytest.mark.timeout(80)
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,11 +34,7 @@ def _wait(pred, timeout_s: float) -> bool:
 
 @pytest.fixture(scope="module")
 def keyed_sim(keydir):
-    args = build_parser().parse_args(["--n", "1", "--api-out-base", str(API_OUT), "--api-in-base", str(API_IN),
-                                      "--gcs-out", str(GCS_OUT), "--gcs-in-base", str(GCS_IN), "--tcp-base", "0",
-                                      "--speedup", "10", "--signing-key", str(keydir / "mavlink.key")])
-    cfg, field = config_from_args(args)
-    st = ServerThread(cfg, field).start()
+    st = start_keyed_sim(keydir, API_OUT, API_IN, GCS_OUT, GCS_IN, 10)
     try:
         yield st
     finally:

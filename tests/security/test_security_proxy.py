@@ -11,15 +11,13 @@ import time
 import pytest
 
 from comms.security.proxy import ProxyCore, SigningProxy
-from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
+from security_fixtures import keydir, start_keyed_sim  # noqa: F401 (keydir: a pytest fixture)
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
-from sim_vehicle.cli import build_parser, config_from_args  # noqa: E402
-from sim_vehicle.runner import ServerThread  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 API_OUT, API_IN, GCS_OUT, GCS_IN, APP = 54542, 54582, 54552, 58572, 54546
@@ -36,13 +34,7 @@ def _wait(pred, timeout_s: float) -> bool:
 
 @pytest.fixture
 def keyed_sim(keydir):
-    if "--signing-key" not in build_parser()._option_string_actions:
-        pytest.skip("sim_vehicle has no --signing-key yet")
-    args = build_parser().parse_args(["--n", "1", "--api-out-base", str(API_OUT), "--api-in-base", str(API_IN),
-                                      "--gcs-out", str(GCS_OUT), "--gcs-in-base", str(GCS_IN), "--tcp-base", "0",
-                                      "--speedup", "4", "--signing-key", str(keydir / "mavlink.key")])
-    cfg, field = config_from_args(args)
-    st = ServerThread(cfg, field).start()
+    st = start_keyed_sim(keydir, API_OUT, API_IN, GCS_OUT, GCS_IN, 4)
     try:
         yield st
     finally:
