@@ -111,6 +111,10 @@ def _job_key(job: dict) -> str:
         from onboard.mlp import default_weights_path
         wp = Path(job.get("weights") or default_weights_path())
         h["weights_sha"] = hashlib.sha256(wp.read_bytes()).hexdigest() if wp.is_file() else "missing"
+    if job["method"] in ("d2oc-ai", "d2oc-adaptive"):  # the effective target rule, defaults included
+        from dataclasses import asdict
+        from onboard.mlp import AdaptiveStdConfig
+        h["adaptive_effective"] = asdict(AdaptiveStdConfig(**(job.get("adaptive") or {})))
     h.pop("weights", None)
     blob = json.dumps(h, sort_keys=True).encode()
     return f"{job['field']}_s{job['seed']}_{job['method']}_{job['steps']}_{hashlib.sha256(blob).hexdigest()[:10]}"

@@ -41,10 +41,13 @@ class AdaptiveStdConfig:
     """Adam steps per online update (on the same batch)."""
     tau_visit_s: float = 40.0
     """τ_visit: a sample sensed within this time gets a zero target increment."""
-    growth_per_step: float = 0.05
+    growth_per_step: float = 0.4
     """g: σ_v growth per step of a long-unvisited sample at σ_v = 0 (relative units)."""
-    sigma_max: float = 12.0
-    """σ_max: the bound the growth saturates at (relative units); σ_v is also clipped to it."""
+    sigma_max: float = 80.0
+    """σ_max: the bound the growth saturates at (relative units); σ_v is also clipped to it.
+    c2·σ_max² must beat the pull of the plume an agent sits on, scaled by distance: a plume
+    sample 1 m away with φ ≈ 50–100 scores 50–100, a sample 40 m away needs c2·σ_v² ≈ 2000–4000
+    to score as high (docs/ALGORITHM_AI.md, "Tuning")."""
 
     def __post_init__(self) -> None:
         for name in ("update_period_steps", "lr", "iters_per_update", "growth_per_step", "sigma_max"):

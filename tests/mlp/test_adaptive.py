@@ -79,3 +79,21 @@ def test_deterministic_under_a_seed(prior_set, cfg):
     assert runs[0][2] == runs[1][2]
     assert runs[0][0].max() > 0                     # σ_v did grow (beyond τ_visit)
     assert not np.array_equal(runs[0][0], runs[2][0])
+
+
+def test_default_sigma_max_lets_a_far_unvisited_sample_outscore_the_plume_underfoot():
+    """The escape term must be able to win Stage A's ranking s = φ/d: an agent 1 m from a vent
+    sample (φ = 100) against a sample 40 m away whose σ_v has saturated (docs/ALGORITHM_AI.md,
+    "Tuning"). With σ_max = 12 (the first default) the far sample could never be chosen."""
+    from onboard.core.stage_a import select_samples
+    cfg = D2ocConfig()
+    a = AdaptiveStdConfig()
+    pos = np.array([[101.0, 100.0], [140.0, 100.0]])
+    ledger = np.array([0.5, 0.5])
+
+    def chosen(sigma_max):
+        phi = np.array([100.0, 0.0 + cfg.c2 * sigma_max ** 2])
+        return select_samples(pos, np.array([100.0, 100.0]), phi, ledger, cfg.mass_budget, cfg).idx
+
+    assert list(chosen(a.sigma_max)) == [1]
+    assert list(chosen(12.0)) == [0]
