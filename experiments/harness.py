@@ -76,6 +76,9 @@ class MissionResult:
     step_wall_s: float
     extras: dict
     metrics_wall_s: float = 0.0
+    sample_sets: list | None = None
+    """The agents' final D²OC sample sets, for policies that keep them (D²OC methods and the
+    baselines on the common estimator); None otherwise. Diagnostics only, never serialized."""
 
 
 def team_map(maps: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -183,4 +186,13 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
                          w2_map_series=w2m, w2_coverage_series=w2c, w2_map_final=w2_final,
                          w2_coverage_final=w2_cov, w2_agents_final=w2_agents, w2_prior=w2_prior,
                          w2_floor=floor, wall_s=wall, step_wall_s=step_s, extras=policy.extras(),
-                         metrics_wall_s=metrics_s)
+                         metrics_wall_s=metrics_s, sample_sets=_sample_sets(policy))
+
+
+def _sample_sets(policy) -> list | None:
+    """The policy's per-agent sample sets (its own, or those of its map estimator), if any."""
+    for owner in (policy, getattr(policy, "est", None)):
+        sets = getattr(owner, "samples", None)
+        if isinstance(sets, list) and sets and hasattr(sets[0], "map_w"):
+            return list(sets)
+    return None

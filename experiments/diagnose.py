@@ -1,0 +1,85 @@
+"""``python -m experiments.diagnose``: why a decentralized team map is as good or as bad as it is.
+
+One mission of the in-process harness, then the final map scored four ways against the truth
+(exact W2 on the final grid):
+
+- **team average**: the paper's ρ̂ = (1/N_a) Σ ρ̂_i, the figure every table reports;
+- **Stage-C fusion**: all agents' final sets merged with ``onboard.core.merge`` as if every agent
+  had met every other (what a ground station receiving every set could report);
+- **measured only**: the union of the samples any agent has read (n_obs > 0), weights ∝ μ·A;
+- per agent, the share of its map mass on samples it never read (n_obs = 0: prior beliefs).
+
+    python -m experiments.diagnose --field plumes --method d2oc-ai --seed 0 [--steps 3000]
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from .argtypes import nonneg_int, pos_int
+
+__all__ = ["map_views", "main"]
+
+log = logging.getLogger(__name__)
+
+
+def map_views(sample_sets: list, cfg) -> dict:
+    """Fused and measured-only team maps, and each agent's unmeasured mass share."""
+    from onboard.core import merge
+    fused = merge(sample_sets[0], list(sample_sets[1:]), cfg) if len(sample_sets) > 1 else sample_sets[0]
+    pts, w = [], []
+    for s in sample_sets:
+        m = s.n_obs > 0
+        pts.append(s.pos_m[m])
+        w.append(np.maximum(s.mu[m], 0.0) * s.area_m2[m])
+    pts = np.vstack(pts) if pts else np.zeros((0, 2))
+    w = np.concatenate(w) if w else np.zeros(0)
+    unmeasured = [float(s.map_w[s.n_obs == 0].sum()) for s in sample_sets]
+    return {"fused": (fused.pos_m, fused.map_w), "measured": (pts, w), "unmeasured_share": unmeasured}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnose", description=__doc__.split("\n\n")[0])
+    p.add_argument("--field", default="plumes", help="benchmark name, landfill, genN or a field .npz")
+    p.add_argument("--method", default="d2oc-ai")
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--steps", type=pos_int, default=3000)
+    p.add_argument("--final-cell", type=float, default=4.0, help="grid cell (m) of the W2")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from onboard.core import D2ocConfig
+    from sim_vehicle.world.metrics import grid_measure, w2
+    from .harness import MissionConfig, run_mission, team_map
+    from .policy import method_names
+    if a.method not in method_names():
+        p.error(f"unknown method {a.method!r}; choose from {', '.join(method_names())}")
+    if a.field.startswith("gen") or a.field == "landfill":
+        from .ablation import load_named_scenario
+        sc = load_named_scenario(a.field)
+    else:
+        from .fields import resolve_field
+        sc = resolve_field(a.field).scenario
+    d = replace(D2ocConfig(), t_op_s=a.steps * D2ocConfig().dt_s)
+    r = run_mission(MissionConfig(method=a.method, seed=a.seed, steps=a.steps, eval_every_steps=0,
+                                  final_cell_m=a.final_cell, d2oc=d), sc)
+    if r.sample_sets is None:
+        p.error(f"method {a.method!r} keeps no D²OC sample sets (it brings its own map)")
+    truth = grid_measure(sc.field, a.final_cell)
+    v = map_views(r.sample_sets, d)
+    avg = w2(*team_map(r.maps), truth)
+    fused = w2(*v["fused"], truth)
+    meas = w2(*v["measured"], truth) if v["measured"][1].sum() > 0 else float("nan")
+    share = ", ".join(f"{x:.2f}" for x in v["unmeasured_share"])
+    print(f"{a.method} on {sc.name}, seed {a.seed}, {a.steps} steps, {a.final_cell:g} m grid")
+    print("| team average W2 (m) | Stage-C fusion W2 (m) | measured samples only W2 (m) | unmeasured mass per agent |")
+    print("|---|---|---|---|")
+    print(f"| {avg:.2f} | {fused:.2f} | {meas:.2f} | {share} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
