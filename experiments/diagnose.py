@@ -7,13 +7,16 @@ One mission of the in-process harness, then the final map scored four ways again
 - **Stage-C fusion**: all agents' final sets merged with ``onboard.core.merge`` as if every agent
   had met every other (what a ground station receiving every set could report);
 - **measured only**: the union of the samples any agent has read (n_obs > 0), weights ∝ μ·A;
-- per agent, the share of its map mass on samples it never read (n_obs = 0: prior beliefs).
+- per agent, the share of its map mass on samples it never read (n_obs = 0: prior beliefs);
+- with ``--pooled-gp``: every reading of the same flights pooled into the ``lawnmower-gp`` map
+  pipeline (``experiments.baselines.GpMapper``), which separates the motion from the estimator.
 
-    python -m experiments.diagnose --field plumes --method d2oc-ai --seed 0 [--steps 3000]
+    python -m experiments.diagnose --field plumes --method d2oc-ai --seed 0 [--steps 3000] [--pooled-gp]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 from dataclasses import replace
@@ -22,7 +25,7 @@ import numpy as np
 
 from .argtypes import nonneg_int, pos_int
 
-__all__ = ["map_views", "main"]
+__all__ = ["map_views", "PooledGp", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +45,51 @@ def map_views(sample_sets: list, cfg) -> dict:
     return {"fused": (fused.pos_m, fused.map_w), "measured": (pts, w), "unmeasured_share": unmeasured}
 
 
+class PooledGp:
+    """Wraps a policy: the same commands and maps, and every frame also goes into one GpMapper
+    (the map pipeline of ``lawnmower-gp``); its map is returned in ``extras()["pooled_gp_map"]``."""
+
+    def __init__(self, inner, ctx):
+        from .baselines import GpMapper
+        self.inner = inner
+        cfg = ctx.cfg
+        self.mapper = GpMapper(cfg.domain_m, cfg.uniform_density, np.random.default_rng([ctx.seed, 21]),
+                               n_points=cfg.n_samples)
+
+    @property
+    def samples(self):
+        from .harness import _sample_sets
+        return _sample_sets(self.inner)
+
+    def command(self, k, t_s, pos_m, vel_m_s, frames):
+        for fr in frames:
+            if fr is not None and len(fr.values):
+                self.mapper.add(fr.positions_m, fr.values)
+        return self.inner.command(k, t_s, pos_m, vel_m_s, frames)
+
+    def maps(self):
+        return self.inner.maps()
+
+    def extras(self):
+        out = dict(self.inner.extras() or {})
+        m = self.mapper.density_map()
+        if m is not None:
+            out["pooled_gp_map"] = m
+        return out
+
+
+@contextlib.contextmanager
+def _pooled_method(method: str):
+    """Register ``method+pooled-gp`` for the duration of the block (process-local)."""
+    from . import policy as pol
+    name = f"{method}+pooled-gp"
+    pol.register(name, lambda ctx: PooledGp(pol.make_policy(method, ctx), ctx))
+    try:
+        yield name
+    finally:
+        pol._REGISTRY.pop(name, None)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m experiments.diagnose", description=__doc__.split("\n\n")[0])
     p.add_argument("--field", default="plumes", help="benchmark name, landfill, genN or a field .npz")
@@ -49,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--steps", type=pos_int, default=3000)
     p.add_argument("--final-cell", type=float, default=4.0, help="grid cell (m) of the W2")
+    p.add_argument("--pooled-gp", action="store_true",
+                   help="also pool every reading of the same flights into the lawnmower-gp map pipeline")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from onboard.core import D2ocConfig
@@ -64,8 +114,10 @@ def main(argv: list[str] | None = None) -> int:
         from .fields import resolve_field
         sc = resolve_field(a.field).scenario
     d = replace(D2ocConfig(), t_op_s=a.steps * D2ocConfig().dt_s)
-    r = run_mission(MissionConfig(method=a.method, seed=a.seed, steps=a.steps, eval_every_steps=0,
-                                  final_cell_m=a.final_cell, d2oc=d), sc)
+    with contextlib.ExitStack() as stack:
+        method = stack.enter_context(_pooled_method(a.method)) if a.pooled_gp else a.method
+        r = run_mission(MissionConfig(method=method, seed=a.seed, steps=a.steps, eval_every_steps=0,
+                                      final_cell_m=a.final_cell, d2oc=d), sc)
     if r.sample_sets is None:
         p.error(f"method {a.method!r} keeps no D²OC sample sets (it brings its own map)")
     truth = grid_measure(sc.field, a.final_cell)
@@ -74,10 +126,14 @@ def main(argv: list[str] | None = None) -> int:
     fused = w2(*v["fused"], truth)
     meas = w2(*v["measured"], truth) if v["measured"][1].sum() > 0 else float("nan")
     share = ", ".join(f"{x:.2f}" for x in v["unmeasured_share"])
+    gp = ""
+    if a.pooled_gp and "pooled_gp_map" in r.extras:
+        gp = f" {w2(*r.extras['pooled_gp_map'], truth):.2f} |"
     print(f"{a.method} on {sc.name}, seed {a.seed}, {a.steps} steps, {a.final_cell:g} m grid")
-    print("| team average W2 (m) | Stage-C fusion W2 (m) | measured samples only W2 (m) | unmeasured mass per agent |")
-    print("|---|---|---|---|")
-    print(f"| {avg:.2f} | {fused:.2f} | {meas:.2f} | {share} |")
+    print("| team average W2 (m) | Stage-C fusion W2 (m) | measured samples only W2 (m) | unmeasured mass per agent |"
+          + (" same flights, pooled GP map W2 (m) |" if a.pooled_gp else ""))
+    print("|---|---|---|---|" + ("---|" if a.pooled_gp else ""))
+    print(f"| {avg:.2f} | {fused:.2f} | {meas:.2f} | {share} |{gp}")
     return 0
 
 

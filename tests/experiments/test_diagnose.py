@@ -33,3 +33,14 @@ def test_cli_prints_the_table_and_rejects_a_method_without_sample_sets(capsys):
     with pytest.raises(SystemExit):
         main(["--method", "lawnmower-gp", "--steps", "5"])
     assert "keeps no D²OC sample sets" in capsys.readouterr().err
+
+
+def test_pooled_gp_reports_a_gp_map_of_the_same_flights_and_leaves_the_registry_clean(capsys):
+    from experiments.policy import method_names
+    before = method_names()
+    assert main(["--field", "plumes", "--method", "random", "--steps", "30", "--pooled-gp"]) == 0
+    out = capsys.readouterr().out
+    row = [ln for ln in out.splitlines() if ln.startswith("| ") and ln[2].isdigit()]
+    assert len(row) == 1 and len(row[0].split("|")) == 7
+    assert float(row[0].split("|")[5]) > 0
+    assert method_names() == before
