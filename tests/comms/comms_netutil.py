@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import socket
-import time
-from typing import Callable
+
+from polling import wait_for  # noqa: F401 (re-exported)
 
 # sub-ranges: conformance 17400-17429, multi-process 17430-17469, CLI 17470-17479;
 # 17480-17499 are left for manual experiments.
@@ -27,10 +27,3 @@ def free_port(lo: int, hi: int) -> int:
     raise RuntimeError(f"no free TCP port in {lo}-{hi}")
 
 
-def wait_for(pred: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(poll_s)
-    return pred()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fakeagent import FakeAgent  # noqa: E402
+from polling import wait_for  # noqa: E402,F401 (re-exported)
 
 API_OUT, API_IN, GCS_OUT, GCS_IN, CONTROL = 44540, 44580, 44550, 48570, 44599
 
@@ -90,11 +90,3 @@ def live_mission(tmp_path):
             seed.close()
 
 
-def wait_for(pred, timeout_s: float, period_s: float = 0.1):
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(period_s)
-    return pred()

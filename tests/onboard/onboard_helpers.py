@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from polling import wait_or_fail
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -90,14 +91,9 @@ def control(req: dict, timeout_s: float = 2.0) -> dict:
     raise last
 
 
-def wait_for(cond, timeout_s: float, period_s: float = 0.05, what: str = "condition"):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        v = cond()
-        if v:
-            return v
-        time.sleep(period_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+def wait_for(cond, timeout_s: float, what: str = "condition"):
+    """Wait for ``cond``; fail the test naming ``what`` on timeout."""
+    return wait_or_fail(cond, timeout_s, what)
 
 
 def vehicle_status(sysid: int) -> dict | None:

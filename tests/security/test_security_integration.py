@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +15,7 @@ import pytest
 from comms.security import LinkSigning
 from groundstation.gcs_link import GcsLink, GcsLinkConfig
 from groundstation.state import SwarmState
+from polling import wait_for
 from security_fixtures import keydir, start_keyed_sim  # noqa: F401 (keydir: a pytest fixture)
 
 pytestmark = pytest.mark.timeout(80)
@@ -23,13 +23,6 @@ ROOT = Path(__file__).resolve().parents[2]
 API_OUT, API_IN, GCS_OUT, GCS_IN = 54541, 54581, 54551, 58571
 
 
-def _wait(pred, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
 
 
 @pytest.fixture(scope="module")
@@ -52,10 +45,10 @@ def test_groundstation_signs_commands_and_an_unkeyed_one_is_refused(keyed_sim, k
         link = GcsLink(GcsLinkConfig(port=GCS_OUT, gcs_in_base=GCS_IN, command_retry_s=5.0), state,
                        signing=signing).start()
         try:
-            assert _wait(lambda: 1 in state.vehicles, 5.0), "the GCS must see the vehicle's signed telemetry"
+            assert wait_for(lambda: 1 in state.vehicles, 5.0), "the GCS must see the vehicle's signed telemetry"
             before = _counts(keyed_sim)
             link.send_action("hold", 1)
-            acked = _wait(lambda: (1, 176) not in link._retry, 1.5)
+            acked = wait_for(lambda: (1, 176) not in link._retry, 1.5)
             assert acked == expect_ack
             after = _counts(keyed_sim)
             if not expect_ack:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -29,6 +28,7 @@ from groundstation.zenoh_link import ZenohIngest, ZenohMonitor
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.modes import FlightMode
 from sim_vehicle.runner import ServerThread
+from polling import wait_for
 from security_fixtures import keydir  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(90)
@@ -38,13 +38,6 @@ API_OUT, API_IN, GCS_OUT, GCS_IN, SEED = 54543, 54583, 54553, 58573, 17770
 DT_S = 0.2
 
 
-def _wait(pred, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
 
 
 def test_land_all_over_the_network_in_field_mode(keydir, tmp_path):
@@ -78,13 +71,13 @@ def test_land_all_over_the_network_in_field_mode(keydir, tmp_path):
         def offboard_streaming() -> bool:
             return st.call(lambda s: all(v.mode == FlightMode.OFFBOARD and s.core.now_s - v.mode_since_s > 2.0
                                          for v in s.core.vehicles))
-        assert _wait(offboard_streaming, 60.0), [p.poll() for p in procs]
-        assert _wait(lambda: len(state.vehicles) == N and len(state.agents) == N, 5.0), \
+        assert wait_for(offboard_streaming, 60.0), [p.poll() for p in procs]
+        assert wait_for(lambda: len(state.vehicles) == N and len(state.agents) == N, 5.0), \
             "the gcs must see every vehicle (signed MAVLink) and every agent (mTLS Zenoh)"
         t_cmd = st.call(lambda s: s.core.now_s)
         zmon.send_command("land", 0)       # first: agents stop commanding
         gcs.send_action("land", 0)         # then the vehicles
-        assert _wait(lambda: st.call(lambda s: s.core.now_s) > t_cmd + 1.5, 10.0)
+        assert wait_for(lambda: st.call(lambda s: s.core.now_s) > t_cmd + 1.5, 10.0)
         res = st.call(lambda s: [(v.mode, v.mode_since_s, v.setpoint_time_s) for v in s.core.vehicles])
         for sysid, (mode, since, last_sp) in enumerate(res, start=1):
             assert mode == FlightMode.LAND and since - t_cmd <= 1.0, (sysid, mode, since - t_cmd)

@@ -6,11 +6,11 @@ side 54546.
 
 from __future__ import annotations
 
-import time
 
 import pytest
 
 from comms.security.proxy import ProxyCore, SigningProxy
+from polling import wait_for
 from security_fixtures import keydir, start_keyed_sim  # noqa: F401 (keydir: a pytest fixture)
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -23,13 +23,6 @@ pytestmark = pytest.mark.timeout(60)
 API_OUT, API_IN, GCS_OUT, GCS_IN, APP = 54542, 54582, 54552, 58572, 54546
 
 
-def _wait(pred, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return bool(pred())
 
 
 @pytest.fixture
@@ -70,11 +63,11 @@ def test_mavsdk_arms_a_signed_vehicle_only_through_the_proxy(keyed_sim, keydir):
         system = m.first_autopilot(10.0)
         assert system is not None and system.get_system_id() == 1
         tel, action = Telemetry(system), Action(system)
-        assert _wait(lambda: (p := tel.position()) and p.latitude_deg == p.latitude_deg, 5.0)
+        assert wait_for(lambda: (p := tel.position()) and p.latitude_deg == p.latitude_deg, 5.0)
         action.arm()
-        assert _wait(tel.armed, 3.0) and keyed_sim.call(lambda s: s.core.vehicles[0].armed)
+        assert wait_for(tel.armed, 3.0) and keyed_sim.call(lambda s: s.core.vehicles[0].armed)
         action.disarm()
-        assert _wait(lambda: not tel.armed(), 3.0)
+        assert wait_for(lambda: not tel.armed(), 3.0)
         assert core.stats["to_vehicle"] > 0 and core.verifier.counts.get("signed_ok", 0) > 0
     finally:
         m.destroy()

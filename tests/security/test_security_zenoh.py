@@ -18,6 +18,7 @@ import pytest
 from comms.security import FieldSecurity, field_config
 from comms.security.keygen import KeyLayout, issue_node_cert
 from comms.session import ZenohConfig, ZenohTransport
+from polling import wait_for
 from security_fixtures import keydir, other_ca_keydir  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(60)
@@ -49,13 +50,10 @@ def _cfg(port: int, connect: tuple[int, ...], sec: FieldSecurity | None, tls: bo
                                                connect_endpoints=base.connect_endpoints)
 
 
-def _wait(pred, timeout_s: float = 3.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
+
+
+def _wait(pred, timeout_s: float = 3.0):
+    return wait_for(pred, timeout_s)
 
 
 def _peers(tr: ZenohTransport) -> set[str]:

@@ -8,6 +8,7 @@ import time
 import pytest
 
 from mavclient import API_OUT
+from polling import wait_or_fail
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -20,14 +21,8 @@ pytestmark = pytest.mark.timeout(120)
 OFFSET = 200
 
 
-def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.05):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out waiting for {what}")
+def wait_for(pred, timeout_s: float, what: str):
+    return wait_or_fail(pred, timeout_s, what)
 
 
 @pytest.fixture
