@@ -138,7 +138,8 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
         p, w = team_map(policy.maps())
         times.append(k * cfg.dt_s)
         w2m.append(w2(p, w, truth4))
-        w2c.append(w2(coverage_points(traj, k), np.ones(len(coverage_points(traj, k))), truth4))
+        cov = coverage_points(traj, k)
+        w2c.append(w2(cov, np.ones(len(cov)), truth4))
         metrics_s += time.perf_counter() - tm
 
     bar = None
