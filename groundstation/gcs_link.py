@@ -4,6 +4,13 @@ A thin adapter: a receive thread parses each datagram with the project's dialect
 message to the ``SwarmState`` and its raw bytes to the ``.tlog`` recorder; commands go out as
 COMMAND_LONG to the address each vehicle sends from (its GCS listen port 18570+i), with retries
 until a COMMAND_ACK arrives. The GCS sends its own HEARTBEAT (sysid 255, MAV_TYPE_GCS) at 1 Hz.
+
+With ``signing`` (field mode) our verifier gates every datagram, and a message that is not
+signed (the unsigned HEARTBEAT / RADIO_STATUS the verifier lets through, as PX4 does) is counted
+(``stats["unsigned_ignored"]``, an alert per claimed sysid) and goes nowhere: not to the state,
+not to the recorder, and its sender never becomes a vehicle's address; otherwise one forged
+heartbeat would add a phantom vehicle, change a vehicle's mode on the dashboard and redirect
+land-all to the forger.
 """
 from __future__ import annotations
 
@@ -16,6 +23,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from comms.dialect import load_mavlink
+from comms.security.mavsign import message_is_signed
 
 from .errors import CommandError
 from .state import SwarmState
@@ -85,7 +93,8 @@ class GcsLink:
             signing.attach(self.tx, link_id=2)
         self.tx_lock = threading.Lock()
         self.stop_evt = threading.Event()
-        self.stats = {"datagrams": 0, "messages": 0, "bad": 0, "sent": 0}
+        self.stats = {"datagrams": 0, "messages": 0, "bad": 0, "sent": 0, "unsigned_ignored": 0}
+        self._unsigned_alerted: set[int] = set()
         self._retry: dict[tuple[int, int], list] = {}
         self._threads: list[threading.Thread] = []
 
@@ -140,6 +149,9 @@ class GcsLink:
             if m.get_type() == "BAD_DATA":
                 self.stats["bad"] += 1
                 continue
+            if self.signing is not None and self.signing.enabled and not message_is_signed(m):
+                self._ignore_unsigned(m, addr, now_s)
+                continue
             self.stats["messages"] += 1
             if self.on_raw is not None:
                 self.on_raw(bytes(m.get_msgbuf()), now_s)
@@ -152,6 +164,15 @@ class GcsLink:
                 self.state.on_mavlink(m, now_s)
             except Exception:  # a state bug must not kill ingest
                 log.exception("state update failed for %s", m.get_type())
+
+    def _ignore_unsigned(self, m, addr, now_s: float) -> None:
+        self.stats["unsigned_ignored"] += 1
+        sysid = m.get_srcSystem()
+        if sysid not in self._unsigned_alerted and len(self._unsigned_alerted) < 256:
+            self._unsigned_alerted.add(sysid)
+            self.state.alert(now_s, "warning", f"vehicle {sysid}",
+                             f"unsigned {m.get_type()} from {addr[0]}:{addr[1]} ignored (field mode)")
+            log.warning("unsigned %s claiming sysid %d from %s ignored", m.get_type(), sysid, addr)
 
     # ---------------------------------------------------------------- send
     def _send(self, msg, addr) -> None:

@@ -82,8 +82,9 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss)
 
 
-def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> None:
-    """Sign what the agent sends; on UDP links also gate what it receives through our verifier."""
+def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:
+    """Sign what the agent sends; on UDP links also gate what it receives through our verifier
+    (True: then the vehicle's state may come from signed messages only)."""
     from comms.security import KeyMaterialError, LinkSigning, gate_mavutil, load_signing_key
     try:
         key = load_signing_key(key_path)
@@ -92,10 +93,11 @@ def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> None:
     signing = LinkSigning(key, f"agent{cfg.sysid}")
     if cfg.connect_url.startswith("udp"):
         gate_mavutil(conn.conn, signing)
-    else:
-        signing.attach(conn.conn.mav)
-        log.warning("agent %d: %s is not UDP: frames are signed but received frames are not verified",
-                    cfg.sysid, cfg.connect_url)
+        return True
+    signing.attach(conn.conn.mav)
+    log.warning("agent %d: %s is not UDP: frames are signed but received frames are not verified",
+                cfg.sysid, cfg.connect_url)
+    return False
 
 
 class _Stop(threading.Event):
@@ -138,8 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         agent = Agent(cfg, scoring, method, transport)
         try:
             conn = MavConnection(cfg.connect_url, cfg.sysid)
-            if args.signing_key is not None:
-                _sign_link(conn, args.signing_key, cfg)
+            if args.signing_key is not None and _sign_link(conn, args.signing_key, cfg):
+                agent.link.require_signed_state()
         except LinkError as exc:
             agent.exit_reason = f"error: {exc}"
             agent.save(2)

@@ -9,18 +9,24 @@ the next ``poll``. What the vehicle reported is kept in ``VehicleState``.
 Vehicle time (the mission clock) comes from the vehicle's own timestamps: SYSTEM_TIME /
 LOCAL_POSITION_NED ``time_boot_ms`` and GAS_FOOTPRINT ``time_usec``, never the agent's clock.
 The watchdog (``link_ok``) is on the agent's wall clock: heartbeat AND position must be fresh.
+
+On a signed link (``LinkConfig.signed_state_only``, set by ``--signing-key`` on UDP where our
+verifier gates every datagram) an unsigned message changes nothing: the verifier lets unsigned
+HEARTBEATs through as PX4 does, but their mode and armed flag are anyone's word, so they are
+counted (``unsigned_ignored``) and dropped here, not even counted as liveness.
 """
 from __future__ import annotations
 
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from comms.dialect import FootprintAssembler, FootprintFrame, load_mavlink
+from comms.security.mavsign import message_is_signed
 
 from .errors import UnsupportedAutopilot
 from .stacks import FlightStack, stack_for
@@ -63,6 +69,8 @@ class LinkConfig:
     """Attempts before a parameter request fails."""
     frames_kept: int = 8
     """Bounded queue of complete footprint frames not yet taken by the agent."""
+    signed_state_only: bool = False
+    """Signed link: only signed (hence verified) messages are taken; unsigned ones are counted."""
 
 
 @dataclass
@@ -151,13 +159,20 @@ class VehicleLink:
         self._params: dict[str, _ParamRequest] = {}
         self._next_heartbeat_s = -math.inf
         self.counters = {"rx": 0, "foreign": 0, "frames": 0, "frames_dropped": 0, "setpoints": 0,
-                         "bad_time": 0, "acks": 0, "statustexts_out": 0}
+                         "bad_time": 0, "acks": 0, "statustexts_out": 0, "unsigned_ignored": 0}
         self._boot_time_offset_s = 0.0
+
+    def require_signed_state(self) -> None:
+        """From now on take only signed messages (the link's datagrams are gated by our verifier)."""
+        self.cfg = replace(self.cfg, signed_state_only=True)
 
     # ------------------------------------------------------------------ input
     def feed(self, msg, now_s: float) -> None:
         """Fold one received message into the state (never raises on odd content)."""
         self.counters["rx"] += 1
+        if self.cfg.signed_state_only and not message_is_signed(msg):
+            self.counters["unsigned_ignored"] += 1  # an unsigned HEARTBEAT is anyone's word
+            return
         if msg.get_srcSystem() != self.cfg.sysid:
             self.counters["foreign"] += 1
             return

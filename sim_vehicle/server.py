@@ -101,14 +101,16 @@ class Link(asyncio.DatagramProtocol):
         if self.is_down():
             self.dropped_rx_outage += 1
             return
-        data = self.server.signing[self.index].gate(data)  # unchanged when signing is off
+        signing = self.server.signing[self.index]
+        data = signing.gate(data)  # unchanged when signing is off
         if not data:
             return
         msgs = self.decoder.decode(data)
         if not msgs:
             return
-        if not self.peer_locked:
-            # PX4 SITL: the first partner that talks to the link becomes its remote address
+        if not self.peer_locked and signing.sender_verified(data):
+            # PX4 SITL: the first partner that talks to the link becomes its remote address;
+            # signed mode: only a partner whose datagram held a verified signed frame
             self.peer_locked = True
             if tuple(addr[:2]) != self.remote:
                 log.info("vehicle %d %s link: remote is now %s:%d", self.index, self.name, *addr[:2])

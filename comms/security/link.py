@@ -3,6 +3,7 @@
     signing = LinkSigning(key, name="vehicle1", own_sysid=1, may_rekey=lambda: not vehicle.armed)
     signing.attach(tx_mav, link_id=0)      # every frame tx_mav packs is signed (none without a key)
     data = signing.gate(datagram)          # only accepted frames; unchanged when no key is set
+    signing.sender_verified(data)          # may the datagram's sender become our peer address?
     gate_mavutil(conn, signing)            # same gate in front of a pymavlink mavutil connection
 
 Without a key nothing changes (no signing, nothing dropped). With one, ``gate`` runs our
@@ -10,6 +11,11 @@ Without a key nothing changes (no signing, nothing dropped). With one, ``gate`` 
 replays, stale streams and unknown ids are dropped, counted and logged) and a SETUP_SIGNING
 addressed to ``own_sysid`` installs a new key when ``may_rekey()`` (PX4: only while disarmed;
 an all-zero key turns signing off). Time comes from ``clock`` (Unix seconds, default time.time).
+
+Signed mode, the rule for everything behind the gate: an unsigned frame (HEARTBEAT, RADIO_STATUS,
+let through as PX4 does) changes no state and teaches no address. Only a datagram that holds a
+verified signed frame (``sender_verified``) may make its sender a peer; ``message_is_signed``
+tells a decoded message apart (docs/SECURITY.md, "What unsigned frames may do").
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import logging
 import time
 from typing import Any, Callable
 
-from .mavsign import SignatureVerifier, TimestampStore, VerifierConfig, setup_signing
+from .mavsign import SignatureVerifier, TimestampStore, VerifierConfig, frames_signed, setup_signing
 
 __all__ = ["LinkSigning", "gate_mavutil"]
 
@@ -101,6 +107,14 @@ class LinkSigning:
             kept.append(frame)
         return b"".join(kept)
 
+    def sender_verified(self, accepted: bytes) -> bool:
+        """May the sender of a datagram become a peer address? ``accepted`` is what ``gate`` kept.
+
+        True when signing is off (any sender, as before), else only when the datagram held at
+        least one verified signed frame: an unsigned HEARTBEAT must not redirect our traffic.
+        """
+        return self.verifier is None or frames_signed(accepted) > 0
+
     def _setup_signing(self, frame: bytes) -> None:
         from ..dialect import load_mavlink
 
@@ -128,13 +142,39 @@ def gate_mavutil(conn, signing: LinkSigning) -> None:
     """Put ``signing.gate`` in front of a mavutil connection's reads and sign its sends.
 
     Works for datagram links (each ``recv`` is one datagram); on stream links (TCP, serial) a
-    frame split across reads would be dropped, so use it on UDP only.
+    frame split across reads would be dropped, so use it on UDP only. pymavlink's UDP link
+    learns where to send from every datagram (``clients`` of ``udpin``, ``last_address`` of a
+    broadcast ``udpout``); a datagram without a verified signed frame is undone there, so a
+    forged unsigned HEARTBEAT cannot make the agent send its setpoints to the forger.
     """
     signing.attach(conn.mav)
     orig = conn.recv
 
     def recv(n=None):
+        peers = _peers(conn)
         data = orig() if n is None else orig(n)
-        return signing.gate(data) if data else data
+        if not data:
+            return data
+        data = signing.gate(data)
+        if not signing.sender_verified(data):
+            _restore_peers(conn, peers)
+        return data
 
     conn.recv = recv
+
+
+def _peers(conn) -> tuple:
+    clients = getattr(conn, "clients", None)
+    alive = getattr(conn, "clients_last_alive", None)
+    return (None if clients is None else set(clients), None if alive is None else dict(alive),
+            getattr(conn, "last_address", None))
+
+
+def _restore_peers(conn, peers: tuple) -> None:
+    clients, alive, last_address = peers
+    if clients is not None:
+        conn.clients = clients
+    if alive is not None:
+        conn.clients_last_alive = alive
+    if hasattr(conn, "last_address"):
+        conn.last_address = last_address

@@ -36,7 +36,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 __all__ = ["MAVLINK_EPOCH_UNIX_S", "Reason", "SignatureVerifier", "TimestampStore", "Verdict",
-           "VerifierConfig", "mavlink_timestamp", "setup_signing", "sign_frame"]
+           "VerifierConfig", "frame_is_signed", "frames_signed", "mavlink_timestamp", "message_is_signed",
+           "setup_signing", "sign_frame"]
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,39 @@ _SIG_LEN = 13
 def mavlink_timestamp(unix_s: float) -> int:
     """Signing timestamp (10 us units since 2015-01-01) of a Unix time in seconds."""
     return max(0, int((unix_s - MAVLINK_EPOCH_UNIX_S) * TS_PER_S))
+
+
+def frame_is_signed(frame: bytes) -> bool:
+    """The frame at the start of ``frame`` is MAVLink 2 with the signed flag set.
+
+    Says nothing about the signature itself: behind our gate (``LinkSigning.gate``), which drops
+    every signed frame that does not verify, it means "verified".
+    """
+    return len(frame) >= 12 and frame[0] == _V2 and bool(frame[2] & _IFLAG_SIGNED)
+
+
+def message_is_signed(msg) -> bool:
+    """``frame_is_signed`` of a decoded pymavlink message (its ``get_msgbuf()`` keeps the signature)."""
+    try:
+        return frame_is_signed(bytes(msg.get_msgbuf()))
+    except (AttributeError, TypeError):
+        return False
+
+
+def frames_signed(data: bytes) -> int:
+    """How many frames of ``data`` (whole frames, as ``gate`` returns them) carry a signature."""
+    n = pos = 0
+    while pos + 8 <= len(data):
+        b = data[pos]
+        if b == _V2 and pos + 12 <= len(data):
+            signed = bool(data[pos + 2] & _IFLAG_SIGNED)
+            n += signed
+            pos += 12 + data[pos + 1] + (_SIG_LEN if signed else 0)
+        elif b == _V1:
+            pos += 8 + data[pos + 1]
+        else:
+            break
+    return n
 
 
 class Reason(str, Enum):
