@@ -10,6 +10,12 @@ with the key (own link id, monotonic timestamps) and forwarded to the vehicle at
 MAVLink 1 frames from the app cannot be signed and are dropped (counted). The unsigned hop
 never leaves the host: bind the app side to 127.0.0.1.
 
+The proxy signs only for its app: a datagram on the app side from any other address than
+``--app`` (another local process, a forged source) is dropped and counted (``app_foreign``),
+never signed. Towards the app it forwards only what verified: signed frames and unsigned
+RADIO_STATUS (a radio's link report); an unsigned HEARTBEAT is dropped, since the app would take
+its mode and armed flag as the vehicle's.
+
 ``ProxyCore`` is the pure part (bytes in, bytes out, time passed in).
 """
 
@@ -25,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 
 from .keygen import load_signing_key
-from .mavsign import SignatureVerifier, VerifierConfig, mavlink_timestamp, sign_frame
+from .mavsign import MSG_RADIO_STATUS, SignatureVerifier, VerifierConfig, mavlink_timestamp, sign_frame
 
 __all__ = ["ProxyCore", "SigningProxy", "main"]
 
@@ -39,8 +45,11 @@ class ProxyCore:
     key: bytes
     link_id: int = 7  # link id of the signed stream the proxy produces
     verify_vehicle: bool = True  # drop vehicle frames our verifier rejects (unsigned telemetry too)
-    config: VerifierConfig = field(default_factory=VerifierConfig)
-    stats: dict[str, int] = field(default_factory=lambda: {"to_app": 0, "to_vehicle": 0, "app_dropped": 0})
+    # towards the app: unsigned RADIO_STATUS only (an unsigned HEARTBEAT would be the app's vehicle state)
+    config: VerifierConfig = field(default_factory=lambda: VerifierConfig(
+        unsigned_allow_msgids=frozenset({MSG_RADIO_STATUS})))
+    stats: dict[str, int] = field(default_factory=lambda: {"to_app": 0, "to_vehicle": 0, "app_dropped": 0,
+                                                           "app_foreign": 0})
     _ts: int = 0
 
     def __post_init__(self) -> None:
@@ -95,7 +104,7 @@ class SigningProxy:
                  app: tuple[str, int], app_bind: tuple[str, int] = ("127.0.0.1", 0)) -> None:
         self.core = core
         self.vehicle = vehicle
-        self.app = app
+        self.app = (socket.gethostbyname(app[0]), int(app[1]))  # numeric: compared with each sender
         self.vsock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.vsock.bind(vehicle_listen)
         self.asock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -124,6 +133,12 @@ class SigningProxy:
                         out = self.core.from_vehicle(data, now)
                         if out:
                             self.asock.sendto(out, self.app)
+                    elif tuple(addr[:2]) != self.app:
+                        self.core.stats["app_foreign"] += 1  # signs for its app only
+                        n = self.core.stats["app_foreign"]
+                        if n <= 5 or n % 100 == 0:
+                            log.warning("sign-proxy: datagram from %s:%d on the app side dropped "
+                                        "(not the app %s:%d); %d so far", *addr[:2], *self.app, n)
                     else:
                         out = self.core.from_app(data, now)
                         if out:
