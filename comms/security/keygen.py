@@ -21,6 +21,7 @@ import ipaddress
 import os
 import re
 import secrets
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,13 +88,31 @@ class KeyLayout:
 
 
 def _write_private(path: Path, data: bytes) -> None:
-    """Create ``path`` with mode 0600 from the start (no window where it is world-readable)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    """Write ``path`` so that its bytes are never in a file readable by others.
+
+    A new file (``mkstemp``: O_CREAT|O_EXCL, mode 0600, in the same directory) takes the data and
+    then replaces ``path`` (``os.replace``, atomic). Writing into an existing file instead would
+    keep that file's mode (O_CREAT's mode applies only to new files) and its inode, so a reader
+    that had opened an old 0644 key would read the new secret (PX4 stores its signing key the
+    same way: temp file O_EXCL 0600, then rename).
+    """
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.write(fd, data)
-    finally:
+        os.fchmod(fd, 0o600)
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fsync(fd)
+    except BaseException:
         os.close(fd)
-    os.chmod(path, 0o600)
+        os.unlink(tmp)
+        raise
+    os.close(fd)
+    try:
+        os.replace(tmp, path)
+    except OSError:
+        os.unlink(tmp)
+        raise
 
 
 def _write_public(path: Path, data: bytes) -> None:
