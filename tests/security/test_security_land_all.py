@@ -49,6 +49,8 @@ class SignedWorld:
         self.agents = [Agent(AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", n_agents=n,
                                          steps=400, prior_path=PRIOR),
                              EmpiricalScoring(), "d2oc", MemoryTransport(self.bus)) for i in range(n)]
+        for a in self.agents:
+            a.link.require_signed_state()  # what onboard --signing-key does on a UDP link
         self.dt_s = self.agents[0].cfg.dt_s
         # each side packs with its own signed encoder and gates what it receives
         self.v_tx = [M.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]
@@ -171,3 +173,25 @@ def test_spoofed_unsigned_heartbeats_do_not_keep_a_lost_link_alive():
     assert a.flight.phase == Phase.LINK_LOST
     late = [t for t, typ, _ in w.sent[0] if typ in SETPOINT_TYPES and t > t_cut + timeout_s + w.dt_s + 0.05]
     assert not late, f"setpoints after the watchdog should have fired: {late[:3]}"
+
+
+def test_forged_hold_heartbeats_mid_mission_change_nothing():
+    """The issue's reproduction in virtual time: unsigned HEARTBEATs claiming Hold, disarmed,
+    next to the genuine signed stream. The agent stays in its mission and keeps stepping."""
+    from onboard.flight import Phase
+
+    w = SignedWorld(1, 11)
+    a = w.agents[0]
+    assert w.run_until(lambda: a.mission.k >= 3, 200.0)
+    k0, t0 = a.mission.k, w.core.now_s
+    forger = M.MAVLink(None, srcSystem=1, srcComponent=1)  # no key
+    hold = (4 << 16) | (3 << 24)  # PX4 AUTO.LOITER
+    forged = M.MAVLink_heartbeat_message(2, 12, 1, hold, 3, 3).pack(forger)  # disarmed, standby
+    while w.core.now_s < t0 + 10.0:
+        w.inbox[0].extend(w._wire(forged, w.a_gate[0]))
+        w.step()
+    assert a.flight.phase == Phase.MISSION, [t.new for t in a.flight.transitions]
+    assert "paused" not in [t.new for t in a.flight.transitions]
+    assert a.mission.k - k0 >= int(10.0 / w.dt_s) - 2, (k0, a.mission.k)
+    assert a.link.state.armed and a.link.counters["unsigned_ignored"] >= 400
+    assert w.core.vehicles[0].mode == FlightMode.OFFBOARD
