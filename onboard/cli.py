@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     a("--signing-key", type=Path, default=None, metavar="FILE",
       help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
-           "frames from it (HEARTBEAT, RADIO_STATUS excepted; UDP links); docs/SECURITY.md")
+           "frames from it (an unsigned HEARTBEAT changes nothing; UDP links); docs/SECURITY.md")
     from comms.security.cli import add_field_args
     add_field_args(p)
     return p
