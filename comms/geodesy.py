@@ -100,8 +100,8 @@ def geodetic_to_ecef(lat_deg, lon_deg, alt_m) -> np.ndarray:
 def ecef_to_geodetic(ecef_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lat_deg, lon_deg, alt_m) of ECEF points (..., 3).
 
-    Bowring's parametric-latitude start followed by Newton-free fixed-point refinement
-    (three iterations): the error is < 1e-9 m for |alt| < 100 km, far below what a drone needs.
+    Bowring's formula from the parametric latitude, iterated three times: the round-trip error
+    is < 1e-8 m for altitudes -500 m .. 50 km at every latitude (tests/comms/test_geodesy.py).
     """
     p = np.asarray(ecef_m, dtype=float)
     x, y, z = p[..., 0], p[..., 1], p[..., 2]

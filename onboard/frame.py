@@ -22,8 +22,8 @@ status are in the mission frame; only the vehicle link speaks local.
 Integration point (onboard/agent.py, see docs/ONBOARD.md "Mission frame"): feed each received
 message to ``frame.feed``; ask for the origin with ``link.command(512, REQUEST_ORIGIN, now)``
 until ``frame.has_origin``; refuse to arm while ``frame.check().problem`` is set; then read
-positions/velocities through ``to_mission_position`` / ``to_mission_velocity`` and send
-setpoints through ``to_local_velocity``.
+horizontal positions/velocities through ``to_mission_position`` / ``to_mission_velocity``
+(altitude stays in the vehicle's own frame) and send setpoints through ``to_local_setpoint``.
 """
 from __future__ import annotations
 
@@ -36,6 +36,7 @@ import numpy as np
 
 from comms.geodesy import (ARDUPILOT_PROJECTION, PX4_PROJECTION, TANGENT_PLANE, Geodetic,
                            GeodesyError, LocalFrameTransform, LocalProjection, geodetic_to_enu)
+from comms.missionfile import Mission
 from comms.polygon import distance_to_polygon_m
 
 from .errors import OnboardError
@@ -87,6 +88,11 @@ class FrameConfig:
     at most this far apart (the gap is bridged with the local velocity)."""
     projection: LocalProjection | None = None
     """The vehicle's local projection; None: chosen from the HEARTBEAT autopilot id."""
+
+    @classmethod
+    def from_mission(cls, mission: Mission, sysid: int, **checks) -> "FrameConfig":
+        """The frame of vehicle ``sysid`` for a loaded mission file (``checks``: the tolerances)."""
+        return cls(sysid=sysid, mission_origin=mission.origin, area_m=mission.area.vertices_m, **checks)
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -231,6 +237,18 @@ class MissionFrame:
         """Local velocity (x east, y north, z up) (3,) of a mission-frame velocity setpoint."""
         at = None if at_local_enu_m is None else _NED_OF_ENU @ np.asarray(at_local_enu_m, dtype=float)
         return _NED_OF_ENU @ self._t().velocity_to_vehicle(np.asarray(mission_m_s, dtype=float), at)
+
+    def to_local_setpoint(self, mission_xy_m_s, up_local_m_s: float, at_local_enu_m=None) -> np.ndarray:
+        """Local velocity (x east, y north, z up) (3,) whose horizontal part in the mission frame
+        is ``mission_xy_m_s`` and whose vertical part in the vehicle's own frame is
+        ``up_local_m_s``: D²OC commands the horizontal motion in the mission frame while the
+        altitude loop holds height in the vehicle's frame (above its home / EKF origin, not
+        above the mission origin, whose ground may lie metres higher or lower). Exact."""
+        at = None if at_local_enu_m is None else _NED_OF_ENU @ np.asarray(at_local_enu_m, dtype=float)
+        a = self._t()._rotation_ned_to_mission(at) @ _NED_OF_ENU  # local ENU -> mission ENU
+        vxy = np.asarray(mission_xy_m_s, dtype=float).reshape(2)
+        ab = np.linalg.solve(a[:2, :2], vxy - a[:2, 2] * float(up_local_m_s))
+        return np.array([ab[0], ab[1], float(up_local_m_s)])
 
     # ------------------------------------------------------------------ checks
     def check(self) -> FrameCheck:

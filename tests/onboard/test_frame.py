@@ -77,7 +77,7 @@ class FakeVehicle:
 
 
 def frame(sysid=1, **kw) -> MissionFrame:
-    return MissionFrame(FrameConfig(sysid=sysid, mission_origin=MISSION.origin, area_m=AREA, **kw))
+    return MissionFrame(FrameConfig.from_mission(MISSION, sysid, **kw))
 
 
 def fed(f: MissionFrame, msgs):
@@ -282,3 +282,24 @@ def test_landfill_start_positions_pass_the_plausibility_check():
         assert c.ok and c.distance_to_area_m == pytest.approx(-15.0, abs=0.05)
         e, n, _ = geodetic_to_enu(v.origin.lat_deg, v.origin.lon_deg, v.origin.alt_m, MISSION.origin)
         assert np.allclose(c.ekf_origin_mission_m[:2], [e, n], atol=1e-6)
+
+
+def test_frame_config_from_the_mission_file():
+    cfg = FrameConfig.from_mission(MISSION, 4, max_distance_from_area_m=250.0)
+    assert cfg.mission_origin == MISSION.origin and cfg.area_m == MISSION.area.vertices_m
+    assert (cfg.sysid, cfg.max_distance_from_area_m, cfg.position_tolerance_m) == (4, 250.0, 5.0)
+
+
+def test_setpoint_keeps_mission_horizontal_and_local_vertical():
+    # EKF origin 3 km from the mission origin: the verticals differ by ~5e-4 rad, so a plain
+    # rotation would leak the climb rate into the horizontal command (and vice versa)
+    v = FakeVehicle(1, geodetic_at(3000.0, -2000.0, 4.0))
+    f = fed(frame(max_distance_from_area_m=5000.0), v.all_msgs(geodetic_at(3000.0, -2000.0, 4.0)))
+    at = np.array([5.0, -7.0, 10.0])
+    for cmd_xy, up in (([3.0, -4.0], 0.0), ([0.0, 0.0], 2.0), ([-1.5, 2.5], -1.0)):
+        local = f.to_local_setpoint(cmd_xy, up, at)
+        assert local[2] == up
+        assert np.allclose(f.to_mission_velocity(local, at)[:2], cmd_xy, atol=1e-12)
+    plain = f.to_local_velocity([0.0, 0.0, 2.0], at)
+    assert np.hypot(*f.to_mission_velocity(plain, at)[:2]) < 1e-12  # a pure mission-frame climb ...
+    assert np.hypot(*plain[:2]) > 5e-4  # ... is not a pure local climb 3.6 km away
