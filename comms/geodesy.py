@@ -277,7 +277,9 @@ class LocalFrameTransform:
         lat, lon, alt = enu_to_geodetic(np.asarray(enu_m, dtype=float), self.mission_origin)
         return self.projection.to_local(self.ekf_origin, float(lat), float(lon), float(alt))
 
-    def _rotation_ned_to_mission(self, at_ned_m) -> np.ndarray:
+    def rotation_ned_to_mission(self, at_ned_m=None) -> np.ndarray:
+        """3×3 rotation from NED axes at local position ``at_ned_m`` (default: the EKF origin) to
+        the mission ENU axes."""
         if at_ned_m is None:
             lat, lon = self.ekf_origin.lat_deg, self.ekf_origin.lon_deg
         else:
@@ -288,8 +290,8 @@ class LocalFrameTransform:
 
     def velocity_to_mission(self, v_ned_m_s, at_ned_m=None) -> np.ndarray:
         """Mission ENU velocity (3,) of a NED velocity measured at local position ``at_ned_m``."""
-        return self._rotation_ned_to_mission(at_ned_m) @ np.asarray(v_ned_m_s, dtype=float)
+        return self.rotation_ned_to_mission(at_ned_m) @ np.asarray(v_ned_m_s, dtype=float)
 
     def velocity_to_vehicle(self, v_enu_m_s, at_ned_m=None) -> np.ndarray:
         """NED velocity (3,) at local position ``at_ned_m`` of a mission ENU velocity."""
-        return self._rotation_ned_to_mission(at_ned_m).T @ np.asarray(v_enu_m_s, dtype=float)
+        return self.rotation_ned_to_mission(at_ned_m).T @ np.asarray(v_enu_m_s, dtype=float)

@@ -245,7 +245,7 @@ class MissionFrame:
         altitude loop holds height in the vehicle's frame (above its home / EKF origin, not
         above the mission origin, whose ground may lie metres higher or lower). Exact."""
         at = None if at_local_enu_m is None else _NED_OF_ENU @ np.asarray(at_local_enu_m, dtype=float)
-        a = self._t()._rotation_ned_to_mission(at) @ _NED_OF_ENU  # local ENU -> mission ENU
+        a = self._t().rotation_ned_to_mission(at) @ _NED_OF_ENU  # local ENU -> mission ENU
         vxy = np.asarray(mission_xy_m_s, dtype=float).reshape(2)
         ab = np.linalg.solve(a[:2, :2], vxy - a[:2, 2] * float(up_local_m_s))
         return np.array([ab[0], ab[1], float(up_local_m_s)])
