@@ -28,8 +28,8 @@ from .errors import ConfigError
 from .geodesy import Geodetic, GeodesyError, enu_to_geodetic, geodetic_to_enu
 
 __all__ = ["MissionFileError", "Altitude", "Team", "SurveyArea", "Mission", "load_mission",
-           "parse_mission", "polygon_to_enu_m", "bounding_domain_m", "prior_points",
-           "default_mission_path", "END_ACTIONS", "MAX_AREA_RADIUS_M"]
+           "parse_mission", "polygon_to_enu_m", "bounding_domain_m", "prior_points", "describe",
+           "default_mission_path", "main", "END_ACTIONS", "MAX_AREA_RADIUS_M"]
 
 END_ACTIONS = ("land", "rtl", "hold")
 MAX_AREA_RADIUS_M = 10_000.0
@@ -455,3 +455,42 @@ def _build(raw: dict, path: Path) -> Mission:
     kwargs = {k: mis[k] for k in ("n_samples", "steps", "dt_s", "end_action") if k in mis}
     return Mission(path=path.resolve(), name=mis.get("name", path.stem), origin=origin, area=area,
                    altitude=altitude, team=team, prior_path=prior_path, **kwargs)
+
+
+def describe(mission: Mission) -> str:
+    """A few lines a crew reads to check a mission file: frame, area, team, prior."""
+    m, o = mission, mission.origin
+    x0, x1, y0, y1 = m.domain_m
+    area_m2 = abs(_poly.signed_area_m2(m.area.polygon_m))
+    lines = [f"mission {m.name!r} ({m.path})",
+             f"origin: lat {o.lat_deg:.7f} lon {o.lon_deg:.7f} alt {o.alt_m:.1f} m AMSL (mission frame: x east, y north)",
+             f"area: {m.area.kind}, {len(m.area.vertices_m)} vertices, {area_m2 / 1e4:.2f} ha, "
+             f"domain x {x0:.1f}..{x1:.1f} m, y {y0:.1f}..{y1:.1f} m, fence margin {m.area.fence_margin_m:g} m"]
+    for i, ((la, lo), (x, y)) in enumerate(zip(m.area.vertices_deg, m.area.vertices_m)):
+        lines.append(f"  vertex {i}: lat {la:.7f} lon {lo:.7f} = x {x:8.1f} y {y:8.1f} m")
+    lines += [f"altitude: {m.altitude.above_home_m:g} m above home, >= {m.altitude.min_above_ground_m:g} m above ground",
+              f"team: sysids {list(m.team.sysids)}; N_s {m.n_samples}, M {m.steps} steps of {m.dt_s:g} s "
+              f"({m.steps * m.dt_s:g} s), then {m.end_action}",
+              f"prior: {'uniform' if m.prior_uniform else m.prior_path}"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m comms.missionfile [FILE]``: check a mission file; 0 and its description, or
+    2 and the one-line error."""
+    import sys
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) > 1 or (args and args[0].startswith("-")):
+        sys.stderr.write("usage: python -m comms.missionfile [MISSION.toml]  (default: the shipped landfill mission)\n")
+        return 2
+    try:
+        m = load_mission(args[0] if args else None)
+    except MissionFileError as exc:
+        sys.stderr.write(f"mission file: error: {exc}\n")
+        return 2
+    sys.stdout.write(describe(m) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

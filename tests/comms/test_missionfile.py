@@ -11,8 +11,8 @@ import pytest
 from comms import polygon as poly
 from comms.errors import ConfigError
 from comms.geodesy import enu_to_geodetic
-from comms.missionfile import (MissionFileError, _TABLES, bounding_domain_m, default_mission_path,
-                               load_mission, parse_mission, polygon_to_enu_m, prior_points)
+from comms.missionfile import (MissionFileError, _TABLES, bounding_domain_m, default_mission_path, describe,
+                               load_mission, main, parse_mission, polygon_to_enu_m, prior_points)
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO_DIR = REPO / "sim_vehicle" / "world" / "data"
@@ -242,3 +242,17 @@ def test_geodetic_vertices_of_box_m_round_trip_through_the_origin():
     enu = np.column_stack([m.area.polygon_m, np.zeros(4)])
     la, lo, _ = enu_to_geodetic(enu, m.origin)
     assert np.allclose(la, lat, atol=1e-12) and np.allclose(lo, lon, atol=1e-12)
+
+
+def test_check_command_describes_or_names_the_error(tmp_path, capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert out == describe(load_mission()) + "\n"
+    assert "origin: lat 40.5790000 lon -74.1900000 alt 25.0 m AMSL" in out
+    assert "area: box_m, 4 vertices, 4.00 ha, domain x 0.0..200.0 m, y 0.0..200.0 m, fence margin 5 m" in out
+    assert "team: sysids [1, 2, 3, 4, 5]; N_s 300, M 3000 steps of 0.2 s (600 s), then land" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("sysids = [1, 2, 3]", "sysids = [1, 2, 3]\nleader = 1"))
+    assert main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err == "mission file: error: bad.toml:22: [team] leader: unknown key (allowed in [team]: sysids)\n"
