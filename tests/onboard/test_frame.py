@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from comms.dialect import load_mavlink
 from comms.geodesy import (ARDUPILOT_PROJECTION, PX4_PROJECTION, TANGENT_PLANE, Geodetic,
@@ -104,7 +106,7 @@ def test_two_ekf_origins_40_m_apart_give_one_mission_frame():
     naive = [lk.state.pos_m for lk in links]  # today's behaviour: local frame = mission frame
     assert np.linalg.norm(naive[0][:2] - naive[1][:2]) == pytest.approx(40.0, abs=0.2)
     mission = [f.to_mission_position(lk.state.pos_m) for f, lk in zip(frames, links)]
-    assert np.abs(mission[0] - mission[1]).max() < 0.01  # wire quantization only (1e-7 deg, 1 mm)
+    assert np.abs(mission[0] - mission[1]).max() < 1e-3  # float32 LOCAL_POSITION_NED on the wire only
     assert np.allclose(mission[0], [60.0, 80.0, 10.0], atol=0.02)
     # and a mission-frame setpoint comes back into each vehicle's own frame the same way
     v_cmd = np.array([3.0, -4.0, 0.0])
@@ -303,3 +305,20 @@ def test_setpoint_keeps_mission_horizontal_and_local_vertical():
     plain = f.to_local_velocity([0.0, 0.0, 2.0], at)
     assert np.hypot(*f.to_mission_velocity(plain, at)[:2]) < 1e-12  # a pure mission-frame climb ...
     assert np.hypot(*plain[:2]) > 5e-4  # ... is not a pure local climb 3.6 km away
+
+
+@settings(max_examples=60, deadline=None)
+@given(o1=st.tuples(st.floats(-500, 500), st.floats(-500, 500), st.floats(-10, 10)),
+       o2=st.tuples(st.floats(-500, 500), st.floats(-500, 500), st.floats(-10, 10)),
+       p=st.tuples(st.floats(-100, 300), st.floats(-100, 300), st.floats(0, 60)),
+       aps=st.tuples(st.sampled_from([12, 3, 0]), st.sampled_from([12, 3, 0])))
+def test_any_two_ekf_origins_agree_on_a_physical_point(o1, o2, p, aps):
+    point = geodetic_at(*p)
+    got = []
+    for sysid, (o, ap) in enumerate(((o1, aps[0]), (o2, aps[1])), 1):
+        v = FakeVehicle(sysid, geodetic_at(*o), autopilot=ap)
+        f = fed(frame(sysid), [v.heartbeat(), v.origin_msg()])
+        lpn = v.local(v.ned_of(point))  # float32 on the wire
+        got.append(f.to_mission_position([lpn.y, lpn.x, -lpn.z]))
+    assert np.abs(got[0] - got[1]).max() < 1e-3
+    assert np.abs(got[0] - np.array(p)).max() < 1e-3
