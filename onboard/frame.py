@@ -184,6 +184,7 @@ class MissionFrame:
         s.counts["origins"] += 1
         if old is not None and old != g:
             s.counts["origin_changes"] += 1
+            s.local_pos = s.global_pos = s.home = None  # relative to the old origin: wait for fresh ones
             log.warning("sysid %d: EKF origin moved from (%.7f, %.7f, %.2f) to (%.7f, %.7f, %.2f): "
                         "local positions are re-referenced", self.cfg.sysid, old.lat_deg, old.lon_deg,
                         old.alt_m, g.lat_deg, g.lon_deg, g.alt_m)

@@ -231,6 +231,10 @@ def test_origin_change_rebuilds_the_transform():
     after = f.to_mission_position([0.0, 0.0, 0.0])
     assert f.counters["origin_changes"] == 1
     assert after - before == pytest.approx([25.0, 0.0, 0.0], abs=0.02)
+    # positions reported about the old origin are not paired with the new one
+    c = f.check()
+    assert not c.ok and c.waiting_for == ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
+    assert fed(f, v2.all_msgs(geodetic_at(5.0, 5.0))[2:]).check().ok
 
 
 @pytest.mark.parametrize("autopilot, proj", [(12, PX4_PROJECTION), (3, ARDUPILOT_PROJECTION), (0, TANGENT_PLANE)])
