@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 from comms.dialect import load_mavlink
+from comms.mavlink import ArduCopterMode, MavDecoder, Px4AutoSubMode, Px4MainMode
+from comms.mavlink.enums import MAV_AUTOPILOT_ARDUPILOTMEGA
 
 from .errors import CommandError
 from .state import SwarmState
@@ -52,13 +54,15 @@ class GcsLinkConfig:
 def command_for(action: str, autopilot: int) -> tuple[int, list[float]]:
     """COMMAND_LONG id and params for an operator action on a PX4 (12) or ArduPilot (3) vehicle."""
     if action == "land":
-        return 21, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan]
+        return mavlink.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan]
     if action == "rtl":
-        return 20, [0.0] * 7
+        return mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0] * 7
     if action == "hold":
-        if autopilot == 3:
-            return 176, [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # ArduCopter LOITER
-        return 176, [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]       # PX4 AUTO.LOITER (Hold)
+        custom = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return mavlink.MAV_CMD_DO_SET_MODE, [custom, float(ArduCopterMode.LOITER), 0.0, 0.0, 0.0, 0.0, 0.0]
+        return mavlink.MAV_CMD_DO_SET_MODE, [custom, float(Px4MainMode.AUTO), float(Px4AutoSubMode.LOITER),
+                                             0.0, 0.0, 0.0, 0.0]  # PX4 AUTO.LOITER (Hold)
     raise CommandError(f"unknown action {action!r}; one of {', '.join(ACTIONS)}")
 
 
@@ -77,8 +81,7 @@ class GcsLink:
         self.sock.bind((cfg.host, cfg.port))
         self.sock.settimeout(0.2)
         self.addr: dict[int, tuple[str, int]] = {}
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
+        self.decoder = MavDecoder(mavlink)
         self.tx = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=cfg.compid)
         self.signing = signing  # comms.security.LinkSigning: sign commands, verify what vehicles send
         if signing is not None:
@@ -105,13 +108,6 @@ class GcsLink:
         self.sock.close()
 
     # ---------------------------------------------------------------- receive
-    def _reset_parser(self) -> None:
-        m = self.parser
-        m.buf = bytearray()
-        m.buf_index = 0
-        m.expected_length = mavlink.HEADER_LEN_V1 + 2
-        m.have_prefix_error = False
-
     def _rx_loop(self) -> None:
         while not self.stop_evt.is_set():
             try:
@@ -129,17 +125,11 @@ class GcsLink:
         self.stats["datagrams"] += 1
         if self.signing is not None:
             data = self.signing.gate(data)  # our verifier: unsigned / forged / replayed frames dropped
-        try:
-            msgs = self.parser.parse_buffer(data) or []
-        except Exception as exc:  # third-party parser: never let it kill the link
-            log.debug("bad datagram from %s: %s", addr, exc)
-            msgs = []
-            self.stats["bad"] += 1
-        self._reset_parser()
+        dst = self.decoder.stats
+        bad_before = dst.bad_data + dst.errors
+        msgs = self.decoder.decode(data)
+        self.stats["bad"] += dst.bad_data + dst.errors - bad_before
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.stats["bad"] += 1
-                continue
             self.stats["messages"] += 1
             if self.on_raw is not None:
                 self.on_raw(bytes(m.get_msgbuf()), now_s)

@@ -21,6 +21,11 @@ from typing import Any
 import numpy as np
 
 from comms.dialect import FootprintAssembler, FootprintFrame, load_mavlink
+from comms.mavlink.enums import (MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_PX4, MAV_COMP_ID_ONBOARD_COMPUTER,
+                                 MAV_FRAME_LOCAL_NED, MAV_LANDED_STATE_ON_GROUND,
+                                 MAV_MODE_FLAG_SAFETY_ARMED, MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS,
+                                 MAV_STATE_ACTIVE, MAV_SYS_STATUS_SENSOR_GPS, MAV_TYPE_GCS,
+                                 MAV_TYPE_ONBOARD_CONTROLLER)
 
 from .errors import UnsupportedAutopilot
 from .stacks import FlightStack, stack_for
@@ -31,16 +36,11 @@ __all__ = ["LinkConfig", "VehicleLink", "VehicleState", "CommandStatus", "COMPAN
 log = logging.getLogger(__name__)
 mavlink = load_mavlink()
 
-COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
+COMPANION_COMPID = MAV_COMP_ID_ONBOARD_COMPUTER
 VELOCITY_MASK = 0x0DC7  # use vx, vy, vz; ignore position, acceleration, yaw, yaw rate
-MAV_FRAME_LOCAL_NED = 1
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_IN_PROGRESS = 5
-LANDED_ON_GROUND = 1
-SENSOR_GPS = 0x20
+# HEARTBEAT types of the vehicle's other components (not its autopilot)
+_NOT_AUTOPILOT_TYPES = (MAV_TYPE_ONBOARD_CONTROLLER, MAV_TYPE_GCS, mavlink.MAV_TYPE_GIMBAL,
+                        mavlink.MAV_TYPE_ADSB, mavlink.MAV_TYPE_CAMERA)
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ class VehicleState:
     @property
     def on_ground(self) -> bool:
         if self.landed_state:
-            return self.landed_state == LANDED_ON_GROUND
+            return self.landed_state == MAV_LANDED_STATE_ON_GROUND
         return self.altitude_m < 0.3
 
 
@@ -182,7 +182,7 @@ class VehicleLink:
         st.vehicle_time_s = max(st.vehicle_time_s, t_s)
 
     def _on_heartbeat(self, msg, now_s: float) -> None:
-        if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, 6, 26, 27, 30):
+        if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES:
             return  # another companion, a GCS, a gimbal or camera of the same system
         st = self.state
         if st.autopilot != msg.autopilot:
@@ -197,7 +197,7 @@ class VehicleLink:
         st.autopilot_compid = msg.get_srcComponent()
         st.heartbeat_seen = True
         st.custom_mode = int(msg.custom_mode)
-        st.armed = bool(msg.base_mode & 128)
+        st.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         st.system_status = int(msg.system_status)
         st.last_heartbeat_s = now_s
 
@@ -221,8 +221,8 @@ class VehicleLink:
 
     def _on_sys_status(self, msg, now_s: float) -> None:
         present = msg.onboard_control_sensors_present
-        if present & SENSOR_GPS:
-            self.state.gps_healthy = bool(msg.onboard_control_sensors_health & SENSOR_GPS)
+        if present & MAV_SYS_STATUS_SENSOR_GPS:
+            self.state.gps_healthy = bool(msg.onboard_control_sensors_health & MAV_SYS_STATUS_SENSOR_GPS)
         self.state.battery_remaining = int(msg.battery_remaining)
 
     def _on_home_position(self, msg, now_s: float) -> None:
@@ -390,13 +390,13 @@ def _decode_param(wire: float, ptype: int, autopilot: int) -> float:
     import struct
     if ptype in (mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_UINT32,
                  mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT16,
-                 mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8) and autopilot == 12:
+                 mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_UINT8) and autopilot == MAV_AUTOPILOT_PX4:
         return float(struct.unpack("<i", struct.pack("<f", wire))[0])
     return float(wire)
 
 
 def _encode_param(value: float, ptype: int, autopilot: int) -> float:
     import struct
-    if ptype == mavlink.MAV_PARAM_TYPE_INT32 and autopilot == 12:
+    if ptype == mavlink.MAV_PARAM_TYPE_INT32 and autopilot == MAV_AUTOPILOT_PX4:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]
     return float(value)

@@ -13,6 +13,8 @@ import sys
 import time
 from typing import Any
 
+from comms.mavlink import MavDecoder
+
 from .errors import AgentConfigError, LinkError
 from .link import COMPANION_COMPID
 
@@ -21,6 +23,7 @@ __all__ = ["MavConnection", "parse_url"]
 log = logging.getLogger(__name__)
 _URL_RE = re.compile(r"^(udpin|udpout|tcp)://([^:/]+):(\d{1,5})$")
 _SERIAL_RE = re.compile(r"^serial://(/[^:]+)(?::(\d+))?$")
+_READ_BYTES = 65536
 
 
 def parse_url(url: str) -> tuple[str, int]:
@@ -39,6 +42,8 @@ def parse_url(url: str) -> tuple[str, int]:
 
 def _use_dialect() -> None:
     """Make pymavlink's ``dialect=`` lookup find our generated module (comms.dialect)."""
+    # local imports here and in MavConnection: pymavlink's mavutil and the generated dialect
+    # cost about a second to import; the agent's CLI and tests load without them
     import pymavlink.dialects.v10 as v10
     import pymavlink.dialects.v20 as v20
     from comms.dialect import DIALECT_NAME, load_mavlink
@@ -49,7 +54,12 @@ def _use_dialect() -> None:
 
 
 class MavConnection:
-    """recv(timeout) -> decoded messages; send(messages). Never raises on a send failure."""
+    """recv(timeout) -> decoded messages; send(messages). Never raises on a send failure.
+
+    mavutil only moves bytes (it knows the URL schemes, the UDP peer, TCP reconnects); the bytes
+    are parsed by comms' ``MavDecoder``: one datagram at a time on UDP, as a stream on TCP and
+    serial. ``decoder.stats`` counts what was bad.
+    """
 
     def __init__(self, url: str, sysid: int, max_batch: int = 2000):
         device, baud = parse_url(url)
@@ -59,7 +69,7 @@ class MavConnection:
         self.url = url
         self.max_batch = max_batch
         self.send_errors = 0
-        self.parse_errors = 0
+        self.decoder = MavDecoder(stream=not device.startswith(("udpin:", "udpout:")))
         try:
             kw: dict[str, Any] = dict(source_system=sysid, source_component=COMPANION_COMPID,
                                       dialect=DIALECT_NAME, robust_parsing=True)
@@ -84,27 +94,18 @@ class MavConnection:
                 time.sleep(timeout_s)
         else:
             time.sleep(timeout_s)
-        out = []
-        for _ in range(self.max_batch):
+        out: list[Any] = []
+        for _ in range(self.max_batch):  # bounded in reads too: a garbage flood yields no messages
+            if len(out) >= self.max_batch:
+                break
             try:
-                m = self.conn.recv_msg()
-                if m is None:
-                    # a datagram may carry several messages (PX4 packs them): recv_msg returns one
-                    # per call and gives up when the socket is empty, so drain the parser too
-                    m = self.conn.mav.parse_char(b"")
+                data = self.conn.recv(_READ_BYTES)  # one datagram on UDP; what is there on streams
             except (OSError, ConnectionError) as exc:
                 log.warning("%s: receive failed: %s", self.url, exc)
                 break
-            except Exception as exc:  # pymavlink parser errors on garbage: skip, never kill the loop
-                self.parse_errors += 1
-                if self.parse_errors == 1 or self.parse_errors % 1000 == 0:
-                    log.warning("%s: undecodable input (%d so far): %s", self.url, self.parse_errors, exc)
-                continue
-            if m is None:
+            if not data:
                 break
-            if m.get_type() == "BAD_DATA":
-                continue
-            out.append(m)
+            out += self.decoder.decode(data)
         return out
 
     def send(self, msgs: list[Any]) -> None:

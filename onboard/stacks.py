@@ -9,20 +9,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from comms.mavlink import ArduCopterMode, Px4AutoSubMode, Px4MainMode, px4_mode_parts
+from comms.mavlink.enums import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+
 from .errors import UnsupportedAutopilot
 
-__all__ = ["FlightStack", "PX4", "ARDUPILOT", "stack_for", "MAV_AUTOPILOT_PX4",
-           "MAV_AUTOPILOT_ARDUPILOTMEGA"]
+__all__ = ["FlightStack", "PX4", "ARDUPILOT", "stack_for"]
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-
-# PX4 custom_mode = (main << 16) | (sub << 24)
-_PX4 = {"manual": (1, 0), "altctl": (2, 0), "posctl": (3, 0), "ready": (4, 1), "takeoff": (4, 2),
-        "hold": (4, 3), "mission": (4, 4), "rtl": (4, 5), "land": (4, 6), "offboard": (6, 0)}
-# ArduPilot Copter mode numbers
-_ARDU = {"stabilize": 0, "alt_hold": 2, "auto": 3, "guided": 4, "loiter": 5, "rtl": 6, "land": 9,
-         "poshold": 16, "brake": 17}
+# the modes the flight sequence uses, by its names; the numbers are comms.mavlink's
+_M, _S = Px4MainMode, Px4AutoSubMode
+_PX4 = {"manual": (_M.MANUAL, 0), "altctl": (_M.ALTCTL, 0), "posctl": (_M.POSCTL, 0),
+        "ready": (_M.AUTO, _S.READY), "takeoff": (_M.AUTO, _S.TAKEOFF), "hold": (_M.AUTO, _S.LOITER),
+        "mission": (_M.AUTO, _S.MISSION), "rtl": (_M.AUTO, _S.RTL), "land": (_M.AUTO, _S.LAND),
+        "offboard": (_M.OFFBOARD, 0)}
+_ARDU = {m.name.lower(): m for m in (ArduCopterMode.STABILIZE, ArduCopterMode.ALT_HOLD,
+                                     ArduCopterMode.AUTO, ArduCopterMode.GUIDED, ArduCopterMode.LOITER,
+                                     ArduCopterMode.RTL, ArduCopterMode.LAND, ArduCopterMode.POSHOLD,
+                                     ArduCopterMode.BRAKE)}
 
 
 @dataclass(frozen=True)
@@ -53,9 +56,9 @@ class FlightStack:
     def mode_of(self, custom_mode: int) -> str:
         """Name of a HEARTBEAT custom_mode ("unknown(N)" when not known)."""
         if self.autopilot == MAV_AUTOPILOT_PX4:
-            main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+            main, sub = px4_mode_parts(custom_mode)
             for name, (m, s) in _PX4.items():
-                if m == main and (s == sub or (main != 4 and s == 0)):
+                if m == main and (s == sub or (main != _M.AUTO and s == 0)):
                     return name
             return f"unknown({main}/{sub})"
         for name, number in _ARDU.items():
@@ -99,4 +102,5 @@ def stack_for(autopilot: int) -> FlightStack:
         return PX4
     if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
         return ARDUPILOT
-    raise UnsupportedAutopilot(f"vehicle HEARTBEAT autopilot {autopilot} is neither PX4 (12) nor ArduPilot (3)")
+    raise UnsupportedAutopilot(f"vehicle HEARTBEAT autopilot {autopilot} is neither PX4 "
+                               f"({MAV_AUTOPILOT_PX4}) nor ArduPilot ({MAV_AUTOPILOT_ARDUPILOTMEGA})")

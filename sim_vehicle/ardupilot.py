@@ -11,11 +11,16 @@ import math
 
 import numpy as np
 
+from comms.mavlink.enums import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED,
+                                 MAV_RESULT_FAILED, MAV_RESULT_TEMPORARILY_REJECTED,
+                                 MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO)
+
+from .common import SensorFn, mavlink
 from .config import VehicleConfig
-from .endpoint import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
-                       MAV_RESULT_TEMPORARILY_REJECTED, SEV_CRITICAL, SEV_INFO, SensorFn, VehicleEndpoint)
+from .endpoint import VehicleEndpoint
 from .modes import FlightMode, ardu_custom_mode, ardu_mode_from_number
 from .params import ParamTable, ardupilot_param_specs
+from .protocol import MessageHandler
 
 READY_AT_S = 1.0
 """Sim time at which the autopilot says "ArduPilot Ready"."""
@@ -38,12 +43,34 @@ _MODE_NAMES = {
 _FENCE_ACTIONS = {0: "warn", 1: "rtl", 2: "land", 3: "rtl", 4: "hold", 5: "hold", 6: "land", 7: "hold"}
 
 
+class ArduMessageHandler(MessageHandler):
+    """ArduCopter's answers where they differ from PX4's: REQUEST_DATA_STREAM groups, and a
+    LOCAL_NED setpoint ends GUIDED's stop-and-hold."""
+
+    vehicle: "ArduVehicle"
+
+    def _on_set_position_target_local_ned(self, msg, link: str) -> None:
+        super()._on_set_position_target_local_ned(msg, link)
+        self.vehicle.guided_holding = False
+
+    def _on_request_data_stream(self, msg, link: str) -> None:
+        if not self._target_ok(msg):
+            return
+        v = self.vehicle
+        groups = list(DATA_STREAMS) if msg.req_stream_id == 0 else [msg.req_stream_id]
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for g in groups:
+            for name in DATA_STREAMS.get(g, ()):
+                v.streams[link].set_rate(name, rate, v.now_s)
+
+
 class ArduVehicle(VehicleEndpoint):
     """ArduCopter look-alike."""
 
-    autopilot_type = 3
+    autopilot_type = MAV_AUTOPILOT_ARDUPILOTMEGA
     bytewise_params = False
     flight_sw_version = (4 << 24) | (5 << 16) | (7 << 8) | 255
+    handler_class = ArduMessageHandler
 
     def __init__(self, cfg: VehicleConfig, sensor_fn: SensorFn | None, rng: np.random.Generator):
         params = ParamTable(ardupilot_param_specs(cfg.sysid, cfg.battery_capacity_mah, cfg.sense_dt_s,
@@ -86,10 +113,6 @@ class ArduVehicle(VehicleEndpoint):
             finally:
                 self.mode = FlightMode.OFFBOARD
         return super().control(now_s)
-
-    def _on_set_position_target_local_ned(self, msg, link: str) -> None:
-        super()._on_set_position_target_local_ned(msg, link)
-        self.guided_holding = False
 
     def default_takeoff_alt_m(self) -> float:
         return max(1.0, self.params["PILOT_TKOFF_ALT"] / 100.0)
@@ -162,22 +185,22 @@ class ArduVehicle(VehicleEndpoint):
     def after_step(self, now_s, pos, vel, tilt, dt_s) -> None:
         if not self.ready and now_s >= READY_AT_S:
             self.ready = True
-            self.statustext(SEV_INFO, "ArduPilot Ready")
+            self.statustext(MAV_SEVERITY_INFO, "ArduPilot Ready")
         if not self.ekf_ok and now_s >= READY_AT_S + self.params["SIM_EKF_WAIT"]:
             self.ekf_ok = True
-            self.statustext(SEV_INFO, "EKF3 IMU0 is using GPS")
+            self.statustext(MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
         super().after_step(now_s, pos, vel, tilt, dt_s)
 
     # --- modes and commands
     def request_custom_mode(self, number: int, sub: float, link: str) -> int:
         mode = ardu_mode_from_number(number)
         if mode is None:
-            self.statustext(SEV_CRITICAL, f"Mode change to {number} failed: unknown mode")
+            self.statustext(MAV_SEVERITY_CRITICAL, f"Mode change to {number} failed: unknown mode")
             return MAV_RESULT_DENIED
         if not self.ready:
             return MAV_RESULT_TEMPORARILY_REJECTED
         if mode == FlightMode.MISSION:
-            self.statustext(SEV_CRITICAL, "Mode change to AUTO failed: no mission")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Mode change to AUTO failed: no mission")
             return MAV_RESULT_FAILED
         if mode == FlightMode.OFFBOARD:
             self.setpoint = None
@@ -193,32 +216,23 @@ class ArduVehicle(VehicleEndpoint):
             self.guided_holding = not self.setpoint_fresh()
 
     def handle_command(self, cmd: int, p: list[float], frame: int | None, link: str, src) -> int | None:
-        if cmd == 176:  # DO_SET_MODE: param1 bit 0 custom, param2 mode number
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:  # param1 bit 0 custom, param2 mode number
             if not (math.isfinite(p[0]) and int(p[0]) & 1 and math.isfinite(p[1])):
                 return MAV_RESULT_DENIED
             return self.request_custom_mode(int(p[1]), 0.0, link)
-        if cmd == 22:  # NAV_TAKEOFF: param7 = altitude above home
+        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:  # param7 = altitude above home
             if self.mode != FlightMode.OFFBOARD or not self.armed or not self.landed:
-                self.statustext(SEV_CRITICAL, "Takeoff: need GUIDED, armed and landed")
+                self.statustext(MAV_SEVERITY_CRITICAL, "Takeoff: need GUIDED, armed and landed")
                 return MAV_RESULT_FAILED
             alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.default_takeoff_alt_m()
             self.takeoff_z_m = max(1.0, float(alt))
             self.mode = FlightMode.TAKEOFF  # still GUIDED on the wire
             self.hold_target = self.est_pos.copy()
             return MAV_RESULT_ACCEPTED
-        if cmd == 21:
+        if cmd == mavlink.MAV_CMD_NAV_LAND:
             self.set_mode(FlightMode.LAND)
             return MAV_RESULT_ACCEPTED
-        if cmd == 20:
+        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.set_mode(FlightMode.RTL)
             return MAV_RESULT_ACCEPTED
         return None
-
-    def _on_request_data_stream(self, msg, link: str) -> None:
-        if not self._target_ok(msg):
-            return
-        groups = list(DATA_STREAMS) if msg.req_stream_id == 0 else [msg.req_stream_id]
-        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
-        for g in groups:
-            for name in DATA_STREAMS.get(g, ()):
-                self.streams[link].set_rate(name, rate, self.now_s)

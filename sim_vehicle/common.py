@@ -1,4 +1,4 @@
-"""Constants and small types shared by the vehicle state machine modules."""
+"""Constants and small types shared by the vehicle state machine modules (imports none of them)."""
 
 from __future__ import annotations
 
@@ -9,24 +9,12 @@ import numpy as np
 
 from comms.dialect import load_mavlink
 
-from .telemetry import BUILDERS
-
 mavlink = load_mavlink()
 
 LINKS = ("api", "gcs")
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
-SEV_EMERGENCY, SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 4, 5, 6
 GROUND_Z_M = 0.02
 FORCE_MAGIC = 21196
-
-# message-id -> telemetry stream name (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
-STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in BUILDERS}
-GAS_FOOTPRINT_STREAM = "GAS_FOOTPRINT"
-STREAM_IDS[mavlink.MAVLINK_MSG_ID_GAS_FOOTPRINT] = GAS_FOOTPRINT_STREAM
+"""COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4 and ArduPilot)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """The per-vehicle MAVLink state machine (no I/O): messages in, messages and a velocity command out.
 
-The server feeds every decoded message with ``handle(msg, link, now_s)`` (see protocol.py), asks
+The server feeds every decoded message with ``handle(msg, link, now_s)``, which hands it to the
+vehicle's ``MessageHandler`` (protocol.py; it is given this vehicle and declares, as
+``ProtocolTarget``, what of it it uses). It asks
 for the velocity command with ``control(now_s)`` before each physics step, and reports the true
 state back with ``after_step(now_s, pos, vel, tilt, dt_s)``. Everything the vehicle wants to send
 accumulates in ``outbox`` as ``Out(link, msg)`` (``link`` None = every link) and is drained with
@@ -16,28 +18,35 @@ from typing import Any
 import numpy as np
 
 from comms.dialect import footprint_messages
+from comms.mavlink.enums import (MAV_AUTOPILOT_PX4, MAV_COMP_ID_AUTOPILOT1, MAV_RESULT_ACCEPTED,
+                                 MAV_RESULT_DENIED, MAV_RESULT_TEMPORARILY_REJECTED,
+                                 MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING)
 
-from .common import (FORCE_MAGIC, GAS_FOOTPRINT_STREAM, GROUND_Z_M, LINKS, MAV_RESULT_ACCEPTED,  # noqa: F401  (re-exported)
-                     MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_TEMPORARILY_REJECTED,
-                     MAV_RESULT_UNSUPPORTED, SEV_CRITICAL, SEV_EMERGENCY, SEV_INFO, SEV_NOTICE,
-                     SEV_WARNING, STREAM_IDS, Out, SensorFn, mavlink)
+from .common import GROUND_Z_M, LINKS, Out, SensorFn, mavlink
 from .config import VehicleConfig
 from .flight import Battery, clip_velocity, track
 from .modes import FlightMode
 from .params import ParamTable
-from .protocol import ProtocolMixin
+from .protocol import MessageHandler
 from .setpoints import Setpoint
-from .telemetry import (BUILDERS, LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF,
-                        StreamSchedule, estimate_noise_step)
+from .telemetry import (BUILDERS, GAS_FOOTPRINT_STREAM, LANDED_IN_AIR, LANDED_LANDING,
+                        LANDED_ON_GROUND, LANDED_TAKEOFF, StreamSchedule, estimate_noise_step)
 
 log = logging.getLogger(__name__)
 
 
-class VehicleEndpoint(ProtocolMixin):
-    """Shared machinery: dispatch, parameters, streams, flight behaviours, failsafes."""
+class VehicleEndpoint:
+    """Shared machinery: parameters, streams, flight behaviours, failsafes; messages go to its
+    ``protocol`` handler."""
 
-    autopilot_type = 12  # MAV_AUTOPILOT_PX4
+    autopilot_type = MAV_AUTOPILOT_PX4
+    """HEARTBEAT autopilot (MAV_AUTOPILOT)."""
     bytewise_params = True
+    """Integer parameters travel bytewise (PX4) rather than as C casts (ArduPilot)."""
+    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+    """AUTOPILOT_VERSION flight_sw_version (major, minor, patch, type)."""
+    handler_class: type[MessageHandler] = MessageHandler
+    """Message handler of this personality."""
 
     def __init__(self, cfg: VehicleConfig, params: ParamTable, sensor_fn: SensorFn | None,
                  rng: np.random.Generator, stream_defaults: dict[str, dict[str, float]]):
@@ -46,10 +55,8 @@ class VehicleEndpoint(ProtocolMixin):
         self.params = params
         self.rng = rng
         self.sensor_fn = sensor_fn
-        self.enc = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=1)
+        self.enc = mavlink.MAVLink(None, srcSystem=cfg.sysid, srcComponent=MAV_COMP_ID_AUTOPILOT1)
         self.outbox: list[Out] = []
-        self._after_ack: list[Out] = []
-        self.rejected_by_kind: dict[str, int] = {}
         self.now_s = 0.0
         self.home_m = (float(cfg.start_pos_m[0]), float(cfg.start_pos_m[1]))
         self.truth_pos = np.array([self.home_m[0], self.home_m[1], 0.0])
@@ -85,6 +92,22 @@ class VehicleEndpoint(ProtocolMixin):
             "rx": 0, "wrong_target": 0, "rejected_setpoint": 0, "unknown_command": 0,
             "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0, "faults": 0,
         }
+        self.protocol = self.handler_class(self)
+
+    # ------------------------------------------------------------------ messages in
+    def handle(self, msg, link: str, now_s: float) -> None:
+        """Process one decoded message that arrived on ``link`` at sim time ``now_s``."""
+        self.now_s = max(self.now_s, now_s)
+        self.protocol.handle(msg, link)
+
+    def accept_setpoint(self, sp: Setpoint) -> None:
+        """A valid offboard setpoint arrived (it is fresh from now on)."""
+        self.setpoint = sp
+        self.setpoint_time_s = self.now_s
+        self.counters["accepted_setpoint"] += 1
+
+    def on_param_changed(self, name: str) -> None:
+        """Hook after a PARAM_SET changed ``name``."""
 
     # ------------------------------------------------------------------ small helpers
     def take(self) -> list[Out]:
@@ -177,6 +200,10 @@ class VehicleEndpoint(ProtocolMixin):
         """Personality commands; return a MAV_RESULT or None if unknown."""
         return None
 
+    def request_custom_mode(self, main_or_number: int, sub: float, link: str) -> int:
+        """A mode change by HEARTBEAT custom_mode (SET_MODE); returns a MAV_RESULT."""
+        raise NotImplementedError
+
     # ------------------------------------------------------------------ mode changes
     def set_mode(self, mode: FlightMode, reason: str = "") -> None:
         if mode == self.mode:
@@ -200,7 +227,7 @@ class VehicleEndpoint(ProtocolMixin):
             if self.takeoff_z_m <= 0:
                 self.takeoff_z_m = self.default_takeoff_alt_m()
         text = f"{self.mode_name(old)} -> {self.mode_name(mode)}"
-        self.statustext(SEV_INFO if not reason else SEV_WARNING, f"{reason}: {text}" if reason else f"Mode {text}")
+        self.statustext(MAV_SEVERITY_INFO if not reason else MAV_SEVERITY_WARNING, f"{reason}: {text}" if reason else f"Mode {text}")
         self.send(BUILDERS["HEARTBEAT"](self))  # announce at once, not only at the next 1 Hz beat
 
     def default_takeoff_alt_m(self) -> float:
@@ -211,12 +238,12 @@ class VehicleEndpoint(ProtocolMixin):
             return MAV_RESULT_ACCEPTED
         reason = None if force else self.prearm_failure()
         if reason:
-            self.statustext(SEV_CRITICAL, f"Arming denied: {reason}")
+            self.statustext(MAV_SEVERITY_CRITICAL, f"Arming denied: {reason}")
             return MAV_RESULT_TEMPORARILY_REJECTED
         self.armed = True
         self.armed_since_s = self.now_s
         self.flown_since_arm = False
-        self.statustext(SEV_INFO, "Armed")
+        self.statustext(MAV_SEVERITY_INFO, "Armed")
         self.send(BUILDERS["HEARTBEAT"](self))
         return MAV_RESULT_ACCEPTED
 
@@ -224,11 +251,11 @@ class VehicleEndpoint(ProtocolMixin):
         if not self.armed:
             return MAV_RESULT_ACCEPTED
         if self.in_air() and not force:
-            self.statustext(SEV_CRITICAL, "Disarming denied: not landed")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return MAV_RESULT_DENIED
         self.armed = False
         self.failsafe_critical = False
-        self.statustext(SEV_INFO, f"Disarmed{(' (' + reason + ')') if reason else ''}")
+        self.statustext(MAV_SEVERITY_INFO, f"Disarmed{(' (' + reason + ')') if reason else ''}")
         self.send(BUILDERS["HEARTBEAT"](self))
         return MAV_RESULT_ACCEPTED
 
@@ -309,7 +336,7 @@ class VehicleEndpoint(ProtocolMixin):
         if self.mode == FlightMode.OFFBOARD and not self.setpoint_fresh():
             self.on_offboard_timeout()
         if self.mode == FlightMode.TAKEOFF and not self.landed and self.truth_pos[2] >= self.takeoff_z_m - 0.15:
-            self.statustext(SEV_INFO, f"Takeoff to {self.takeoff_z_m:.1f} m complete")
+            self.statustext(MAV_SEVERITY_INFO, f"Takeoff to {self.takeoff_z_m:.1f} m complete")
             self.takeoff_done()
         self._auto_disarm()
         self._telemetry()
@@ -341,7 +368,7 @@ class VehicleEndpoint(ProtocolMixin):
         elif not self.landed and on_ground and self.truth_pos[2] <= GROUND_Z_M:
             self.landed = True
             self.landed_since_s = self.now_s
-            self.statustext(SEV_INFO, "Landing detected")
+            self.statustext(MAV_SEVERITY_INFO, "Landing detected")
             self.hold_target = self.est_pos.copy()
             self.hold_target[2] = 0.0
 
@@ -360,7 +387,7 @@ class VehicleEndpoint(ProtocolMixin):
             bat.warning_level = level
             names = {1: "Low battery", 2: "Critical battery", 3: "Emergency battery"}
             action = self.battery_action(level) if (self.armed and not self.landed) else "warn"
-            sev = SEV_WARNING if level == 1 else SEV_CRITICAL
+            sev = MAV_SEVERITY_WARNING if level == 1 else MAV_SEVERITY_CRITICAL
             self.statustext(sev, f"{names[level]} {bat.remaining * 100:.0f}% remaining")
             if action == "rtl" and self.mode not in (FlightMode.RTL, FlightMode.LAND):
                 self.failsafe_critical = True
@@ -397,9 +424,9 @@ class VehicleEndpoint(ProtocolMixin):
         action = self.fence_action()
         if action == "none":
             return
-        self.statustext(SEV_CRITICAL, "Geofence breached (field extent)")
+        self.statustext(MAV_SEVERITY_CRITICAL, "Geofence breached (field extent)")
         if action == "hold":
-            self.set_mode(FlightMode.HOLD if self.autopilot_type == 12 else FlightMode.BRAKE, "Geofence")
+            self.set_mode(FlightMode.HOLD if self.autopilot_type == MAV_AUTOPILOT_PX4 else FlightMode.BRAKE, "Geofence")
             self.hold_target = self.clamp_to_fence(self.est_pos)
             self.hold_brake = False
         elif action == "rtl":

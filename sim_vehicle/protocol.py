@@ -1,29 +1,67 @@
-"""Incoming-message handling of the vehicle state machine: commands, setpoints, parameters,
-missions, time sync (a mixin of VehicleEndpoint; no I/O)."""
+"""Incoming-message handling of a simulated vehicle: commands, setpoints, parameters, missions,
+time sync. No I/O: ``MessageHandler`` is given the vehicle it acts on and declares, in
+``ProtocolTarget``, every attribute and method of it that it reads or calls."""
 
 from __future__ import annotations
 
 import logging
 import math
+from typing import Any, Protocol
 
-from .common import (FORCE_MAGIC, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
-                     MAV_RESULT_UNSUPPORTED, SEV_WARNING, STREAM_IDS, Out, mavlink)
+import numpy as np
+
+from comms.mavlink.enums import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
+                                 MAV_RESULT_UNSUPPORTED, MAV_SEVERITY_WARNING)
+
+from .common import FORCE_MAGIC, Out, mavlink
+from .config import VehicleConfig
 from .errors import ParamError, RejectedMessage
-from .setpoints import parse_global_int, parse_local_ned
-from .telemetry import BUILDERS
+from .params import ParamTable
+from .setpoints import Setpoint, parse_global_int, parse_local_ned
+from .telemetry import BUILDERS, STREAM_IDS, StreamSchedule, TelemetrySource
 
 log = logging.getLogger(__name__)
 
 
-class ProtocolMixin:
-    """Message handlers; the state they act on lives in VehicleEndpoint."""
+class ProtocolTarget(TelemetrySource, Protocol):
+    """The vehicle state and behaviour the message handler acts on (``VehicleEndpoint``)."""
 
-    rejected_by_kind: dict[str, int]
+    sysid: int
+    cfg: VehicleConfig
+    params: ParamTable
+    streams: dict[str, StreamSchedule]
+    counters: dict[str, int]
+    now_s: float
+    yaw_rad: float
+    bytewise_params: bool
+    """PX4 sends integer parameters bytewise, ArduPilot as C casts (AUTOPILOT_VERSION caps)."""
+    flight_sw_version: int
 
-    def handle(self, msg, link: str, now_s: float) -> None:
-        """Process one decoded message that arrived on ``link`` at sim time ``now_s``."""
-        self.now_s = max(self.now_s, now_s)
-        self.counters["rx"] += 1
+    def send(self, msg: Any, link: str | None = None) -> None: ...
+    def statustext(self, severity: int, text: str) -> None: ...
+    def arm(self, force: bool = False) -> int: ...
+    def disarm(self, reason: str = "", force: bool = False) -> int: ...
+    def accept_setpoint(self, sp: Setpoint) -> None: ...
+    def handle_command(self, cmd: int, p: list[float], frame: int | None, link: str,
+                       src: tuple[int, int]) -> int | None: ...
+    def request_custom_mode(self, main_or_number: int, sub: float, link: str) -> int: ...
+    def on_param_changed(self, name: str) -> None: ...
+
+
+class MessageHandler:
+    """Dispatches decoded messages to handlers that act on ``vehicle``; queues replies with
+    ``vehicle.send``. Personalities that answer a message differently subclass this."""
+
+    def __init__(self, vehicle: ProtocolTarget) -> None:
+        self.vehicle = vehicle
+        self.rejected_by_kind: dict[str, int] = {}
+        """RejectedMessage count per message type."""
+        self._after_ack: list[Out] = []
+
+    def handle(self, msg, link: str) -> None:
+        """Process one decoded message that arrived on ``link`` (at the vehicle's ``now_s``)."""
+        v = self.vehicle
+        v.counters["rx"] += 1
         kind = msg.get_type()
         handler = _HANDLERS.get(kind)
         if handler is None:
@@ -33,23 +71,21 @@ class ProtocolMixin:
         except RejectedMessage as exc:
             n = self.rejected_by_kind[kind] = self.rejected_by_kind.get(kind, 0) + 1
             if n <= 20 or n % 1000 == 0:  # a hostile flood must not flood the log
-                log.warning("sysid %d: rejected %s #%d from %d/%d on %s: %s", self.sysid, kind, n,
+                log.warning("sysid %d: rejected %s #%d from %d/%d on %s: %s", v.sysid, kind, n,
                             msg.get_srcSystem(), msg.get_srcComponent(), link, exc)
 
     def _target_ok(self, msg, allow_broadcast: bool = True) -> bool:
-        ts = getattr(msg, "target_system", self.sysid)
+        v = self.vehicle
+        ts = getattr(msg, "target_system", v.sysid)
         tc = getattr(msg, "target_component", 1)
-        ok_sys = ts == self.sysid or (allow_broadcast and ts == 0)
+        ok_sys = ts == v.sysid or (allow_broadcast and ts == 0)
         if ok_sys and tc in (0, 1):
             return True
-        self.counters["wrong_target"] += 1
-        log.debug("sysid %d: %s for %d/%d ignored", self.sysid, msg.get_type(), ts, tc)
+        v.counters["wrong_target"] += 1
+        log.debug("sysid %d: %s for %d/%d ignored", v.sysid, msg.get_type(), ts, tc)
         return False
 
-    def _ack(self, cmd: int, result: int, link: str, msg) -> None:
-        self.send(self.enc.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(),
-                                              msg.get_srcComponent()), link)
-
+    # --- commands
     def _on_command_long(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
@@ -63,63 +99,66 @@ class ProtocolMixin:
         self._command(msg, int(msg.command), p, int(msg.frame), link)
 
     def _command(self, msg, cmd: int, p: list[float], frame: int | None, link: str) -> None:
+        v = self.vehicle
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         try:
             result = self.common_command(cmd, p, frame, link, src)
             if result is None:
-                result = self.handle_command(cmd, p, frame, link, src)
+                result = v.handle_command(cmd, p, frame, link, src)
         except Exception:  # a bug must still produce an ACK, and never kill the loop
-            log.exception("sysid %d: command %d failed", self.sysid, cmd)
+            log.exception("sysid %d: command %d failed", v.sysid, cmd)
             self._after_ack = []
             result = MAV_RESULT_FAILED
         if result is None:
-            self.counters["unknown_command"] += 1
-            log.info("sysid %d: unsupported command %d from %d/%d", self.sysid, cmd, *src)
+            v.counters["unknown_command"] += 1
+            log.info("sysid %d: unsupported command %d from %d/%d", v.sysid, cmd, *src)
             result = MAV_RESULT_UNSUPPORTED
         elif result != MAV_RESULT_ACCEPTED:
-            self.counters["rejected_command"] += 1
+            v.counters["rejected_command"] += 1
         # the ACK goes first; requested messages queued by the handler follow it
-        ack = Out(link, self.enc.command_ack_encode(cmd, result, 0, 0, src[0], src[1]))
         pending = self._after_ack
         self._after_ack = []
-        self.outbox.append(ack)
-        self.outbox.extend(pending)
+        v.send(v.enc.command_ack_encode(cmd, result, 0, 0, src[0], src[1]), link)
+        for out in pending:
+            v.send(out.msg, out.link)
 
     def _reply_after_ack(self, msg, link: str) -> None:
         self._after_ack = self._after_ack + [Out(link, msg)]
 
     def common_command(self, cmd: int, p: list[float], frame: int | None, link: str, src) -> int | None:
-        if cmd == 400:  # COMPONENT_ARM_DISARM
+        """Commands both personalities answer alike; None when not one of them."""
+        v = self.vehicle
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             force = abs(p[1] - FORCE_MAGIC) < 0.5
             if p[0] == 1.0:
-                return self.arm(force=force)
+                return v.arm(force=force)
             if p[0] == 0.0:
-                return self.disarm(force=force)
+                return v.disarm(force=force)
             return MAV_RESULT_DENIED
-        if cmd == 511:  # SET_MESSAGE_INTERVAL
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
             if name is None or name == "HEARTBEAT" or not math.isfinite(p[1]):
                 return MAV_RESULT_DENIED
-            self.streams[link].set_interval_us(name, p[1], self.now_s)
+            v.streams[link].set_interval_us(name, p[1], v.now_s)
             return MAV_RESULT_ACCEPTED
-        if cmd == 510:  # GET_MESSAGE_INTERVAL
+        if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
             if name is None:
                 return MAV_RESULT_DENIED
-            self._reply_after_ack(self.enc.message_interval_encode(
-                int(p[0]), self.streams[link].interval_us(name) if name != "HEARTBEAT" else 1000000), link)
+            self._reply_after_ack(v.enc.message_interval_encode(
+                int(p[0]), v.streams[link].interval_us(name) if name != "HEARTBEAT" else 1000000), link)
             return MAV_RESULT_ACCEPTED
-        if cmd == 512:  # REQUEST_MESSAGE
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg = self.build_requested(int(p[0]) if math.isfinite(p[0]) else -1)
             if msg is None:
                 return MAV_RESULT_DENIED
             self._reply_after_ack(msg, link)
             return MAV_RESULT_ACCEPTED
-        if cmd == 520:  # REQUEST_AUTOPILOT_CAPABILITIES
+        if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._reply_after_ack(self.build_autopilot_version(), link)
             return MAV_RESULT_ACCEPTED
-        if cmd == 410:  # GET_HOME_POSITION
-            self._reply_after_ack(BUILDERS["HOME_POSITION"](self), link)
+        if cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            self._reply_after_ack(BUILDERS["HOME_POSITION"](v), link)
             return MAV_RESULT_ACCEPTED
         return None
 
@@ -128,69 +167,65 @@ class ProtocolMixin:
             return self.build_autopilot_version()
         name = STREAM_IDS.get(msg_id)
         if name in BUILDERS:
-            return BUILDERS[name](self)
+            return BUILDERS[name](self.vehicle)
         return None
 
     def build_autopilot_version(self):
+        v = self.vehicle
         caps = (0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x80 | 0x100 | 0x400 | 0x2000 | 0x10000)
-        if self.bytewise_params:
-            caps |= 0x800  # PARAM_ENCODE_BYTEWISE
-        else:
-            caps |= 0x1000  # PARAM_ENCODE_C_CAST
-        uid2 = list(int(self.cfg.uid).to_bytes(8, "little")) + [self.sysid] + [0] * 9
-        return self.enc.autopilot_version_encode(
-            caps, self.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0001,
-            int(self.cfg.uid), uid2)
-
-    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+        # NB: the simulator has always sent 0x800 / 0x1000 as its parameter-encoding bits (and
+        # tests/sim_vehicle pins 0x800); in common.xml these are FLIGHT_TERMINATION and
+        # COMPASS_CALIBRATION, while PARAM_ENCODE_BYTEWISE is 0x10 and PARAM_ENCODE_C_CAST 0x20000
+        caps |= 0x800 if v.bytewise_params else 0x1000
+        uid2 = list(int(v.cfg.uid).to_bytes(8, "little")) + [v.sysid] + [0] * 9
+        return v.enc.autopilot_version_encode(
+            caps, v.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0001,
+            int(v.cfg.uid), uid2)
 
     # --- offboard setpoints
     def _on_set_position_target_local_ned(self, msg, link: str) -> None:
         if not self._target_ok(msg, allow_broadcast=False):
             return
+        v = self.vehicle
         try:
-            sp = parse_local_ned(msg, self.est_pos, self.yaw_rad)
+            sp = parse_local_ned(msg, v.est_pos, v.yaw_rad)
         except RejectedMessage:
-            self.counters["rejected_setpoint"] += 1
+            v.counters["rejected_setpoint"] += 1
             raise
-        self.setpoint = sp
-        self.setpoint_time_s = self.now_s
-        self.counters["accepted_setpoint"] += 1
+        v.accept_setpoint(sp)
 
     def _on_set_position_target_global_int(self, msg, link: str) -> None:
         if not self._target_ok(msg, allow_broadcast=False):
             return
+        v = self.vehicle
         try:
-            sp = parse_global_int(msg, self.cfg.origin, self.est_pos, self.yaw_rad)
+            sp = parse_global_int(msg, v.cfg.origin, v.est_pos, v.yaw_rad)
         except RejectedMessage:
-            self.counters["rejected_setpoint"] += 1
+            v.counters["rejected_setpoint"] += 1
             raise
-        self.setpoint = sp
-        self.setpoint_time_s = self.now_s
-        self.counters["accepted_setpoint"] += 1
+        v.accept_setpoint(sp)
 
     # --- modes by message
     def _on_set_mode(self, msg, link: str) -> None:
-        if msg.target_system != self.sysid:
-            self.counters["wrong_target"] += 1
+        v = self.vehicle
+        if msg.target_system != v.sysid:
+            v.counters["wrong_target"] += 1
             return
-        if msg.base_mode & 1:
-            self.request_custom_mode(int(msg.custom_mode), 0.0, link)
-
-    def request_custom_mode(self, main_or_number: int, sub: float, link: str) -> int:
-        raise NotImplementedError
+        if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            v.request_custom_mode(int(msg.custom_mode), 0.0, link)
 
     # --- parameters
     def _param_value(self, name: str):
-        return self.enc.param_value_encode(name.encode(), self.params.encode(name),
-                                           self.params.wire_type(name), len(self.params),
-                                           self.params.index_of(name))
+        params = self.vehicle.params
+        return self.vehicle.enc.param_value_encode(name.encode(), params.encode(name),
+                                                   params.wire_type(name), len(params),
+                                                   params.index_of(name))
 
     def _on_param_request_list(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        for name in self.params.names():
-            self.send(self._param_value(name), link)
+        for name in self.vehicle.params.names():
+            self.vehicle.send(self._param_value(name), link)
 
     @staticmethod
     def _param_id(msg) -> str:
@@ -202,64 +237,66 @@ class ProtocolMixin:
     def _on_param_request_read(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        name = self.params.name_at(msg.param_index) if msg.param_index >= 0 else self._param_id(msg)
-        if name is None or name not in self.params:
-            self.counters["bad_param"] += 1
+        v = self.vehicle
+        name = v.params.name_at(msg.param_index) if msg.param_index >= 0 else self._param_id(msg)
+        if name is None or name not in v.params:
+            v.counters["bad_param"] += 1
             raise RejectedMessage(f"PARAM_REQUEST_READ of unknown parameter {self._param_id(msg)!r} / index {msg.param_index}")
-        self.send(self._param_value(name), link)
+        v.send(self._param_value(name), link)
 
     def _on_param_set(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
+        v = self.vehicle
         name = self._param_id(msg)
-        if name not in self.params:
-            self.counters["bad_param"] += 1
+        if name not in v.params:
+            v.counters["bad_param"] += 1
             raise RejectedMessage(f"PARAM_SET of unknown parameter {name!r}")
         try:
-            value = self.params.decode(name, msg.param_value, msg.param_type)
-            self.params.set(name, value)
-            self.on_param_changed(name)
+            value = v.params.decode(name, msg.param_value, msg.param_type)
+            v.params.set(name, value)
+            v.on_param_changed(name)
         except ParamError as exc:
-            self.counters["bad_param"] += 1
-            self.statustext(SEV_WARNING, f"Param {name} rejected")
-            self.send(self._param_value(name), link)  # the unchanged value
+            v.counters["bad_param"] += 1
+            v.statustext(MAV_SEVERITY_WARNING, f"Param {name} rejected")
+            v.send(self._param_value(name), link)  # the unchanged value
             raise RejectedMessage(str(exc)) from exc
-        self.send(self._param_value(name))  # PX4 broadcasts a changed value on every link
-
-    def on_param_changed(self, name: str) -> None:
-        pass
+        v.send(self._param_value(name))  # PX4 broadcasts a changed value on every link
 
     # --- missions (empty lists)
     def _on_mission_request_list(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        self.send(self.enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                getattr(msg, "mission_type", 0)), link)
+        self.vehicle.send(self.vehicle.enc.mission_count_encode(
+            msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)), link)
 
     def _on_mission_clear_all(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        self.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                              getattr(msg, "mission_type", 0)), link)
+        self.vehicle.send(self.vehicle.enc.mission_ack_encode(
+            msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED,
+            getattr(msg, "mission_type", 0)), link)
 
     def _on_mission_count(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        result = 0 if msg.count == 0 else 3  # ACCEPTED for an empty upload, else UNSUPPORTED
-        self.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
-                                              getattr(msg, "mission_type", 0)), link)
+        # ACCEPTED for an empty upload, else UNSUPPORTED
+        result = mavlink.MAV_MISSION_ACCEPTED if msg.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
+        self.vehicle.send(self.vehicle.enc.mission_ack_encode(
+            msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)), link)
 
     def _on_request_data_stream(self, msg, link: str) -> None:
         """PX4 ignores the deprecated REQUEST_DATA_STREAM (ArduPilot overrides this)."""
 
     def _on_timesync(self, msg, link: str) -> None:
         if msg.tc1 == 0:
-            self.send(self.enc.timesync_encode(int(self.now_s * 1e9), msg.ts1), link)
+            v = self.vehicle
+            v.send(v.enc.timesync_encode(int(v.now_s * 1e9), msg.ts1), link)
 
     def _on_ping(self, msg, link: str) -> None:
         if msg.target_system == 0:
-            self.send(self.enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                           msg.get_srcComponent()), link)
+            self.vehicle.send(self.vehicle.enc.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                                           msg.get_srcComponent()), link)
 
 
 _HANDLERS: dict[str, str] = {

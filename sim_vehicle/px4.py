@@ -6,10 +6,15 @@ import math
 
 import numpy as np
 
+from comms.mavlink import px4_mode_parts
+from comms.mavlink.enums import (MAV_AUTOPILOT_PX4, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED,
+                                 MAV_RESULT_TEMPORARILY_REJECTED, MAV_SEVERITY_CRITICAL,
+                                 MAV_SEVERITY_WARNING)
+
+from .common import SensorFn, mavlink
 from .config import VehicleConfig
-from .endpoint import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_TEMPORARILY_REJECTED,
-                       SEV_CRITICAL, SEV_WARNING, SensorFn, VehicleEndpoint)
-from .modes import FlightMode, px4_custom_mode, px4_mode_from_parts
+from .endpoint import VehicleEndpoint
+from .modes import FlightMode, px4_mode_custom, px4_mode_from_parts
 from .params import ParamTable, px4_param_specs
 
 _OBL_ACTIONS = {0: FlightMode.POSCTL, 1: FlightMode.ALTCTL, 2: FlightMode.MANUAL, 3: FlightMode.RTL,
@@ -21,14 +26,14 @@ _MODE_NAMES = {
     FlightMode.MISSION: "MISSION", FlightMode.RTL: "RTL", FlightMode.LAND: "LAND",
     FlightMode.OFFBOARD: "OFFBOARD", FlightMode.BRAKE: "HOLD",
 }
-GLOBAL_FRAMES_AMSL = (0, 5)   # MAV_FRAME_GLOBAL, GLOBAL_INT
-GLOBAL_FRAMES_REL = (3, 6)    # MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT)
+GLOBAL_FRAMES_AMSL = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+GLOBAL_FRAMES_REL = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
 class Px4Vehicle(VehicleEndpoint):
     """A PX4 SITL look-alike (autopilot 12, PX4 custom modes, PX4 parameter names)."""
 
-    autopilot_type = 12
+    autopilot_type = MAV_AUTOPILOT_PX4
     bytewise_params = True
 
     def __init__(self, cfg: VehicleConfig, sensor_fn: SensorFn | None, rng: np.random.Generator):
@@ -43,7 +48,7 @@ class Px4Vehicle(VehicleEndpoint):
 
     # --- personality hooks
     def custom_mode(self) -> int:
-        return px4_custom_mode(self.mode)
+        return px4_mode_custom(self.mode)
 
     def mode_name(self, mode: FlightMode) -> str:
         return _MODE_NAMES[mode]
@@ -54,7 +59,7 @@ class Px4Vehicle(VehicleEndpoint):
     def on_offboard_timeout(self) -> None:
         act = int(self.params["COM_OBL_RC_ACT"])
         if act in (6, 7):
-            self.statustext(SEV_CRITICAL, "Offboard signal lost: failsafe")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Offboard signal lost: failsafe")
             if not self.landed:
                 self.set_mode(FlightMode.HOLD, "Offboard lost")
             self.disarm("offboard lost", force=True)
@@ -118,20 +123,18 @@ class Px4Vehicle(VehicleEndpoint):
 
     # --- modes
     def request_custom_mode(self, custom_mode: int, sub: float, link: str) -> int:
-        main = (custom_mode >> 16) & 0xFF
-        sub_mode = (custom_mode >> 24) & 0xFF
-        return self._request_mode(main, sub_mode)
+        return self._request_mode(*px4_mode_parts(custom_mode))
 
     def _request_mode(self, main: int, sub: int) -> int:
         mode = px4_mode_from_parts(main, sub)
         if mode is None:
-            self.statustext(SEV_WARNING, f"Mode {main}/{sub} not supported")
+            self.statustext(MAV_SEVERITY_WARNING, f"Mode {main}/{sub} not supported")
             return MAV_RESULT_DENIED
         if mode == FlightMode.OFFBOARD and not self.setpoint_fresh():
-            self.statustext(SEV_CRITICAL, "Switching to OFFBOARD rejected: no setpoints")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Switching to OFFBOARD rejected: no setpoints")
             return MAV_RESULT_TEMPORARILY_REJECTED
         if mode == FlightMode.MISSION:
-            self.statustext(SEV_CRITICAL, "Switching to MISSION rejected: no mission")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Switching to MISSION rejected: no mission")
             return MAV_RESULT_TEMPORARILY_REJECTED
         if mode == FlightMode.TAKEOFF:
             self.takeoff_z_m = self.default_takeoff_alt_m()
@@ -140,32 +143,32 @@ class Px4Vehicle(VehicleEndpoint):
 
     # --- commands
     def handle_command(self, cmd: int, p: list[float], frame: int | None, link: str, src) -> int | None:
-        if cmd == 176:  # DO_SET_MODE: only bit 0 (custom mode enabled) of param1 is read
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:  # only bit 0 (custom mode enabled) of param1 is read
             if not (math.isfinite(p[0]) and int(p[0]) & 1):
                 return MAV_RESULT_DENIED
             if not math.isfinite(p[1]):
                 return MAV_RESULT_DENIED
             return self._request_mode(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
-        if cmd == 22:  # NAV_TAKEOFF
+        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             return self._takeoff(p, frame)
-        if cmd == 21:  # NAV_LAND
+        if cmd == mavlink.MAV_CMD_NAV_LAND:
             self.set_mode(FlightMode.LAND)
             return MAV_RESULT_ACCEPTED
-        if cmd == 20:  # NAV_RETURN_TO_LAUNCH
+        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self.set_mode(FlightMode.RTL)
             return MAV_RESULT_ACCEPTED
-        if cmd == 17:  # NAV_LOITER_UNLIM
+        if cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
             self.set_mode(FlightMode.HOLD)
             return MAV_RESULT_ACCEPTED
-        if cmd == 192:  # DO_REPOSITION
+        if cmd == mavlink.MAV_CMD_DO_REPOSITION:
             return self._reposition(p, frame)
-        if cmd in (300, 41):  # MISSION_START, DO_SET_MISSION_CURRENT... no mission
+        if cmd in (mavlink.MAV_CMD_MISSION_START, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT):  # no mission
             return MAV_RESULT_DENIED
         return None
 
     def _takeoff(self, p: list[float], frame: int | None) -> int:
         if not self.armed:
-            self.statustext(SEV_CRITICAL, "Takeoff denied: disarmed")
+            self.statustext(MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
             return MAV_RESULT_TEMPORARILY_REJECTED
         alt = p[6]
         if not math.isfinite(alt):
@@ -175,7 +178,7 @@ class Px4Vehicle(VehicleEndpoint):
         else:  # PX4: COMMAND_LONG param7 / global frames are altitude AMSL
             rel = alt - self.cfg.origin.alt_m
         if not (0.0 < rel <= min(self.max_alt_m(), 1000.0)):
-            self.statustext(SEV_CRITICAL, f"Takeoff denied: altitude {rel:.1f} m above home")
+            self.statustext(MAV_SEVERITY_CRITICAL, f"Takeoff denied: altitude {rel:.1f} m above home")
             return MAV_RESULT_DENIED
         self.takeoff_z_m = max(rel, 1.0)
         self.set_mode(FlightMode.TAKEOFF)

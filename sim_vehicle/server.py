@@ -20,10 +20,10 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from comms.mavlink import MavDecoder
 from comms.security.link import LinkSigning
 
 from .config import PortConfig, VehicleConfig
-from .decode import DatagramDecoder
 from .endpoint import VehicleEndpoint, mavlink
 from .errors import ConfigError
 from .modes import FlightMode
@@ -77,7 +77,7 @@ class Link(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.tx = mavlink.MAVLink(None, srcSystem=server.cfg.vehicles[index].sysid, srcComponent=1)
         server.signing[index].attach(self.tx, link_id=0 if name == "api" else 1)
-        self.decoder = DatagramDecoder()
+        self.decoder = MavDecoder(mavlink)
         self.down_until_s = -math.inf
         self.sent = 0
         self.dropped_tx = 0
@@ -107,13 +107,18 @@ class Link(asyncio.DatagramProtocol):
         msgs = self.decoder.decode(data)
         if not msgs:
             return
-        if not self.peer_locked:
-            # PX4 SITL: the first partner that talks to the link becomes its remote address
-            self.peer_locked = True
-            if tuple(addr[:2]) != self.remote:
-                log.info("vehicle %d %s link: remote is now %s:%d", self.index, self.name, *addr[:2])
-                self.remote = (addr[0], addr[1])
+        self.learn_remote(addr)
         self.server.enqueue(self.index, self.name, msgs)
+
+    def learn_remote(self, addr) -> None:
+        """PX4 SITL: the first partner that sends a valid message to the link becomes its remote
+        address (called after the signing gate and the decoder accepted the datagram)."""
+        if self.peer_locked:
+            return
+        self.peer_locked = True
+        if tuple(addr[:2]) != self.remote:
+            log.info("vehicle %d %s link: remote is now %s:%d", self.index, self.name, *addr[:2])
+            self.remote = (addr[0], addr[1])
 
     def error_received(self, exc) -> None:  # ICMP port unreachable etc.: expected on loopback
         log.debug("vehicle %d %s link: %s", self.index, self.name, exc)
@@ -154,9 +159,7 @@ class TcpLink:
         self.name = "tcp"
         self.port = port
         self.tx = mavlink.MAVLink(None, srcSystem=server.cfg.vehicles[index].sysid, srcComponent=1)
-        self.parser = mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.decoder = DatagramDecoder()  # only its stats are used (stream parsing keeps state)
+        self.decoder = MavDecoder(mavlink, stream=True)
         self.writer: asyncio.StreamWriter | None = None
         self.tcp_server: asyncio.AbstractServer | None = None
         self.down_until_s = -math.inf
@@ -174,7 +177,6 @@ class TcpLink:
             return
         self.writer = writer
         log.info("vehicle %d tcp link: client %s", self.index, writer.get_extra_info("peername"))
-        st = self.decoder.stats
         try:
             while True:
                 data = await reader.read(65536)
@@ -182,23 +184,14 @@ class TcpLink:
                     break
                 if self.is_down():
                     continue
-                st.datagrams += 1
-                try:
-                    msgs = self.parser.parse_buffer(data) or []
-                except Exception:
-                    st.errors += 1
-                    msgs = []
-                good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-                st.bad_data += len(msgs) - len(good)
-                st.messages += len(good)
+                good = self.decoder.decode(data)
                 if good:
                     self.server.enqueue(self.index, "tcp", good)
         except (ConnectionError, asyncio.IncompleteReadError) as exc:
             log.warning("vehicle %d tcp link: %s", self.index, exc)
         finally:
             self.writer = None
-            self.parser = mavlink.MAVLink(None)
-            self.parser.robust_parsing = True
+            self.decoder.reset()  # the next client starts a new stream
             writer.close()
 
     def send(self, msg) -> None:

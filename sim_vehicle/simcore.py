@@ -14,8 +14,11 @@ import numpy as np
 from sim_vehicle.world import FootprintSensor, QuadParams, SensorConfig, initial_state, step_quad
 from sim_vehicle.world.field import Field
 
+from .ardupilot import ArduVehicle
+from .common import Out
 from .config import VehicleConfig
-from .endpoint import Out, VehicleEndpoint
+from .endpoint import VehicleEndpoint
+from .px4 import Px4Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -62,10 +65,8 @@ class SimCore:
 
     def _make_vehicle(self, vc: VehicleConfig, sensor_fn, rng) -> VehicleEndpoint:
         if self.cfg.autopilot == "px4":
-            from .px4 import Px4Vehicle
             return Px4Vehicle(vc, sensor_fn, rng)
         if self.cfg.autopilot == "ardupilot":
-            from .ardupilot import ArduVehicle
             return ArduVehicle(vc, sensor_fn, rng)
         raise ValueError(f"unknown autopilot {self.cfg.autopilot!r}")
 

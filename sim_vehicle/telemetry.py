@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .endpoint import VehicleEndpoint
+from comms.mavlink.enums import (MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_LANDING,
+                                 MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_TAKEOFF,
+                                 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED,
+                                 MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_STANDBY,
+                                 MAV_TYPE_QUADROTOR)
+
+from .common import mavlink
+from .config import VehicleConfig
+from .flight import Battery
 
 # MAV_SYS_STATUS_SENSOR bits the simulated autopilot reports present, enabled and healthy.
 SENSOR_BITS = (
@@ -27,23 +34,53 @@ SENSOR_BITS = (
     | 0x2000000  # battery
 )
 SENSOR_PREARM_CHECK = 0x10000000
-LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+LANDED_ON_GROUND, LANDED_IN_AIR = MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_IN_AIR
+LANDED_TAKEOFF, LANDED_LANDING = MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_LANDING
+MAV_VERSION = 3  # HEARTBEAT mavlink_version
+
+
+class TelemetrySource(Protocol):
+    """What the builders read from a vehicle (``VehicleEndpoint`` provides it)."""
+
+    cfg: VehicleConfig
+    enc: Any
+    """The vehicle's pymavlink encoder (its sysid, component 1)."""
+    armed: bool
+    failsafe_critical: bool
+    autopilot_type: int
+    battery: Battery
+    now_s: float
+    yaw_rad: float
+    yaw_rate_rad_s: float
+    truth_tilt: np.ndarray
+    home_m: tuple[float, float]
+
+    @property
+    def est_pos(self) -> np.ndarray: ...
+    @property
+    def est_vel(self) -> np.ndarray: ...
+    def custom_mode(self) -> int: ...
+    def prearm_ok(self) -> bool: ...
+    def geodetic(self) -> tuple[float, float, float]: ...
+    def time_boot_ms(self) -> int: ...
+    def landed_state(self) -> int: ...
 
 
 def _wrap_2pi(a: float) -> float:
     return a % (2 * math.pi)
 
 
-def build_heartbeat(ep: "VehicleEndpoint"):
-    base = 1 | (128 if ep.armed else 0)  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | SAFETY_ARMED
+def build_heartbeat(ep: TelemetrySource):
+    base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if ep.armed else 0)
     if ep.failsafe_critical:
-        status = 5  # MAV_STATE_CRITICAL
+        status = MAV_STATE_CRITICAL
     else:
-        status = 4 if ep.armed else 3  # ACTIVE / STANDBY
-    return ep.enc.heartbeat_encode(2, ep.autopilot_type, base, ep.custom_mode(), status, 3)
+        status = MAV_STATE_ACTIVE if ep.armed else MAV_STATE_STANDBY
+    return ep.enc.heartbeat_encode(MAV_TYPE_QUADROTOR, ep.autopilot_type, base, ep.custom_mode(),
+                                   status, MAV_VERSION)
 
 
-def build_sys_status(ep: "VehicleEndpoint"):
+def build_sys_status(ep: TelemetrySource):
     health = SENSOR_BITS | (SENSOR_PREARM_CHECK if ep.prearm_ok() else 0)
     present = SENSOR_BITS | SENSOR_PREARM_CHECK
     bat = ep.battery
@@ -52,7 +89,7 @@ def build_sys_status(ep: "VehicleEndpoint"):
         int(round(bat.remaining * 100)), 0, 0, 0, 0, 0, 0)
 
 
-def build_battery_status(ep: "VehicleEndpoint"):
+def build_battery_status(ep: TelemetrySource):
     bat = ep.battery
     cells = [65535] * 10
     for k in range(min(10, bat.n_cells)):
@@ -64,7 +101,7 @@ def build_battery_status(ep: "VehicleEndpoint"):
         int(round(bat.remaining * 100)), time_left, charge_state)
 
 
-def build_gps_raw_int(ep: "VehicleEndpoint"):
+def build_gps_raw_int(ep: TelemetrySource):
     lat, lon, alt = ep.geodetic()
     vel = ep.est_vel
     gs = math.hypot(vel[0], vel[1])
@@ -74,7 +111,7 @@ def build_gps_raw_int(ep: "VehicleEndpoint"):
         int(gs * 100), cog, 12, int(alt * 1000), 500, 800, 300, 0, 0)
 
 
-def build_global_position_int(ep: "VehicleEndpoint"):
+def build_global_position_int(ep: TelemetrySource):
     lat, lon, alt = ep.geodetic()
     v = ep.est_vel
     hdg = int(math.degrees(_wrap_2pi(ep.yaw_rad)) * 100) % 36000
@@ -83,13 +120,13 @@ def build_global_position_int(ep: "VehicleEndpoint"):
         int(ep.est_pos[2] * 1000), int(v[1] * 100), int(v[0] * 100), int(-v[2] * 100), hdg)
 
 
-def build_local_position_ned(ep: "VehicleEndpoint"):
+def build_local_position_ned(ep: TelemetrySource):
     p, v = ep.est_pos, ep.est_vel
     return ep.enc.local_position_ned_encode(
         ep.time_boot_ms(), float(p[1]), float(p[0]), float(-p[2]), float(v[1]), float(v[0]), float(-v[2]))
 
 
-def _roll_pitch(ep: "VehicleEndpoint") -> tuple[float, float]:
+def _roll_pitch(ep: TelemetrySource) -> tuple[float, float]:
     te, tn = float(ep.truth_tilt[0]), float(ep.truth_tilt[1])
     c, s = math.cos(ep.yaw_rad), math.sin(ep.yaw_rad)
     pitch = -(tn * c + te * s)  # nose down to accelerate forward
@@ -97,13 +134,13 @@ def _roll_pitch(ep: "VehicleEndpoint") -> tuple[float, float]:
     return roll, pitch
 
 
-def build_attitude(ep: "VehicleEndpoint"):
+def build_attitude(ep: TelemetrySource):
     roll, pitch = _roll_pitch(ep)
     yaw = math.atan2(math.sin(ep.yaw_rad), math.cos(ep.yaw_rad))
     return ep.enc.attitude_encode(ep.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, ep.yaw_rate_rad_s)
 
 
-def build_attitude_quaternion(ep: "VehicleEndpoint"):
+def build_attitude_quaternion(ep: TelemetrySource):
     roll, pitch = _roll_pitch(ep)
     yaw = ep.yaw_rad
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
@@ -115,11 +152,11 @@ def build_attitude_quaternion(ep: "VehicleEndpoint"):
                                              [0.0, 0.0, 0.0, 0.0])
 
 
-def build_extended_sys_state(ep: "VehicleEndpoint"):
+def build_extended_sys_state(ep: TelemetrySource):
     return ep.enc.extended_sys_state_encode(0, ep.landed_state())
 
 
-def build_home_position(ep: "VehicleEndpoint"):
+def build_home_position(ep: TelemetrySource):
     hx, hy = ep.home_m
     lat, lon, alt = ep.cfg.origin.to_geodetic(hx, hy, 0.0)
     return ep.enc.home_position_encode(
@@ -127,11 +164,11 @@ def build_home_position(ep: "VehicleEndpoint"):
         [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(ep.now_s * 1e6))
 
 
-def build_system_time(ep: "VehicleEndpoint"):
+def build_system_time(ep: TelemetrySource):
     return ep.enc.system_time_encode(int((ep.cfg.epoch_unix_s + ep.now_s) * 1e6), ep.time_boot_ms())
 
 
-def build_vfr_hud(ep: "VehicleEndpoint"):
+def build_vfr_hud(ep: TelemetrySource):
     v = ep.est_vel
     gs = math.hypot(v[0], v[1])
     hdg = int(math.degrees(_wrap_2pi(ep.yaw_rad))) % 360
@@ -153,6 +190,12 @@ BUILDERS: dict[str, Callable] = {
     "SYSTEM_TIME": build_system_time,
     "VFR_HUD": build_vfr_hud,
 }
+
+
+GAS_FOOTPRINT_STREAM = "GAS_FOOTPRINT"
+# message-id -> telemetry stream name (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
+STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in BUILDERS}
+STREAM_IDS[mavlink.MAVLINK_MSG_ID_GAS_FOOTPRINT] = GAS_FOOTPRINT_STREAM
 
 
 class StreamSchedule:

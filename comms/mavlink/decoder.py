@@ -84,8 +84,12 @@ class MavDecoder:
         return mav
 
     def reset(self) -> None:
-        """Forget any partial frame (a fresh parser; its sequence/signing state is not ours)."""
-        self.mav = self._new_parser()
+        """Forget any partial frame (in place: cheaper than a new parser, once per datagram)."""
+        m = self.mav
+        m.buf = bytearray()
+        m.buf_index = 0
+        m.expected_length = self.mavlink.HEADER_LEN_V1 + 2
+        m.have_prefix_error = False
 
     def _count(self, reason: str) -> None:
         r = self.stats.reasons
@@ -104,7 +108,7 @@ class MavDecoder:
             self._count(type(exc).__name__)
             if st.errors == 1 or st.errors % 1000 == 0:
                 log.warning("MAVLink parser error (%d so far): %s", st.errors, exc)
-            self.reset()
+            self.mav = self._new_parser()  # its state is unknown after an exception
             return []
         out = []
         for m in msgs:

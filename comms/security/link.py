@@ -18,6 +18,7 @@ import logging
 import time
 from typing import Any, Callable
 
+from ..mavlink import MavDecoder
 from .mavsign import SignatureVerifier, TimestampStore, VerifierConfig, setup_signing
 
 __all__ = ["LinkSigning", "gate_mavutil"]
@@ -102,13 +103,9 @@ class LinkSigning:
         return b"".join(kept)
 
     def _setup_signing(self, frame: bytes) -> None:
-        from ..dialect import load_mavlink
-
-        m = load_mavlink()
-        try:
-            msgs = m.MAVLink(None).parse_buffer(frame) or []
-        except Exception as exc:
-            log.warning("%s: undecodable SETUP_SIGNING: %s", self.name, exc)
+        msgs = MavDecoder().decode(frame)
+        if not msgs:
+            log.warning("%s: undecodable SETUP_SIGNING frame", self.name)
             return
         for msg in msgs:
             if msg.get_type() != "SETUP_SIGNING" or msg.target_system != self.own_sysid:

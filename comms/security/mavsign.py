@@ -101,6 +101,7 @@ class VerifierConfig:
 
 
 def _dialect():
+    # local: the generated dialect costs ~0.5 s to import, and key tools never parse messages
     from ..dialect import load_mavlink
 
     return load_mavlink()

@@ -9,7 +9,7 @@ from collections import deque
 
 from comms.dialect import load_mavlink
 
-from sim_vehicle.decode import DatagramDecoder
+from comms.mavlink import MavDecoder
 
 mavlink = load_mavlink()
 
@@ -27,7 +27,7 @@ class MavClient:
         self.sock.settimeout(0.2)
         self.vehicle = ("127.0.0.1", vehicle_port)
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.dec = DatagramDecoder()
+        self.dec = MavDecoder(mavlink)
         self.pending: list = []
         self.last_boot_ms: dict[int, int] = {}
         self.seen: deque = deque(maxlen=20000)
