@@ -1,7 +1,9 @@
 """comms: the wire of the swarm stack (schemas, keys, transports, gates, Zenoh sessions, presence).
 
-Importing this package is light: numpy only, no zenoh, no socket. The Zenoh-backed names
-(ZenohConfig, ZenohTransport, open_seed, ...) import comms.session, and zenoh, on first use.
+Importing this package is light: numpy only, no zenoh, no socket (``comms.session`` imports
+zenoh only when a session is opened). The MAVLink contract is the subpackages ``comms.dialect``
+(the generated dialect) and ``comms.mavlink`` (mode tables, decoder, enum values); field
+security and MAVLink signing are ``comms.security``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,9 @@ from .schema import (HEADER_SIZE, SCHEMA_VERSION, AgentStatusMsg, CommandCode, D
                      decode_command, decode_sample_set, decode_status, encode, encode_command,
                      encode_sample_set, encode_status, peek_header)
 from .presence import Presence, PresenceEvent, PresenceMonitor, PresenceTable, declare_presence
+from .session import (DEFAULT_SEED_ENDPOINT, SeedSession, ZenohConfig, ZenohTransport, open_seed,
+                      open_session)
 from .transport import MemoryBus, MemoryTransport, Subscription, Transport
-
-_LAZY = {
-    "ZenohConfig": "session", "ZenohTransport": "session", "open_seed": "session",
-    "open_session": "session", "SeedSession": "session", "DEFAULT_SEED_ENDPOINT": "session",
-}
 
 __all__ = [
     "AgentStatusMsg", "Clock", "CommandCode", "CommsError", "ConfigError", "DecodeError",
@@ -32,15 +31,6 @@ __all__ = [
     "SCHEMA_VERSION", "SampleSetMsg", "SequenceTracker", "Subscription", "Transport",
     "TransportError", "declare_presence", "decode", "decode_command", "decode_sample_set",
     "decode_status", "encode", "encode_command", "encode_sample_set", "encode_status",
-    "key_matches", "peek_header",
-    *_LAZY,
+    "key_matches", "peek_header", "DEFAULT_SEED_ENDPOINT", "SeedSession", "ZenohConfig",
+    "ZenohTransport", "open_seed", "open_session",
 ]
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        module = importlib.import_module(f".{_LAZY[name]}", __name__)
-        return getattr(module, name)
-    raise AttributeError(f"module 'comms' has no attribute {name!r}")

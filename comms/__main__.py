@@ -16,7 +16,12 @@ import sys
 import threading
 
 from .errors import CommsError
+from .listen import run_listener
 from .schema import DecodeLimits
+from .security import FieldSecurity, SecurityError
+from .security.cli import add_field_args, add_keys_parser, run_keys
+from .security.proxy import add_proxy_parser, run_proxy
+from .session import ZenohTransport, add_zenoh_args, config_from_args, open_seed
 
 DEFAULT_SEED = "tcp/127.0.0.1:7447"
 
@@ -26,8 +31,6 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     li = sub.add_parser("listen", help="print every payload of a swarm and periodic summaries")
-    from .session import add_zenoh_args
-
     add_zenoh_args(li, prefix="")
     li.add_argument("--summary-s", type=float, default=5.0, help="seconds between summaries (default 5)")
     li.add_argument("--quiet", action="store_true", help="summaries and presence only")
@@ -43,12 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     se.add_argument("--multicast", action="store_true", help="enable multicast scouting (field LAN)")
     se.add_argument("--lease-ms", type=int, default=2000, help="link lease (ms, default 2000)")
     se.add_argument("--duration-s", type=float, default=None, help="stop after this many seconds")
-    from .security.cli import add_field_args
-
     add_field_args(se)
-    from .security.cli import add_keys_parser
-    from .security.proxy import add_proxy_parser
-
     add_keys_parser(sub)
     add_proxy_parser(sub)
     p.add_argument("-v", "--verbose", action="store_true", help="log comms internals to stderr")
@@ -67,9 +65,6 @@ def _stop_event(duration_s: float | None) -> threading.Event:
 
 
 def _listen(args) -> int:
-    from .listen import run_listener
-    from .session import ZenohTransport, config_from_args
-
     cfg = config_from_args(args, prefix="")
     if not args.summary_s > 0:
         raise CommsError(f"--summary-s must be > 0, got {args.summary_s}")
@@ -85,12 +80,8 @@ def _listen(args) -> int:
 
 
 def _seed(args) -> int:
-    from .session import open_seed
-
     security = None
     if args.field_profile:
-        from .security import FieldSecurity, SecurityError
-
         if not args.keys_dir:
             raise SecurityError("--field needs --keys-dir DIR (from `python -m comms keys init`)")
         security = FieldSecurity.from_key_dir(args.keys_dir, "sim", args.field_agents)
@@ -111,12 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         if args.cmd == "keys":
-            from .security.cli import run_keys
-
             return run_keys(args)
         if args.cmd == "sign-proxy":
-            from .security.proxy import run_proxy
-
             return run_proxy(args)
         return _listen(args) if args.cmd == "listen" else _seed(args)
     except (CommsError, ValueError, OSError) as exc:

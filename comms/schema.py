@@ -535,13 +535,3 @@ def decode_status(payload: bytes, limits: DecodeLimits) -> AgentStatusMsg:
 
 def decode_command(payload: bytes, limits: DecodeLimits) -> OperatorCommandMsg:
     return decode(payload, limits, MsgType.COMMAND)  # type: ignore[return-value]
-
-
-def __getattr__(name: str):
-    # SequenceTracker, DropCounter and Inbox live in comms.inbox (which imports this module);
-    # they are reachable from here too, for callers that look for them next to the codec.
-    if name in ("SequenceTracker", "DropCounter", "Inbox"):
-        from . import inbox
-
-        return getattr(inbox, name)
-    raise AttributeError(f"module 'comms.schema' has no attribute {name!r}")

@@ -21,7 +21,7 @@ import re
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable, Mapping
 
 from .errors import ConfigError, TransportError
@@ -63,6 +63,7 @@ class ZenohConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.security, Mapping):
+            # local import: comms.security loads pymavlink, paid only with field security
             from .security.field import FieldSecurity
 
             object.__setattr__(self, "security", FieldSecurity.from_dict(self.security))
@@ -120,6 +121,7 @@ class ZenohConfig:
         } if self.security is None else self._secured_dict(lease)
 
     def _secured_dict(self, lease: int) -> dict[str, Any]:
+        # local import: comms.security loads pymavlink, paid only with field security
         from .security.field import access_control_dict, tls_dict
 
         sec = self.security
@@ -130,6 +132,7 @@ class ZenohConfig:
         return out
 
     def to_zenoh_config(self):
+        # local import: zenoh costs ~0.3 s, paid only when a session is used
         import zenoh
 
         try:
@@ -139,9 +142,7 @@ class ZenohConfig:
 
 
 def _replace_security(cfg: "ZenohConfig", security) -> "ZenohConfig":
-    import dataclasses
-
-    return dataclasses.replace(cfg, security=security)
+    return replace(cfg, security=security)
 
 
 def add_zenoh_args(parser, prefix: str = "zenoh-") -> None:
@@ -185,6 +186,7 @@ def config_from_args(args, prefix: str = "zenoh-", **overrides) -> ZenohConfig:
 
 def open_session(config: ZenohConfig):
     """Open a raw zenoh.Session for ``config`` (TransportError on failure)."""
+    # local import: zenoh costs ~0.3 s, paid only when a session is used
     import zenoh
 
     try:
@@ -372,6 +374,7 @@ class ZenohTransport:
     def _publisher(self, key: str):
         pub = self._publishers.get(key)
         if pub is None:
+            # local import: zenoh costs ~0.3 s, paid only when a session is used
             import zenoh
             import zenoh.ext as zext
 
@@ -425,6 +428,7 @@ class ZenohTransport:
 
         def make(session):
             if use_history:
+                # local import: zenoh costs ~0.3 s, paid only when a session is used
                 import zenoh.ext as zext
 
                 return zext.declare_advanced_subscriber(
@@ -441,6 +445,7 @@ class ZenohTransport:
     def subscribe_liveliness(self, key_expr: str, handler: Callable[[str, bool], None],
                              history: bool = True) -> _Decl:
         """Call ``handler(key, alive)`` on token appearance (True) and disappearance (False)."""
+        # local import: zenoh costs ~0.3 s, paid only when a session is used
         import zenoh
 
         def on_sample(sample) -> None:
@@ -518,6 +523,7 @@ def open_seed(endpoint: str = DEFAULT_SEED_ENDPOINT, mode: str = "peer", multica
     cfg = ZenohConfig(mode=mode, listen_endpoints=(endpoint,), connect_endpoints=(),
                       multicast_scouting=multicast_scouting, link_lease_ms=link_lease_ms)
     if security is not None:
+        # local import: comms.security loads pymavlink, paid only with field security
         from .security.field import check_field_profile, field_config
 
         cfg = field_config(cfg, security)

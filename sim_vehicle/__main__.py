@@ -9,6 +9,7 @@ import sys
 
 from .cli import build_parser, config_from_args
 from .errors import ConfigError
+from .server import SimServer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,8 +25,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 async def _run(cfg, field) -> int:
-    from .server import SimServer
-
     server = SimServer(cfg, field)
     try:
         await server.start()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comms.security import KeyMaterialError, load_signing_key
 from sim_vehicle.world import QuadParams, SensorConfig, default_scenario_path, default_start_positions, load_field
 from sim_vehicle.world.errors import WorldError
 
@@ -176,8 +177,6 @@ def config_from_args(args: argparse.Namespace):
         for i in range(args.n))
     signing_key = None
     if getattr(args, "signing_key", None) is not None:
-        from comms.security import KeyMaterialError, load_signing_key
-
         try:
             signing_key = load_signing_key(args.signing_key)
         except KeyMaterialError as exc:

@@ -24,6 +24,7 @@ from comms.mavlink import MavDecoder
 from comms.security.link import LinkSigning
 
 from .config import PortConfig, VehicleConfig
+from .control import start_control_channel
 from .endpoint import VehicleEndpoint, mavlink
 from .errors import ConfigError
 from .modes import FlightMode
@@ -261,7 +262,6 @@ class SimServer:
             self.links.append(pair)
             self.inbox_events.append(asyncio.Event())
         if self.cfg.control_port:
-            from .control import start_control_channel
             self._control = await start_control_channel(self, p.host, self.cfg.control_port)
         self.started_wall = time.monotonic()
         self.started_cpu = time.process_time()

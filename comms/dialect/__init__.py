@@ -50,7 +50,7 @@ def mavutil_connection(device: str, **kwargs):
     (so ``recv_match(type="GAS_FOOTPRINT")`` works) and its automatic protocol switch disabled
     (it would reinstall pymavlink's global dialect). No global state of pymavlink is changed.
     """
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # local import: mavutil is ~0.3 s, only connection users pay
 
     mod = load_mavlink()
     conn = mavutil.mavlink_connection(device, **kwargs)

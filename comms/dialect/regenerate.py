@@ -22,6 +22,7 @@ _INCLUDES = ("common.xml", "standard.xml", "minimal.xml")
 
 def generate_source() -> str:
     """Run pymavlink's mavgen (Python 3, wire protocol 2.0) on d2oc.xml; return the module text."""
+    # local imports: the code generator is needed only when regenerating, not to check the module
     from pymavlink.generator import mavgen
     import pymavlink.dialects.v20 as v20
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -134,12 +134,10 @@ def access_control_dict(sec: FieldSecurity, swarm: str) -> dict[str, Any]:
 
 def field_config(base, security: FieldSecurity):
     """``base`` (a ZenohConfig) with ``tcp/`` endpoints turned into ``tls/`` and ``security`` set."""
-    import dataclasses
-
     def tls(ep: str) -> str:
         return "tls/" + ep[4:] if ep.startswith("tcp/") else ep
 
-    return dataclasses.replace(base, security=security,
+    return replace(base, security=security,
                                listen_endpoints=tuple(tls(e) for e in base.listen_endpoints),
                                connect_endpoints=tuple(tls(e) for e in base.connect_endpoints))
 
