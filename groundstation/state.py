@@ -14,14 +14,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from comms.mavlink import enum_name
+from comms.mavlink.enums import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE, MAV_CMD_NAV_LAND,
+                                 MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                 MAV_CMD_NAV_TAKEOFF, MAV_LANDED_STATE_UNDEFINED)
+
 from .modes import is_offboard, landed_state_name, mode_name
 
 __all__ = ["StateConfig", "SwarmState", "VehicleState", "AgentState", "Alert"]
 
-SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
-CMD_NAMES = {20: "RTL", 21: "LAND", 176: "SET_MODE", 17: "LOITER", 400: "ARM_DISARM", 22: "TAKEOFF"}
+SEVERITY_NAMES = tuple(enum_name("MAV_SEVERITY", k) for k in range(8))  # EMERGENCY ... DEBUG
+CMD_NAMES = {MAV_CMD_NAV_RETURN_TO_LAUNCH: "RTL", MAV_CMD_NAV_LAND: "LAND", MAV_CMD_DO_SET_MODE: "SET_MODE",
+             MAV_CMD_NAV_LOITER_UNLIM: "LOITER", MAV_CMD_COMPONENT_ARM_DISARM: "ARM_DISARM",
+             MAV_CMD_NAV_TAKEOFF: "TAKEOFF"}
 
 
 @dataclass(frozen=True)
@@ -172,7 +177,7 @@ class SwarmState:
         v.voltage_v = m.voltage_battery / 1000.0 if m.voltage_battery != 65535 else math.nan
 
     def _mav_EXTENDED_SYS_STATE(self, v, m, now_s) -> None:
-        if m.landed_state != v.landed_state and v.landed_state != 0:
+        if m.landed_state != v.landed_state and v.landed_state != MAV_LANDED_STATE_UNDEFINED:
             self.alert(now_s, "info", f"vehicle {v.sysid}",
                        f"{landed_state_name(v.landed_state)} -> {landed_state_name(m.landed_state)}")
         v.landed_state = m.landed_state
@@ -201,7 +206,7 @@ class SwarmState:
         self.alert(now_s, level, f"vehicle {v.sysid}", f"[{SEVERITY_NAMES[min(sev, 7)]}] {text}")
 
     def _mav_COMMAND_ACK(self, v, m, now_s) -> None:
-        res = MAV_RESULT_NAMES.get(int(m.result), str(m.result))
+        res = enum_name("MAV_RESULT", int(m.result)) or str(m.result)
         name = CMD_NAMES.get(int(m.command), str(m.command))
         v.last_ack = f"{name}: {res}"
         pend = self.pending_cmds.pop((v.sysid, int(m.command)), None)

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 from comms import CommandCode, FlightState
+from comms.dialect import load_mavlink
+from comms.mavlink.enums import MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING
 
 from .link import VehicleLink
 
@@ -25,14 +27,17 @@ __all__ = ["Phase", "FlightConfig", "FlightOutput", "Transition", "FlightSequenc
            "STREAM_RATES_HZ", "flight_state_of"]
 
 log = logging.getLogger(__name__)
+mavlink = load_mavlink()
 
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_NAV_TAKEOFF = 22
-SEV_WARNING, SEV_NOTICE, SEV_INFO = 4, 5, 6
+MAV_CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+MAV_CMD_COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+MAV_CMD_NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
+SEV_WARNING, SEV_NOTICE, SEV_INFO = MAV_SEVERITY_WARNING, MAV_SEVERITY_NOTICE, MAV_SEVERITY_INFO
 
-STREAM_RATES_HZ = {32: 20.0, 2: 2.0, 245: 2.0, 1: 1.0, 242: 0.5, 33: 2.0, 24: 1.0, 30: -1.0,
-                   74: -1.0}
+STREAM_RATES_HZ = {getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): hz for name, hz in (
+    ("LOCAL_POSITION_NED", 20.0), ("SYSTEM_TIME", 2.0), ("EXTENDED_SYS_STATE", 2.0),
+    ("SYS_STATUS", 1.0), ("HOME_POSITION", 0.5), ("GLOBAL_POSITION_INT", 2.0), ("GPS_RAW_INT", 1.0),
+    ("ATTITUDE", -1.0), ("VFR_HUD", -1.0))}
 """Streams the agent asks for on its own link (message id -> Hz; -1 = off): LOCAL_POSITION_NED,
 SYSTEM_TIME, EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION, GLOBAL_POSITION_INT, GPS_RAW_INT;
 ATTITUDE and VFR_HUD are switched off (the agent does not use them). GAS_FOOTPRINT is added at

@@ -302,7 +302,8 @@ class VehicleLink:
         """Send COMMAND_LONG ``command`` now and retry until ACKed (replaces a pending one)."""
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         c = CommandStatus(int(command), p[:7])
-        key = (c.command, p[0]) if c.command in (511, 512) else (c.command, 0.0)
+        key = (c.command, p[0]) if c.command in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                 mavlink.MAV_CMD_REQUEST_MESSAGE) else (c.command, 0.0)
         self._commands[key] = c
         self._send_command(c, now_s)
         return c
@@ -354,7 +355,8 @@ class VehicleLink:
     def request_interval(self, msg_id: int, rate_hz: float, now_s: float) -> CommandStatus:
         """SET_MESSAGE_INTERVAL (511) for ``msg_id`` on this link."""
         interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
-        return self.command(511, [float(msg_id), interval_us, 0, 0, 0, 0, 0], now_s)
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            [float(msg_id), interval_us, 0, 0, 0, 0, 0], now_s)
 
     # ------------------------------------------------------------------ output
     def poll(self, now_s: float) -> list[Any]:

@@ -26,13 +26,13 @@ READY_AT_S = 1.0
 """Sim time at which the autopilot says "ArduPilot Ready"."""
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM_*) -> our stream names
 DATA_STREAMS = {
-    1: ("GPS_RAW_INT",),
-    2: ("SYS_STATUS", "GPS_RAW_INT", "BATTERY_STATUS"),
-    3: (),
-    6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
-    10: ("ATTITUDE",),
-    11: ("VFR_HUD",),
-    12: ("EXTENDED_SYS_STATE", "HOME_POSITION", "SYSTEM_TIME"),
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("GPS_RAW_INT",),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "BATTERY_STATUS"),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("EXTENDED_SYS_STATE", "HOME_POSITION", "SYSTEM_TIME"),
 }
 _MODE_NAMES = {
     FlightMode.MANUAL: "STABILIZE", FlightMode.ALTCTL: "ALT_HOLD", FlightMode.POSCTL: "POSHOLD",
@@ -57,7 +57,7 @@ class ArduMessageHandler(MessageHandler):
         if not self._target_ok(msg):
             return
         v = self.vehicle
-        groups = list(DATA_STREAMS) if msg.req_stream_id == 0 else [msg.req_stream_id]
+        groups = list(DATA_STREAMS) if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
         rate = float(msg.req_message_rate) if msg.start_stop else 0.0
         for g in groups:
             for name in DATA_STREAMS.get(g, ()):

@@ -8,8 +8,6 @@ import logging
 import math
 from typing import Any, Protocol
 
-import numpy as np
-
 from comms.mavlink.enums import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
                                  MAV_RESULT_UNSUPPORTED, MAV_SEVERITY_WARNING)
 

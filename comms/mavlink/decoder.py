@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from types import ModuleType
-from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -42,10 +41,6 @@ class DecodeStats:
     """Exceptions raised by the parser (caught; the parser was reset)."""
     reasons: dict[str, int] = field(default_factory=dict)
     """bad_data and errors by reason (see ``bad_data_reason``; exceptions by class name)."""
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"datagrams": self.datagrams, "messages": self.messages, "bad_data": self.bad_data,
-                "unknown": self.unknown, "truncated": self.truncated, "errors": self.errors, "reasons": dict(self.reasons)}
 
 
 def bad_data_reason(text: str) -> str:

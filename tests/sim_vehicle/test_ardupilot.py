@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from comms.mavlink import MavDecoder
 from mavclient import API_IN, API_OUT, GCS_IN, GCS_OUT, MavClient, mavlink, velocity_setpoint
 
 pytestmark = pytest.mark.timeout(90)
@@ -80,7 +81,7 @@ def test_ardupilot_tcp_link_one_client(sim_factory):
     b = socket.create_connection(("127.0.0.1", port), timeout=5)
     try:
         mav = mavlink.MAVLink(None, 245, 190)
-        parser = mavlink.MAVLink(None)
+        parser = MavDecoder(mavlink, stream=True)  # a TCP stream: frames may span reads
         a.sendall(mavlink.MAVLink_command_long_message(2, 1, 511, 0, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
                                                        100000, 0, 0, 0, 0, 0).pack(mav))
         seen = set()
@@ -91,7 +92,7 @@ def test_ardupilot_tcp_link_one_client(sim_factory):
                 data = a.recv(65536)
             except socket.timeout:
                 continue
-            for m in parser.parse_buffer(data) or []:
+            for m in parser.decode(data):
                 seen.add(m.get_type())
                 assert m.get_srcSystem() == 2
         assert {"HEARTBEAT", "COMMAND_ACK", "SYS_STATUS"} <= seen
