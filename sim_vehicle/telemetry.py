@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -17,23 +19,13 @@ from .common import mavlink
 from .config import VehicleConfig
 from .flight import Battery
 
-# MAV_SYS_STATUS_SENSOR bits the simulated autopilot reports present, enabled and healthy.
-SENSOR_BITS = (
-    0x1        # 3D gyro
-    | 0x2      # 3D accel
-    | 0x4      # 3D mag
-    | 0x8      # absolute pressure
-    | 0x20     # GPS
-    | 0x400    # angular rate control
-    | 0x800    # attitude stabilization
-    | 0x1000   # yaw position
-    | 0x2000   # z/altitude control
-    | 0x4000   # x/y position control
-    | 0x8000   # motor outputs
-    | 0x200000  # AHRS
-    | 0x2000000  # battery
-)
-SENSOR_PREARM_CHECK = 0x10000000
+# MAV_SYS_STATUS_SENSOR bits the simulated autopilot reports present, enabled and healthy
+SENSOR_BITS = functools.reduce(operator.or_, (getattr(mavlink, f"MAV_SYS_STATUS_{name}") for name in (
+    "SENSOR_3D_GYRO", "SENSOR_3D_ACCEL", "SENSOR_3D_MAG", "SENSOR_ABSOLUTE_PRESSURE", "SENSOR_GPS",
+    "SENSOR_ANGULAR_RATE_CONTROL", "SENSOR_ATTITUDE_STABILIZATION", "SENSOR_YAW_POSITION",
+    "SENSOR_Z_ALTITUDE_CONTROL", "SENSOR_XY_POSITION_CONTROL", "SENSOR_MOTOR_OUTPUTS", "AHRS",
+    "SENSOR_BATTERY")))
+SENSOR_PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 LANDED_ON_GROUND, LANDED_IN_AIR = MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_IN_AIR
 LANDED_TAKEOFF, LANDED_LANDING = MAV_LANDED_STATE_TAKEOFF, MAV_LANDED_STATE_LANDING
 MAV_VERSION = 3  # HEARTBEAT mavlink_version
