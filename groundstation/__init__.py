@@ -1,24 +1,13 @@
 """groundstation: swarm monitor, recorder, report and mission launcher.
 
-Importing the package is light (no sockets, no aiohttp, no matplotlib); the parts load on use:
-``groundstation.monitor.Monitor``, ``groundstation.state.SwarmState``, ``groundstation.recorder``,
-``groundstation.replay.Replayer``, ``groundstation.mission``, ``groundstation.report``.
+Importing the package is light (no sockets, no aiohttp, no matplotlib): it holds the error
+classes; import the parts from their modules: ``groundstation.monitor.Monitor``,
+``groundstation.state.SwarmState``, ``groundstation.recorder``, ``groundstation.replay.Replayer``,
+``groundstation.report``, the launcher ``groundstation.mission.launch_mission`` and its parts in
+``groundstation.launch``.
 """
 from __future__ import annotations
 
 from .errors import CommandError, ConfigError, GroundStationError, LaunchError, RecordingError
 
-__all__ = ["CommandError", "ConfigError", "GroundStationError", "LaunchError", "RecordingError",
-           "Monitor", "MonitorConfig", "SwarmState", "StateConfig", "TlogWriter", "ZenohLogWriter",
-           "write_report"]
-
-_LAZY = {"Monitor": "monitor", "MonitorConfig": "monitor", "SwarmState": "state",
-         "StateConfig": "state", "TlogWriter": "recorder", "ZenohLogWriter": "recorder",
-         "write_report": "report"}
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-    raise AttributeError(f"module 'groundstation' has no attribute {name!r}")
+__all__ = ["CommandError", "ConfigError", "GroundStationError", "LaunchError", "RecordingError"]

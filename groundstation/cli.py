@@ -8,10 +8,14 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import GroundStationError
 
-__all__ = ["main", "monitor_parser"]
+if TYPE_CHECKING:
+    from .launch import MissionConfig
+
+__all__ = ["main", "mission_parser", "monitor_parser"]
 
 log = logging.getLogger(__name__)
 SUBCOMMANDS = ("monitor", "mission", "report", "replay")
@@ -188,6 +192,61 @@ def run_replay(argv: list[str]) -> int:
     return 0
 
 
+def mission_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m groundstation mission",
+                                description="One-command simulated mission: zenoh seed + sim_vehicle + "
+                                            "N onboard agents + the monitor; report at the end.")
+    p.add_argument("--n", type=int, default=5, help="vehicles / agents (default 5)")
+    p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time, in (0, 1000] like sim_vehicle's (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
+    p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sim and the agents (default 0)")
+    p.add_argument("--field", default=None, help="ground-truth .npz (default: the shipped landfill scenario)")
+    p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
+    p.add_argument("--steps", type=int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
+    p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
+    p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
+    p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
+                   help="kill agent K at mission time T s (repeatable)")
+    p.add_argument("--comm-loss", type=float, default=0.0, metavar="P",
+                   help="packet loss probability on the agents' Zenoh gate")
+    p.add_argument("--link-outage", action="append", default=[], metavar="I@T+D",
+                   help="vehicle I loses both MAVLink links at mission time T for D s (repeatable)")
+    p.add_argument("--port-offset", type=int, default=0, help="added to every MAVLink port (default 0)")
+    p.add_argument("--zenoh-port", type=int, default=7447, help="zenoh seed TCP port (default 7447)")
+    p.add_argument("--http-port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--timeout-s", type=float, default=0.0, help="wall-time bound (default 3x nominal + 120 s)")
+    p.add_argument("--no-report", action="store_true", help="skip the report")
+    p.add_argument("--no-auto-resume", action="store_true",
+                   help="do not RESUME agents paused by a failsafe (default: the launcher does, as an operator would)")
+    p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--secure", default=None, metavar="KEYS_DIR",
+                   help="field mode: signed MAVLink + mTLS Zenoh for every process, keys from `python -m comms keys init`")
+    return p
+
+
+def mission_config(argv: list[str]) -> tuple[MissionConfig, str]:
+    """``python -m groundstation mission`` flags -> (validated ``MissionConfig``, log level); ConfigError on bad values."""
+    # the launcher's parts pull in the world and pymavlink (~1.5 s): only for this subcommand
+    from .launch import MissionConfig, parse_kill, parse_outage
+    a = mission_parser().parse_args(argv)
+    faults = tuple(parse_kill(k) for k in a.kill_agent) + tuple(parse_outage(o) for o in a.link_outage)
+    cfg = MissionConfig(out_dir=Path(a.out), n=a.n, speedup=a.speedup, seed=a.seed, field_path=a.field,
+                        prior_path=a.prior, steps=a.steps, dt_s=a.dt, ai=not a.no_ai,
+                        comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
+                        zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,
+                        report=not a.no_report, auto_resume=not a.no_auto_resume,
+                        secure_dir=Path(a.secure) if a.secure else None)
+    return cfg, a.log_level
+
+
+def run_launch(argv: list[str]) -> int:
+    """``python -m groundstation mission``: flags -> one MissionConfig -> ``launch_mission``."""
+    cfg, log_level = mission_config(argv)
+    _setup_logging(log_level)
+    from .mission import launch_mission   # the monitor's aiohttp, Zenoh and matplotlib (~2 s): after the flags are checked
+    launch_mission(cfg)
+    return 0
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     cmd = argv[0] if argv and argv[0] in SUBCOMMANDS else "monitor"
@@ -199,8 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             return run_report(rest)
         if cmd == "replay":
             return run_replay(rest)
-        from .mission import run_mission_cli
-        return run_mission_cli(rest)
+        return run_launch(rest)
     except (GroundStationError, ValueError, OSError) as exc:
         print(f"groundstation {cmd}: error: {exc}", file=sys.stderr)
         return 2

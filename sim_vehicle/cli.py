@@ -13,7 +13,7 @@ import numpy as np
 from sim_vehicle.world import QuadParams, SensorConfig, default_scenario_path, default_start_positions, load_field
 from sim_vehicle.world.errors import WorldError
 
-from .config import PortConfig, VehicleConfig
+from .config import PortConfig, VehicleConfig, check_speedup
 from .errors import ConfigError
 from .geo import GeoOrigin
 from .simcore import SimConfig
@@ -110,7 +110,8 @@ def start_positions(field, n: int, rule: str, spacing_m: float, scenario_starts:
 def config_from_args(args: argparse.Namespace):
     """Validate parsed flags; return (ServerConfig, Field). Raises ConfigError naming the flag."""
     _check(1 <= args.n <= 250, f"--n must be in 1..250, got {args.n}")
-    for flag, value in (("--speedup", args.speedup), ("--physics-rate-hz", args.physics_rate_hz),
+    check_speedup(args.speedup)
+    for flag, value in (("--physics-rate-hz", args.physics_rate_hz),
                         ("--sense-dt-s", args.sense_dt_s), ("--sensor-radius-m", args.sensor_radius_m),
                         ("--battery-mah", args.battery_mah), ("--spacing-m", args.spacing_m),
                         ("--max-speed-m-s", args.max_speed_m_s), ("--stats-period-s", args.stats_period_s)):
@@ -119,7 +120,6 @@ def config_from_args(args: argparse.Namespace):
                         ("--sensor-noise-mult", args.sensor_noise_mult), ("--gps-noise-m", args.gps_noise_m),
                         ("--duration-s", args.duration_s), ("--ekf-wait-s", args.ekf_wait_s)):
         _check(math.isfinite(value) and value >= 0, f"{flag} must be a number >= 0, got {value}")
-    _check(args.speedup <= 1000, f"--speedup must be <= 1000, got {args.speedup}")
     _check(10 <= args.physics_rate_hz <= 1000, f"--physics-rate-hz must be in 10..1000, got {args.physics_rate_hz}")
     _check(args.sensor_points >= 1, f"--sensor-points must be >= 1, got {args.sensor_points}")
     _check(-90 <= args.home_lat_deg <= 90 and -180 <= args.home_lon_deg <= 180,

@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+from .errors import ConfigError
 from .geo import GeoOrigin
+
+SPEEDUP_MAX = 1000.0
+"""Highest speedup (sim time / wall time) the real-time clock accepts."""
+
+
+def check_speedup(speedup: float) -> float:
+    """The one rule for the clock's speedup: a finite number in (0, SPEEDUP_MAX].
+
+    ``ServerConfig`` applies it where the setting is defined; ``python -m sim_vehicle`` and the
+    launcher (``python -m groundstation mission``) call it for their ``--speedup`` flag, so a
+    value is refused by all of them or by none. Raises ConfigError naming the flag.
+    """
+    if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0.0 < speedup <= SPEEDUP_MAX):
+        raise ConfigError(f"--speedup must be a number in (0, {SPEEDUP_MAX:g}], got {speedup}")
+    return float(speedup)
 
 # Default telemetry rates (Hz of sim time) per link; 0 = off until requested.
 PX4_API_RATES_HZ: dict[str, float] = {

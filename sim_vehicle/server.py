@@ -22,7 +22,7 @@ from typing import Any
 
 from comms.security.link import LinkSigning
 
-from .config import PortConfig, VehicleConfig
+from .config import PortConfig, VehicleConfig, check_speedup
 from .decode import DatagramDecoder
 from .endpoint import VehicleEndpoint, mavlink
 from .errors import ConfigError
@@ -61,6 +61,9 @@ class ServerConfig:
     """Messages of one tick are packed into datagrams up to this size (PX4 batches likewise)."""
     min_sleep_s: float = 0.002
     """Shortest sleep of the clock task (wall s); ticks that fall due meanwhile run in one batch."""
+
+    def __post_init__(self) -> None:
+        check_speedup(self.speedup)
 
 
 class Link(asyncio.DatagramProtocol):
@@ -220,8 +223,6 @@ class SimServer:
     """N simulated vehicles on real UDP links, paced on the wall clock x speedup."""
 
     def __init__(self, cfg: ServerConfig, field):
-        if cfg.speedup <= 0 or not math.isfinite(cfg.speedup):
-            raise ConfigError(f"speedup must be a positive number, got {cfg.speedup}")
         self.cfg = cfg
         self.core = SimCore(cfg.sim, field, list(cfg.vehicles))
         # one signing state per vehicle (its verifier's counters are the per-vehicle rejection log)

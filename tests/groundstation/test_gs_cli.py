@@ -77,7 +77,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
 
 
 def test_fault_parsers():
-    from groundstation.mission import Fault, parse_kill, parse_outage
+    from groundstation.launch import Fault, parse_kill, parse_outage
     assert parse_kill("3@300") == Fault("kill_agent", 3, 300.0)
     assert parse_outage("2@200.5+15") == Fault("link_outage", 2, 200.5, 15.0)
 
