@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from pymavlink import mavutil
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -31,7 +32,7 @@ def test_short_mission_with_faults_completes_and_reports(tmp_path):
     assert s["extras"]["agents"]["agent1"]["exit_code"] == 0
     assert s["extras"]["agents"]["agent1"]["steps_done"] == 150
     assert set(s["extras"]["vehicles"]) == {"1", "2"}
-    assert all(v["landed"] == 1 for v in s["extras"]["vehicles"].values())
+    assert all(v["landed"] == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND for v in s["extras"]["vehicles"].values())
     assert s["w2_map_final"] is not None and 1.0 < s["w2_map_final"] < 80.0
     assert len(s["series"]["t_s"]) >= 2 and s["timings"]["speedup_held"] > 1.0
     md = (out / "report.md").read_text()
