@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 from .errors import ConfigError
@@ -19,8 +20,8 @@ def check_speedup(speedup: float) -> float:
     launcher (``python -m groundstation mission``) call it for their ``--speedup`` flag, so a
     value is refused by all of them or by none. Raises ConfigError naming the flag.
     """
-    if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0.0 < speedup <= SPEEDUP_MAX):
-        raise ConfigError(f"--speedup must be a number in (0, {SPEEDUP_MAX:g}], got {speedup}")
+    if not (isinstance(speedup, numbers.Real) and math.isfinite(speedup) and 0.0 < speedup <= SPEEDUP_MAX):
+        raise ConfigError(f"--speedup must be a number in (0, {SPEEDUP_MAX:g}], got {speedup!r}")
     return float(speedup)
 
 # Default telemetry rates (Hz of sim time) per link; 0 = off until requested.
