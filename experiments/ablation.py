@@ -78,7 +78,8 @@ def run_one(job: dict) -> dict:
     ``static`` keeps the prior map by definition, so unless ``job["run_static"]`` its final map
     W2 is the prior's, computed directly without flying the mission."""
     from sim_vehicle.world.metrics import w2
-    from .harness import MissionConfig, run_mission, team_map
+    from runs import team_map
+    from .harness import MissionConfig, run_mission
     sc = load_named_scenario(job["field"])
     truth2, w2_prior, floor = _truth(job["field"], sc)
     t0 = time.perf_counter()

@@ -80,7 +80,7 @@ def cmd_paper(argv: list[str]) -> int:
             raise CliError(f"unknown method {m!r}; choose from {', '.join(method_names())}")
     sc = load_scenario(a.field, a.prior)
     out = Path(a.out)
-    from groundstation.report import fig_w2
+    from runs import fig_w2
     from .runio import write_result
     series, results = {}, {}
     for m in methods:

@@ -71,7 +71,8 @@ def run_one(task: dict) -> dict:
     logging.getLogger("comms").setLevel(logging.ERROR)
     from onboard.core import D2ocConfig
     from .fields import resolve_field, sources_found
-    from .harness import MissionConfig, run_mission, team_map
+    from runs import team_map
+    from .harness import MissionConfig, run_mission
     row = {k: task[k] for k in ("field", "method", "seed", "steps", "agents")}
     row["field_spec"] = task["field"]
     t0 = time.perf_counter()

@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from onboard.core import D2ocConfig
     from sim_vehicle.world.metrics import grid_measure, w2
-    from .harness import MissionConfig, run_mission, team_map
+    from runs import team_map
+    from .harness import MissionConfig, run_mission
     from .policy import method_names
     if a.method not in method_names():
         p.error(f"unknown method {a.method!r}; choose from {', '.join(method_names())}")

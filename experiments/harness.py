@@ -14,13 +14,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from onboard.core import D2ocConfig, Readings
+from runs import team_map
 from sim_vehicle.world import (FootprintSensor, QuadParams, Scenario, SensorConfig, initial_state,
                                step_quad)
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 
 from .policy import MissionContext, make_policy
 
-__all__ = ["MissionConfig", "MissionResult", "run_mission", "team_map", "coverage_points"]
+__all__ = ["MissionConfig", "MissionResult", "run_mission", "coverage_points"]
 
 log = logging.getLogger(__name__)
 
@@ -79,13 +80,6 @@ class MissionResult:
     sample_sets: list | None = None
     """The agents' final D²OC sample sets, for policies that keep them (D²OC methods and the
     baselines on the common estimator); None otherwise. Diagnostics only, never serialized."""
-
-
-def team_map(maps: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """ρ̂ = (1/N_a) Σ ρ̂_i as one weighted point set."""
-    pts = np.vstack([m[0] for m in maps])
-    w = np.concatenate([np.asarray(m[1], float) / max(np.sum(m[1]), 1e-300) for m in maps])
-    return pts, w / w.sum()
 
 
 def coverage_points(traj: np.ndarray, upto: int, max_points: int = 1500) -> np.ndarray:

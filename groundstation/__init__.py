@@ -1,20 +1,18 @@
-"""groundstation: swarm monitor, recorder, report and mission launcher.
+"""groundstation: swarm monitor, recorder, replay and mission launcher (the report is ``runs.report``).
 
 Importing the package is light (no sockets, no aiohttp, no matplotlib); the parts load on use:
 ``groundstation.monitor.Monitor``, ``groundstation.state.SwarmState``, ``groundstation.recorder``,
-``groundstation.replay.Replayer``, ``groundstation.mission``, ``groundstation.report``.
+``groundstation.replay.Replayer``, ``groundstation.mission``.
 """
 from __future__ import annotations
 
 from .errors import CommandError, ConfigError, GroundStationError, LaunchError, RecordingError
 
 __all__ = ["CommandError", "ConfigError", "GroundStationError", "LaunchError", "RecordingError",
-           "Monitor", "MonitorConfig", "SwarmState", "StateConfig", "TlogWriter", "ZenohLogWriter",
-           "write_report"]
+           "Monitor", "MonitorConfig", "SwarmState", "StateConfig", "TlogWriter", "ZenohLogWriter"]
 
 _LAZY = {"Monitor": "monitor", "MonitorConfig": "monitor", "SwarmState": "state",
-         "StateConfig": "state", "TlogWriter": "recorder", "ZenohLogWriter": "recorder",
-         "write_report": "report"}
+         "StateConfig": "state", "TlogWriter": "recorder", "ZenohLogWriter": "recorder"}
 
 
 def __getattr__(name: str):

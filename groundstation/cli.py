@@ -122,12 +122,11 @@ def run_report(argv: list[str]) -> int:
     p.add_argument("--field", default=None, help="ground truth (default: the one named in summary.json)")
     p.add_argument("--prior", default=None, help="prior (default: the one named in summary.json)")
     a = p.parse_args(argv)
-    from comms.runfolder import read_run
-    from .report import write_report
-    run = read_run(a.run_dir)
+    from runs import read_summary, write_report
+    summary = read_summary(a.run_dir)
     field = prior = None
-    fp = a.field or run.summary.get("field")
-    pp = a.prior or run.summary.get("prior")
+    fp = a.field or summary.field
+    pp = a.prior or summary.prior
     if fp:
         from sim_vehicle.world import load_field
         field = load_field(fp)
@@ -150,18 +149,18 @@ def run_replay(argv: list[str]) -> int:
     p.add_argument("--exit-at-end", action="store_true", help="exit when the recording ends")
     a = p.parse_args(argv)
     _setup_logging(a.log_level)
+    from runs import SUMMARY_NAME, RunFolderError, read_summary
     from .replay import ReplayConfig, Replayer
     from .scoring import Scorer
     from .state import StateConfig
     from .web import WebConfig, WebServer
     run_dir = Path(a.run_dir)
     fp = a.field
-    if fp is None and (run_dir / "summary.json").is_file():
-        import json
+    if fp is None and (run_dir / SUMMARY_NAME).is_file():
         try:
-            fp = json.loads((run_dir / "summary.json").read_text()).get("field")
-        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
-            log.warning("%s/summary.json unreadable: replay without the ground truth", run_dir)
+            fp = read_summary(run_dir).field
+        except RunFolderError as exc:
+            log.warning("replay without the ground truth: %s", exc)
     field = None
     if fp:
         from sim_vehicle.world import load_field

@@ -9,7 +9,6 @@ kills). Faults: ``--kill-agent K@T``, ``--comm-loss P``, ``--link-outage I@T+D``
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import os
@@ -392,7 +391,7 @@ def _auto_resume(mon, run, agent_exit, last_resume, every_s, sim_t, event) -> No
 
 
 def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_path, out) -> Path:
-    from comms.runfolder import RunFolderError, read_run
+    from runs import RunFolderError, read_run, read_summary
     agent_maps, mlp_loss, agents_info = {}, {}, {}
     for i in range(1, cfg.n + 1):
         d = out_dir / "agents" / f"agent{i}"
@@ -403,13 +402,12 @@ def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_p
             continue
         if i in r.maps and len(r.maps[i][0]):
             agent_maps[i] = r.maps[i]
-        loss = r.summary.get("mlp_loss")
-        if loss:
-            mlp_loss[f"agent{i}"] = loss
+        if r.summary.mlp_loss:
+            mlp_loss[f"agent{i}"] = r.summary.mlp_loss
         agents_info[f"agent{i}"] = {"run_folder": str(d), "exit_code": agent_exit.get(i),
-                                    "exit": r.summary.get("exit"), "steps_done": r.summary.get("steps_done"),
-                                    "merges": _count(r.summary.get("merges")),
-                                    "peer_gated_out": (r.summary.get("counters") or {}).get("peer_gated_out")}
+                                    "exit": r.summary.exit, "steps_done": r.summary.steps_done,
+                                    "merges": _count(r.summary.merges),
+                                    "peer_gated_out": r.summary.counters.get("peer_gated_out")}
     heard = mon.state.maps() if mon is not None else {}
     for s, m in heard.items():       # killed agents: the last sample set the ground station heard
         if s not in agent_maps:
@@ -441,12 +439,12 @@ def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_p
     if mon is None:
         raise LaunchError("the monitor never started")
     d = mon.finish(extra, agent_maps, write_report=cfg.report)
-    s = json.loads((d / "summary.json").read_text())
-    w2 = s.get("w2_map_final")
+    s = read_summary(d)
+    w2 = s.w2_map_final
     print(f"[mission] done in {wall_total:.1f} s wall; speedup held "
           f"{'-' if held is None else f'{held:.1f}x'}; final team W2 "
-          f"{'-' if w2 is None else f'{w2:.2f} m'} (prior {s.get('w2_prior') or float('nan'):.2f} m, "
-          f"floor {s.get('w2_floor') or float('nan'):.2f} m)", file=out, flush=True)
+          f"{'-' if w2 is None else f'{w2:.2f} m'} (prior {s.w2_prior or float('nan'):.2f} m, "
+          f"floor {s.w2_floor or float('nan'):.2f} m)", file=out, flush=True)
     print(f"[mission] run folder: {d}\n[mission] report: {d / 'report.md'}\n"
           f"[mission] recordings: {d / 'mavlink.tlog'}, {d / 'zenoh.log'}; process logs: {d / 'logs'}",
           file=out, flush=True)

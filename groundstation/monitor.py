@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from comms import DecodeLimits
+from runs import RunSummary, team_map, write_report, write_run
 
 from .errors import CommandError
 from .gcs_link import ACTIONS, GcsLink, GcsLinkConfig
 from .recorder import TlogWriter, ZenohLogWriter
-from .scoring import Scorer, ScorerConfig, team_map
+from .scoring import Scorer, ScorerConfig
 from .state import StateConfig, SwarmState
 from .web import WebConfig, WebServer
 from .zenoh_link import ZenohIngest, ZenohMonitor
@@ -177,7 +178,6 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
                    summary_extra: dict, agent_maps: dict | None, report: bool, wall_s: float) -> Path:
     """The team run folder: maps from the agents' own final run folders when given (else the last
     sample sets heard), trajectories from MAVLink positions, W2 computed here against the GT."""
-    from comms.runfolder import write_run
     maps = dict(sorted((agent_maps if agent_maps else state.maps()).items()))
     traj = state.trajectories()
     summary = {"method": summary_extra.pop("method", "d2oc"), "seed": summary_extra.pop("seed", None),
@@ -222,9 +222,8 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
             summary["w2_prior"] = w2(prior.points_m, prior.weights, truth2)
         n_s = int(np.median([len(p) for p, _ in maps.values()]))
         summary["w2_floor"] = lloyd_floor(field, n_s, cfg.scorer.final_cell_m).w2_m
-    d = write_run(out, summary, maps, traj)
+    d = write_run(out, RunSummary(**summary), maps, traj)
     if report:
-        from .report import write_report
         write_report(d, field, prior)
     (d / "monitor_state.json").write_text(json.dumps(
         {"counters": state.counters, "events": state.events}, default=str))

@@ -3,7 +3,8 @@
 Uses ``sim_vehicle.world.metrics`` (exact W2 with POT) - the one import of the simulator's code
 that DESIGN §3 allows the ground station, to score against a known truth. ``Scorer`` runs in a
 thread: every ``eval_every_s`` of sim time it scores the latest maps (team, per agent) and the
-team's coverage so far, and appends to the state's series.
+team's coverage so far, and appends to the state's series. The team map is ``runs.team_map``,
+the rule the in-process harness and the report use.
 """
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from runs import team_map
+
 from .state import SwarmState
 
-__all__ = ["ScorerConfig", "Scorer", "team_map", "score_now"]
+__all__ = ["ScorerConfig", "Scorer", "score_now"]
 
 log = logging.getLogger(__name__)
 
@@ -32,13 +35,6 @@ class ScorerConfig:
     """Ground-truth grid for the final figures (m)."""
     poll_s: float = 0.2
     """Wall seconds between checks of the sim clock."""
-
-
-def team_map(maps: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """rho_hat = (1/N_a) sum_i rho_hat_i as one weighted point set (same rule as the harness)."""
-    pts = np.vstack([m[0] for m in maps.values()])
-    w = np.concatenate([np.asarray(m[1], float) / max(float(np.sum(m[1])), 1e-300) for m in maps.values()])
-    return pts, w / w.sum()
 
 
 def score_now(state: SwarmState, truth) -> tuple[float | None, float | None, dict[int, float]]:

@@ -23,7 +23,7 @@ import numpy as np
 
 from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, LossyTransport,
                    OperatorCommandMsg, Presence, Transport, encode_status)
-from comms.runfolder import write_run
+from runs import RunSummary, write_run
 
 from .config import AgentConfig
 from .core import D2ocConfig, Readings, ScoringModel
@@ -266,7 +266,7 @@ class Agent:
             conn.send(self.link.poll(now_s))
 
     # ------------------------------------------------------------------ records
-    def summary(self, code: int) -> dict:
+    def summary(self, code: int) -> RunSummary:
         m, st = self.mission, self.link.state
         steps_ms = np.array(m.step_wall_s) * 1e3
         ticks_ms = np.array(self.tick_wall_s) * 1e3
@@ -277,8 +277,8 @@ class Agent:
             return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
                     "max": float(a.max()), "n": int(len(a))}
         cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(self.cfg).items()}
-        return {
-            "program": "onboard", "sysid": self.cfg.sysid, "method": self.method,
+        return RunSummary(**{
+            "harness": "onboard", "sysid": self.cfg.sysid, "method": self.method,
             "seed": self.cfg.seed, "parameters": {"agent": cfg, "d2oc": asdict(self.d2oc)},
             "flight_stack": st.stack.name if st.stack else None,
             "exit": {"code": code, "reason": self.exit_reason, "phase": self.flight.phase.value},
@@ -298,7 +298,7 @@ class Agent:
             "mlp_loss": m.mlp_loss,
             "w2_map_final": None,
             "note": "the agent never sees the ground truth; W2 is computed by the ground station",
-        }
+        })
 
     def save(self, code: int) -> Path | None:
         """Write the run folder (idempotent: once per process)."""

@@ -23,13 +23,13 @@ def _run(*args, timeout=60):
 
 
 def _write_run(tmp_path):
-    from comms.runfolder import write_run
+    from runs import RunSummary, write_run
     from sim_vehicle.world import default_scenario_path, load_scenario, prior_path_for
     sc = load_scenario()
     rng = np.random.default_rng(1)
     maps = {i: (sc.prior.points_m + rng.normal(0, 1, sc.prior.points_m.shape), sc.prior.weights) for i in (1, 2)}
     traj = {i: np.cumsum(rng.normal(0, 1, (50, 2)), axis=0) + 100 for i in (1, 2)}
-    summary = {"method": "d2oc", "seed": 3, "field": str(default_scenario_path()),
+    summary = {"harness": "networked", "method": "d2oc", "seed": 3, "field": str(default_scenario_path()),
                "prior": str(prior_path_for(default_scenario_path())), "w2_map_final": 20.0,
                "w2_coverage_final": 30.0, "w2_prior": 35.0, "w2_floor": 2.4,
                "w2_agents_final": {"agent1": 21.0, "agent2": 22.0},
@@ -39,7 +39,7 @@ def _write_run(tmp_path):
                           "w2_agents_series": {"agent1": [[0, 36], [60, 21]]}},
                "events": [{"sim_time_s": 300.0, "level": "warning", "source": "launcher",
                            "text": "fault: agent 2 killed (SIGKILL)"}]}
-    return write_run(tmp_path / "run", summary, maps, traj)
+    return write_run(tmp_path / "run", RunSummary(**summary), maps, traj)
 
 
 def test_report_cli_writes_figures_and_says_what_happened(tmp_path):

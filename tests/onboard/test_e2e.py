@@ -42,7 +42,7 @@ def _interp(times, traj, t):
 
 
 def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_path):
-    from comms.runfolder import read_run
+    from runs import read_run
     from sim_vehicle.world.metrics import w2
 
     steps = 1000
@@ -119,7 +119,7 @@ def test_ardupilot_vehicle_flown_in_guided_with_no_zenoh_seed_reachable(procs, t
     assert ph[:4] == ["setup", "set_guided", "arming", "takeoff"], ph
     assert "mission" in ph and "enter_offboard" not in ph and ph[-1] == "done", ph
     assert s["counters"]["setpoints"]["sent"] >= 100
-    from comms.runfolder import read_run
+    from runs import read_run
     traj = read_run(out).trajectories[1]
     assert np.linalg.norm(np.diff(traj, axis=0), axis=1).sum() > 5.0
     v = vehicle_status(1)

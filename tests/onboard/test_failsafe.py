@@ -79,7 +79,7 @@ def test_link_outage_holds_and_resumes_only_after_link_and_operator(procs, tmp_p
 
 
 def test_sigterm_mid_mission_saves_the_run_folder_and_holds(procs, tmp_path):
-    from comms.runfolder import read_run
+    from runs import read_run
     procs.start("sim", sim_args(1, 10))
     wait_for(lambda: vehicle_status(1), 10, what="sim_vehicle up")
     set_vehicle_param(1, "COM_OF_LOSS_T", 2.5)
@@ -90,7 +90,7 @@ def test_sigterm_mid_mission_saves_the_run_folder_and_holds(procs, tmp_path):
     agent.send_signal(signal.SIGTERM)
     assert agent.wait(15) == 128 + signal.SIGTERM
     run = read_run(out)
-    assert run.summary["exit"]["reason"].startswith("stopped (SIGTERM)")
+    assert run.summary.exit["reason"].startswith("stopped (SIGTERM)")
     assert 10 <= len(run.trajectories[1]) < 3000
     assert len(run.maps[1][0]) > 100
     wait_for(lambda: vehicle_status(1)["mode"] == "HOLD", 3, what="vehicle holding after the agent left")

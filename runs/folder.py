@@ -1,15 +1,13 @@
-"""The run folder of DESIGN.md §7, shared by every program that writes or reads one.
+"""The run folder of DESIGN.md §7: the one writer and reader every program uses.
 
-``summary.json`` (parameters, seed, method, final and time-series W2 of the team map and
-coverage, timings, free-form extras), ``maps.npz`` (``agent<sysid>_points`` (N, 2),
+``summary.json`` (a ``RunSummary``), ``maps.npz`` (``agent<sysid>_points`` (N, 2),
 ``agent<sysid>_weights`` (N,)), ``trajectories.npz`` (``agent<sysid>`` (K, 2) positions) and a
 ``figures/`` folder. Pure file I/O with validation: a malformed folder raises RunFolderError
-naming the file and the problem.
+(a SummaryError for the summary) naming the file and the problem. Each file is written
+atomically (temporary file, then rename).
 """
 from __future__ import annotations
 
-import json
-import math
 import os
 import re
 from dataclasses import dataclass
@@ -17,47 +15,65 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunFolderError", "RunData", "write_run", "read_run", "json_safe"]
+from .errors import RunFolderError, SummaryError
+from .summary import RunSummary
 
+__all__ = ["SUMMARY_NAME", "RunData", "write_run", "read_run", "write_summary", "read_summary"]
+
+SUMMARY_NAME = "summary.json"
 _AGENT_RE = re.compile(r"^agent(\d+)(?:_(points|weights))?$")
-
-
-class RunFolderError(ValueError):
-    """A run folder is missing a file or holds malformed content."""
 
 
 @dataclass(frozen=True)
 class RunData:
+    """One run folder as read back."""
+
     path: Path
-    summary: dict
+    """The folder."""
+    summary: RunSummary
+    """Its summary.json."""
     maps: dict[int, tuple[np.ndarray, np.ndarray]]
+    """sysid -> (points (N, 2) m, weights (N,)), sorted by sysid."""
     trajectories: dict[int, np.ndarray]
+    """sysid -> (K, 2) positions (m), sorted by sysid."""
 
 
-def json_safe(obj):
-    """Convert numpy scalars/arrays and non-finite floats (→ None) for strict JSON."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+def write_summary(run_dir: str | os.PathLike, summary: RunSummary) -> Path:
+    """Write (or overwrite) ``run_dir/summary.json`` atomically; returns its path."""
+    if not isinstance(summary, RunSummary):
+        raise TypeError(f"write_summary needs a RunSummary, got {type(summary).__name__}")
+    d = Path(run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / (SUMMARY_NAME + ".tmp")
+    tmp.write_text(summary.to_json())
+    os.replace(tmp, d / SUMMARY_NAME)
+    return d / SUMMARY_NAME
 
 
-def write_run(run_dir: str | os.PathLike, summary: dict,
+def read_summary(run_dir: str | os.PathLike) -> RunSummary:
+    """The summary of a run folder; RunFolderError if it is missing, SummaryError if malformed."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise RunFolderError(f"{d}: not a run folder (no such directory)")
+    sp = d / SUMMARY_NAME
+    try:
+        text = sp.read_text()
+    except FileNotFoundError:
+        raise RunFolderError(f"{sp}: missing") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RunFolderError(f"{sp}: unreadable ({exc})") from exc
+    try:
+        return RunSummary.from_json(text)
+    except SummaryError as exc:
+        raise SummaryError(f"{sp}: {exc}") from exc
+
+
+def write_run(run_dir: str | os.PathLike, summary: RunSummary,
               maps: dict[int, tuple[np.ndarray, np.ndarray]],
               trajectories: dict[int, np.ndarray]) -> Path:
-    """Write (or overwrite) the three files of a run folder atomically per file."""
+    """Write (or overwrite) the three files of a run folder, each atomically; returns the folder."""
+    if not isinstance(summary, RunSummary):
+        raise TypeError(f"write_run needs a RunSummary, got {type(summary).__name__}")
     d = Path(run_dir)
     (d / "figures").mkdir(parents=True, exist_ok=True)
     arrays = {}
@@ -67,9 +83,7 @@ def write_run(run_dir: str | os.PathLike, summary: dict,
     _atomic_npz(d / "maps.npz", arrays)
     _atomic_npz(d / "trajectories.npz",
                 {f"agent{int(s)}": np.asarray(t, float).reshape(-1, 2) for s, t in trajectories.items()})
-    tmp = d / "summary.json.tmp"
-    tmp.write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False))
-    os.replace(tmp, d / "summary.json")
+    write_summary(d, summary)
     return d
 
 
@@ -80,18 +94,9 @@ def _atomic_npz(path: Path, arrays: dict) -> None:
 
 
 def read_run(run_dir: str | os.PathLike) -> RunData:
+    """Read and validate a whole run folder."""
     d = Path(run_dir)
-    if not d.is_dir():
-        raise RunFolderError(f"{d}: not a run folder (no such directory)")
-    sp = d / "summary.json"
-    try:
-        summary = json.loads(sp.read_text())
-    except FileNotFoundError:
-        raise RunFolderError(f"{sp}: missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise RunFolderError(f"{sp}: not valid JSON ({exc})") from exc
-    if not isinstance(summary, dict):
-        raise RunFolderError(f"{sp}: top level must be an object")
+    summary = read_summary(d)
     maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     raw = _load_npz(d / "maps.npz")
     for key in raw:
