@@ -60,28 +60,27 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+_KINDS = {
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "str?": ("a string or null", lambda v: v is None or isinstance(v, str)),
+    "int?": ("an integer or null", lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool))),
+    "num?": ("a number or null", lambda v: v is None or _number(v)),
+    "dict": ("an object", lambda v: isinstance(v, dict)),
+    "dict?": ("an object or null", lambda v: v is None or isinstance(v, dict)),
+    "list": ("a list", lambda v: isinstance(v, list)),
+    "num?-dict": ("an object of numbers or nulls",
+                  lambda v: isinstance(v, dict) and all(x is None or _number(x) for x in v.values())),
+    "num?-list": ("a list of numbers or nulls",
+                  lambda v: isinstance(v, list) and all(x is None or _number(x) for x in v)),
+}
+"""JSON kinds of the summary's fields: name -> (description, check)."""
+
+
 def _check(name: str, value, kind: str) -> None:
-    """Raise SummaryError unless ``value`` is of ``kind`` (the keys of _KIND_TEXT)."""
-    ok = {
-        "str": lambda v: isinstance(v, str),
-        "str?": lambda v: v is None or isinstance(v, str),
-        "int?": lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool)),
-        "num?": lambda v: v is None or _number(v),
-        "dict": lambda v: isinstance(v, dict),
-        "dict?": lambda v: v is None or isinstance(v, dict),
-        "list": lambda v: isinstance(v, list),
-        "num?-dict": lambda v: isinstance(v, dict) and all(x is None or _number(x) for x in v.values()),
-        "num?-list": lambda v: isinstance(v, list) and all(x is None or _number(x) for x in v),
-    }[kind](value)
-    if not ok:
-        raise SummaryError(f"summary key {name!r}: expected {_KIND_TEXT[kind]}, got {type(value).__name__} "
-                           f"{_short(value)}")
-
-
-_KIND_TEXT = {"str": "a string", "str?": "a string or null", "int?": "an integer or null",
-              "num?": "a number or null", "dict": "an object", "dict?": "an object or null",
-              "list": "a list", "num?-dict": "an object of numbers or nulls",
-              "num?-list": "a list of numbers or nulls"}
+    """Raise SummaryError unless ``value`` is of ``kind`` (a key of _KINDS)."""
+    text, ok = _KINDS[kind]
+    if not ok(value):
+        raise SummaryError(f"summary key {name!r}: expected {text}, got {type(value).__name__} {_short(value)}")
 
 
 def _short(v) -> str:
