@@ -31,13 +31,17 @@ from .errors import DecodeError, DropReason, EncodeError
 
 __all__ = [
     "AgentStatusMsg", "CommandCode", "DecodeLimits", "FlightState", "HEADER_SIZE", "Header",
-    "MAGIC", "Message", "MsgType", "OperatorCommandMsg", "SCHEMA_VERSION", "SampleSetMsg",
+    "MAGIC", "Message", "MsgType", "OperatorCommandMsg", "SCHEMA_VERSION", "STATUS_NO_READINGS", "SampleSetMsg",
     "decode", "decode_command", "decode_sample_set", "decode_status", "encode",
     "encode_command", "encode_sample_set", "encode_status", "peek_header",
 ]
 
 MAGIC = b"D2"
 SCHEMA_VERSION = 1
+STATUS_NO_READINGS = "no_readings_s"
+"""Status estimate an agent adds while its gas sensor has been silent for its warning time
+(value: seconds without readings). Carried in the optional estimates, so decoders that predate
+it accept the status unchanged (schema version stays 1)."""
 _HEADER = struct.Struct("<2sBBHIdddI")
 HEADER_SIZE = _HEADER.size  # 38
 _MAX_ABS = 1e12  # bound on any float on the wire (keeps sums and squares finite)
@@ -158,6 +162,11 @@ class AgentStatusMsg:
     @property
     def flight_state_name(self) -> str:
         return FlightState(self.flight_state).name
+
+    @property
+    def no_readings_s(self) -> float | None:
+        """Seconds the agent's gas sensor has been silent, when past its warning time; else None."""
+        return next((v for k, v in self.estimates if k == STATUS_NO_READINGS), None)
 
 
 @dataclass(frozen=True)

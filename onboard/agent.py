@@ -23,19 +23,24 @@ import numpy as np
 
 from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, LossyTransport,
                    OperatorCommandMsg, Presence, Transport, encode_status)
+from comms.schema import STATUS_NO_READINGS
 from comms.runfolder import write_run
 
 from .config import AgentConfig
-from .core import D2ocConfig, Readings, ScoringModel
+from .core import D2ocConfig, ScoringModel
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of
 from .link import LinkConfig, VehicleLink
 from .mission import Mission
+from .sensors import SensorFeed, make_adapter
 from .setpoint import SetpointLimits, safe_velocity
 from .wire import PeerExchange
 
-__all__ = ["Agent", "Connection", "load_prior"]
+__all__ = ["Agent", "Connection", "load_prior", "EXIT_ABORTED"]
 
 log = logging.getLogger(__name__)
+
+EXIT_ABORTED = 3
+"""Exit code of a run that ended early but cleanly (flight phase ``aborted``)."""
 
 
 class Connection(Protocol):
@@ -70,9 +75,13 @@ class Agent:
         self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s,
                                t_op_s=cfg.steps * cfg.dt_s, max_speed_m_s=cfg.max_speed_m_s)
         self.link = VehicleLink(LinkConfig(sysid=cfg.sysid, link_timeout_s=cfg.link_timeout_s))
-        self.flight = FlightSequence(FlightConfig(takeoff_alt_m=cfg.takeoff_alt_m,
-                                                  end_action=cfg.end_action, dry_run=cfg.dry_run,
-                                                  dt_s=cfg.dt_s), self.link)
+        self.sensor = SensorFeed(make_adapter(cfg.sensor, self.link, cfg.dt_s, cfg.sysid), cfg.sensor, cfg.sysid)
+        self.flight = FlightSequence(FlightConfig(
+            takeoff_alt_m=cfg.takeoff_alt_m, end_action=cfg.end_action, dry_run=cfg.dry_run,
+            dt_s=cfg.dt_s, sensor_streams_hz=tuple(self.sensor.adapter.stream_requests().items()),
+            require_sensor=cfg.sensor.require, sensor_wait_s=cfg.sensor.require_wait_s,
+            pause_timeout_s=cfg.pause_timeout_s), self.link)
+        self._sensor_warned_t: float | None = None
         self.limits = SetpointLimits(domain_m=cfg.domain_m, margin_m=cfg.geofence_margin_m,
                                      max_speed_m_s=cfg.max_speed_m_s)
         self.keys = Keys(cfg.swarm)
@@ -99,7 +108,6 @@ class Agent:
                 log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
         pts, w = load_prior(cfg.prior_path)
         self.mission = Mission(self.d2oc, cfg.sysid, pts, w, scoring, cfg.steps, self.exchange)
-        self._pos_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self._next_step_t: float | None = None
         self._last_sp_t = -math.inf
         self._last_status_t = -math.inf
@@ -133,7 +141,7 @@ class Agent:
             link.feed(m, now_s)
         if st.position_time_s > self._last_pos_t:
             self._last_pos_t = st.position_time_s
-            self._pos_hist.append((st.position_time_s, st.pos_m.copy()))
+            self.sensor.observe_position(st.position_time_s, st.pos_m)
             if st.position_seen:
                 self._pos_xy = st.pos_m[:2].copy()
         while self._cmd_queue:
@@ -142,7 +150,8 @@ class Agent:
                                       "issuer": c.issuer, "phase": self.flight.phase.value})
             log.info("agent %d: operator %s from %r", self.cfg.sysid, c.command.name, c.issuer)
             self.flight.operator(c.command)
-        out = self.flight.update(now_s, self.mission.done)
+        sensor_ok = self._watch_sensor(st.vehicle_time_s)
+        out = self.flight.update(now_s, self.mission.done, sensor_ok=sensor_ok)
         t = st.vehicle_time_s
         if out.run_mission:
             if self._next_step_t is None:
@@ -159,31 +168,45 @@ class Agent:
         self.tick_wall_s.append(time.perf_counter() - w0)
         return link.poll(now_s)
 
-    def _position_at(self, t_s: float) -> np.ndarray:
-        best = None
-        for tp, p in self._pos_hist:
-            if best is None or abs(tp - t_s) < abs(best[0] - t_s):
-                best = (tp, p)
-        return best[1] if best is not None else self.link.state.pos_m
+    def _watch_sensor(self, t: float) -> bool:
+        """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = fresh."""
+        try:
+            self.sensor.poll(t)
+        except Exception:  # a sensor adapter never stalls or kills the flight loop
+            self.sensor.counters["poll_errors"] = self.sensor.counters.get("poll_errors", 0) + 1
+            if self.sensor.counters["poll_errors"] == 1:
+                log.exception("agent %d: sensor %s failed (counted from now on)", self.cfg.sysid, self.cfg.sensor.url)
+        silent = self.sensor.silent_s(t)
+        warn_s = self.cfg.sensor.no_readings_warn_s
+        if silent < warn_s:
+            if self._sensor_warned_t is not None:
+                log.warning("agent %d: gas readings back from %s", self.cfg.sysid, self.cfg.sensor.url)
+                self.link.statustext(5, "D2OC: gas readings back")
+                self._sensor_warned_t = None
+            return True
+        if self._sensor_warned_t is None or t - self._sensor_warned_t >= 60.0:
+            self._sensor_warned_t = t
+            refused = ", ".join(f"{k} {v}" for k, v in self.flight.refused_streams.items())
+            log.warning("agent %d: NO GAS READINGS for %.0f s from %s (%d so far%s): the map gets no "
+                        "new data", self.cfg.sysid, silent, self.cfg.sensor.url,
+                        self.sensor.counters["readings"], f"; vehicle refused stream {refused}" if refused else "")
+            self.link.statustext(4, f"D2OC: NO GAS READINGS {silent:.0f} s")
+        return False
 
     def _mission_step(self, t: float) -> None:
         st = self.link.state
-        frame = self.link.take_frame()
-        readings = None
-        if frame is not None:
-            p = self._position_at(frame.time_usec / 1e6)
-            readings = Readings(positions_m=p[:2] + frame.offsets_m, values=frame.values)
+        readings = self.sensor.take(st.pos_m)
         cmd = self.mission.step(t, st.pos_m, st.vel_m_s, readings)
         if self.cfg.dry_run:
             self.setpoint_counters["dry_run"] += 1
-            chk = safe_velocity(cmd, st.pos_m, self.cfg.takeoff_alt_m, self.limits)
+            chk = safe_velocity(cmd, st.pos_m, self.flight.alt_target_m, self.limits)
             if self.mission.k % self.d2oc.merge_period_steps == 1:
                 log.info("agent %d: dry run step %d: setpoint east %.2f north %.2f up %.2f m/s",
                          self.cfg.sysid, self.mission.k, *chk.vel_m_s)
 
     def _send_setpoint(self, cmd_xy: np.ndarray, t: float) -> None:
         st = self.link.state
-        chk = safe_velocity(cmd_xy, st.pos_m, self.cfg.takeoff_alt_m, self.limits)
+        chk = safe_velocity(cmd_xy, st.pos_m, self.flight.alt_target_m, self.limits)
         sc = self.setpoint_counters
         sc["fenced"] += chk.fenced
         sc["speed_limited"] += chk.speed_limited
@@ -213,17 +236,23 @@ class Agent:
         drops = self._cmd_inbox.drops.total + (self.exchange.inbox.drops.total if self.exchange else 0)
         msg = AgentStatusMsg(
             sender_sysid=self.cfg.sysid, seq=self._status_seq, sim_time_s=max(0.0, t),
-            sender_pos_m=(float(px), float(py)), z_m=float(pos[2]),
+            sender_pos_m=(float(px), float(py)), z_m=float(pos[2] - self.flight.home_up_m),
             vel_m_s=(float(st.vel_m_s[0]), float(st.vel_m_s[1])),
             flight_state=flight_state_of(phase, st.on_ground), mission_step=self.mission.k,
             steps_total=self.cfg.steps, map_size=self.mission.samples.n,
             peers_in_range=self.mission.peers_in_range(), dropped_msgs=drops,
             merges=self.mission.counters["merged_sets"], mlp_loss=loss,
-            estimates=(("phase_code", float(list(Phase).index(phase))),))
+            estimates=(("phase_code", float(list(Phase).index(phase))),) + self._sensor_estimates(t))
         try:
             self.transport.put(self.keys.status(self.cfg.sysid), encode_status(msg))
         except Exception as exc:  # comms trouble never stalls or kills the flight loop
             log.warning("agent %d: status publish failed: %s", self.cfg.sysid, exc)
+
+    def _sensor_estimates(self, t: float) -> tuple[tuple[str, float], ...]:
+        silent = self.sensor.silent_s(t)
+        if silent < self.cfg.sensor.no_readings_warn_s:
+            return ()
+        return ((STATUS_NO_READINGS, float(min(silent, 1e6))),)
 
     # ------------------------------------------------------------------ driving a connection
     def run(self, conn: Connection, stop: threading.Event, clock=time.monotonic,
@@ -241,6 +270,8 @@ class Agent:
                 code, self.exit_reason = 0, f"done: {self.flight.reason}"
             elif self.flight.phase == Phase.FAILED:
                 code, self.exit_reason = 1, f"failed: {self.flight.reason}"
+            elif self.flight.phase == Phase.ABORTED:
+                code, self.exit_reason = EXIT_ABORTED, f"aborted: {self.flight.reason}"
             else:
                 code = 128 + int(getattr(stop, "signum", 0) or signal.SIGTERM)
                 self.exit_reason = f"stopped ({getattr(stop, 'reason', 'signal')}) in {self.flight.phase.value}"
@@ -292,6 +323,8 @@ class Agent:
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
                          "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
                          "command_drops": self._cmd_inbox.drops.as_dict()},
+            "sensor": dict(self.sensor.summary(), refused_streams={str(k): v for k, v in
+                                                                   self.flight.refused_streams.items()}),
             "timings": {"step_ms": stats(steps_ms), "tick_ms": stats(ticks_ms),
                         "wall_s": time.monotonic() - self.started_wall,
                         "vehicle_time_s": st.vehicle_time_s},
@@ -317,6 +350,7 @@ class Agent:
             return None
 
     def close(self) -> None:
+        self.sensor.close()
         for s in self._subs:
             try:
                 s.close()

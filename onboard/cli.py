@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .config import AgentConfig, default_connect_url, default_prior_path
 from .errors import AgentConfigError, LinkError, OnboardError
+from .sensors.config import SensorConfig
 
 __all__ = ["build_parser", "config_from_args", "main"]
 
@@ -50,6 +51,19 @@ def build_parser() -> argparse.ArgumentParser:
     a("--seed", type=int, default=0, help="seed of the agent's random streams (default 0)")
     a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")
     a("--link-timeout-s", type=float, default=1.5, help="link watchdog in wall seconds (default 1.5)")
+    a("--sensor", default="footprint", metavar="URL",
+      help="gas readings from: footprint (the GAS_FOOTPRINT stream, default), udp://HOST:PORT (listen for a "
+           "line-protocol sensor), serial:///dev/ttyX[:BAUD], replay:FILE.csv (docs/ONBOARD.md, Sensors)")
+    a("--sensor-latency-s", type=float, default=0.0, help="sensor delay subtracted before placing a reading (default 0)")
+    a("--sensor-time", choices=("vehicle", "sensor"), default="vehicle",
+      help="reading stamps are vehicle time, or the sensor's own clock (aligned on arrival) (default vehicle)")
+    a("--sensor-scale", type=float, default=1.0, help="line/replay sensors: value = scale * (reading - background) (default 1)")
+    a("--sensor-background", type=float, default=0.0, help="line/replay sensors: ambient level subtracted (default 0)")
+    a("--no-readings-warn-s", type=float, default=10.0, help="warn loudly after this long without readings (default 10)")
+    a("--require-sensor", action="store_true",
+      help="do not arm without gas readings; return home (RTL) when they stop in flight")
+    a("--pause-timeout-s", type=float, default=180.0,
+      help="paused/held/link lost this long without an operator command: end the run, exit 3 (default 180)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     a("--signing-key", type=Path, default=None, metavar="FILE",
       help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
@@ -79,7 +93,11 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
         no_ai=args.no_ai, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
-        link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss)
+        link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss,
+        sensor=SensorConfig(url=args.sensor, latency_s=args.sensor_latency_s, time_base=args.sensor_time,
+                            value_scale=args.sensor_scale, background=args.sensor_background,
+                            no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor),
+        pause_timeout_s=args.pause_timeout_s)
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> None:

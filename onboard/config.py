@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import AgentConfigError
+from .sensors.config import SensorConfig
 
 __all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
 
@@ -79,6 +80,10 @@ class AgentConfig:
     """Fly alone without any Zenoh session (tests, bench)."""
     comm_loss: float = 0.0
     """Emulated loss probability on received peer sample sets (comms.LossyTransport), 0 = none."""
+    sensor: SensorConfig = SensorConfig()
+    """Where the gas readings come from, their latency and the no-readings watchdog (onboard.sensors)."""
+    pause_timeout_s: float = 180.0
+    """Paused, held or link lost this long (wall s) without an operator command: end the run (exit 3)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -106,3 +111,5 @@ class AgentConfig:
         parse_url(self.connect_url)  # AgentConfigError naming --connect when malformed
         if not self.link_timeout_s > 0:
             raise AgentConfigError(f"--link-timeout-s must be > 0, got {self.link_timeout_s}")
+        if not 1.0 <= self.pause_timeout_s <= 86400.0:
+            raise AgentConfigError(f"--pause-timeout-s must be in 1..86400 s, got {self.pause_timeout_s}")

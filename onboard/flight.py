@@ -7,8 +7,11 @@ action (land / rtl / hold) -> landing -> disarm -> done.
 Safety phases: ``paused`` (the vehicle left OFFBOARD/GUIDED by failsafe or pilot: no setpoints
 until the operator's RESUME), ``held`` (operator HOLD), ``link_lost`` (the agent's own watchdog:
 no heartbeat/position for ``link_timeout_s`` of wall time; after the link returns the sequence
-waits in ``paused`` for RESUME). ``update`` is fed the agent's wall time; sequence timeouts run
-on vehicle time. Every transition is logged, kept in ``transitions`` and sent as STATUSTEXT.
+waits in ``paused`` for RESUME). No silent hangs: ``paused``, ``held`` and ``link_lost`` keep a
+deadline (``pause_timeout_s`` of wall time without an operator command), and a vehicle that
+lands and disarms while paused or held ends the run: both end in ``aborted`` (exit code 3).
+``update`` is fed the agent's wall time; sequence timeouts run on vehicle time. Every transition
+is logged, kept in ``transitions`` and sent as STATUSTEXT.
 """
 from __future__ import annotations
 
@@ -19,12 +22,15 @@ from enum import Enum
 
 from comms import CommandCode, FlightState
 
+from comms.dialect import load_mavlink
+
 from .link import VehicleLink
 
 __all__ = ["Phase", "FlightConfig", "FlightOutput", "Transition", "FlightSequence",
-           "STREAM_RATES_HZ", "flight_state_of"]
+           "STREAM_RATES_HZ", "flight_state_of", "stream_name"]
 
 log = logging.getLogger(__name__)
+mavlink = load_mavlink()
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
@@ -36,7 +42,19 @@ STREAM_RATES_HZ = {32: 20.0, 2: 2.0, 245: 2.0, 1: 1.0, 242: 0.5, 33: 2.0, 24: 1.
 """Streams the agent asks for on its own link (message id -> Hz; -1 = off): LOCAL_POSITION_NED,
 SYSTEM_TIME, EXTENDED_SYS_STATE, SYS_STATUS, HOME_POSITION, GLOBAL_POSITION_INT, GPS_RAW_INT;
 ATTITUDE and VFR_HUD are switched off (the agent does not use them). GAS_FOOTPRINT is added at
-1/Δt."""
+1/Δt only when the footprint sensor adapter is selected (``FlightConfig.sensor_streams_hz``)."""
+
+
+def stream_name(msg_id: int) -> str:
+    cls = mavlink.mavlink_map.get(int(msg_id))
+    return cls.msgname if cls is not None else f"message {msg_id}"
+
+
+def _result_name(result: int) -> str:
+    if result == -1:
+        return "no answer"
+    e = mavlink.enums.get("MAV_RESULT", {}).get(int(result))
+    return e.name if e is not None else f"MAV_RESULT {result}"
 
 
 class Phase(str, Enum):
@@ -57,10 +75,15 @@ class Phase(str, Enum):
     DRY_RUN = "dry_run"
     DONE = "done"
     FAILED = "failed"
+    ABORTED = "aborted"
+    """Ended early, cleanly: the vehicle landed and disarmed while the agent was paused/held (a
+    pilot's or failsafe's RTL or LAND), the pause deadline passed without an operator, the link
+    stayed lost, or --require-sensor brought the vehicle home."""
 
 
 _AIRBORNE_ACTIVE = {Phase.TAKEOFF, Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION,
                     Phase.PAUSED, Phase.HELD}
+_SENSOR_GUARDED = {Phase.TAKEOFF, Phase.PRESTREAM, Phase.ENTER_OFFBOARD, Phase.MISSION}
 _RESUMABLE_AFTER_LINK = {Phase.SET_GUIDED, Phase.ARMING, Phase.TAKEOFF, Phase.PRESTREAM,
                          Phase.ENTER_OFFBOARD, Phase.MISSION, Phase.PAUSED, Phase.HELD}
 
@@ -93,12 +116,28 @@ class FlightConfig:
     """On the ground, let the vehicle auto-disarm this long before sending a disarm."""
     stream_rerequest_wall_s: float = 3.0
     """Ask for the streams again when no position arrived within this long (wall)."""
+    sensor_streams_hz: tuple[tuple[int, float], ...] = ((44100, 5.0),)
+    """Streams the sensor adapter needs (message id, Hz): GAS_FOOTPRINT at 1/Δt for the footprint
+    adapter, none for a line or replay sensor. A stream the vehicle refuses is not asked again."""
+    require_sensor: bool = False
+    """Do not arm without gas readings; return home (RTL) when they stop in flight."""
+    sensor_wait_s: float = 30.0
+    """With require_sensor: wait this long before arming for the first readings, then fail."""
+    pause_timeout_s: float = 180.0
+    """Paused / held / link lost this long (wall) without any operator command: end the run."""
 
     def __post_init__(self) -> None:
         if self.end_action not in ("land", "rtl", "hold"):
             raise ValueError(f"end_action must be land, rtl or hold, got {self.end_action!r}")
         if not (0.5 <= self.takeoff_alt_m <= 120.0):
             raise ValueError(f"takeoff_alt_m must be in 0.5..120 m, got {self.takeoff_alt_m}")
+        if not (self.pause_timeout_s > 0 and math.isfinite(self.pause_timeout_s)):
+            raise ValueError(f"pause_timeout_s must be > 0 and finite, got {self.pause_timeout_s}")
+        if not self.sensor_wait_s >= 0:
+            raise ValueError(f"sensor_wait_s must be >= 0, got {self.sensor_wait_s}")
+        for msg_id, hz in self.sensor_streams_hz:
+            if not (isinstance(msg_id, int) and hz > 0):
+                raise ValueError(f"sensor_streams_hz entries are (message id, Hz > 0), got {(msg_id, hz)}")
 
 
 @dataclass(frozen=True)
@@ -132,6 +171,7 @@ def flight_state_of(phase: Phase, on_ground: bool) -> FlightState:
         Phase.DRY_RUN: FlightState.ON_GROUND,
         Phase.DONE: FlightState.LANDED if on_ground else FlightState.HOLD,
         Phase.FAILED: FlightState.FAILSAFE,
+        Phase.ABORTED: FlightState.LANDED if on_ground else FlightState.FAILSAFE,
     }[phase]
 
 
@@ -147,6 +187,7 @@ class FlightSequence:
         self.end_action = cfg.end_action
         self._operator: list[CommandCode] = []
         self._entered_t = -1.0
+        self._entered_wall = -math.inf
         self._last_try_t = -math.inf
         self._streams_requested_wall = -math.inf
         self._before_link_loss = Phase.WAIT_VEHICLE
@@ -154,6 +195,15 @@ class FlightSequence:
         self._takeoff_attempts = 0
         self.setpoint_timeout_s: float | None = None
         self.mode_at_pause = ""
+        self._stream_cmds: dict[int, object] = {}
+        self.refused_streams: dict[int, str] = {}
+        """Streams the vehicle refused (message id -> MAV_RESULT name): logged once, not asked again."""
+        self._last_operator_wall = -math.inf
+        self._abort_reason = ""
+        self._sensor_ok = True
+        self._home_warned = False
+        self._sensor_wait_logged = False
+        self._armed_while_waiting = False
 
     # ------------------------------------------------------------------ inputs
     def operator(self, code: CommandCode) -> None:
@@ -162,7 +212,29 @@ class FlightSequence:
 
     @property
     def finished(self) -> bool:
-        return self.phase in (Phase.DONE, Phase.FAILED)
+        return self.phase in (Phase.DONE, Phase.FAILED, Phase.ABORTED)
+
+    @property
+    def home_up_m(self) -> float:
+        """Height of home in the vehicle's local frame (m, up): the altitude reference. Without a
+        HOME_POSITION the local origin is used, with one warning."""
+        home = self.link.state.home_m
+        if home is not None and math.isfinite(home[2]):
+            return float(home[2])
+        if not self._home_warned and self.phase not in (Phase.WAIT_VEHICLE, Phase.SETUP, Phase.DRY_RUN):
+            self._home_warned = True
+            log.warning("sysid %d: no HOME_POSITION from the vehicle: holding altitude above its local "
+                        "origin instead of above home", self.link.cfg.sysid)
+        return 0.0
+
+    @property
+    def alt_target_m(self) -> float:
+        """Mission altitude in the vehicle's local frame (m, up): home + takeoff_alt_m."""
+        return self.home_up_m + self.cfg.takeoff_alt_m
+
+    @property
+    def altitude_above_home_m(self) -> float:
+        return self.link.state.altitude_m - self.home_up_m
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -176,6 +248,9 @@ class FlightSequence:
         self.phase = new
         self.reason = reason
         self._entered_t = self._t
+        self._entered_wall = wall_s
+        if new in (Phase.PAUSED, Phase.HELD):
+            self._armed_while_waiting = self.link.state.armed
         self._last_try_t = -math.inf
         self.transitions.append(Transition(self._t, wall_s, old.value, new.value, reason))
         (log.warning if warn else log.info)("sysid %d: %s -> %s (%s)", self.link.cfg.sysid,
@@ -184,6 +259,33 @@ class FlightSequence:
 
     def _elapsed(self) -> float:
         return self._t - self._entered_t
+
+    def _deadline_passed(self, wall_s: float) -> bool:
+        """The pause deadline: pause_timeout_s of wall time since the phase began or since the
+        last operator command, whichever is later (a command shows the operator is reachable)."""
+        return wall_s - max(self._entered_wall, self._last_operator_wall) >= self.cfg.pause_timeout_s
+
+    def _finish(self, reason: str, wall_s: float) -> None:
+        """The end of a landing or hold: done, or aborted when an abort brought the vehicle home."""
+        if self._abort_reason:
+            self._go(Phase.ABORTED, f"{self._abort_reason} ({reason})", wall_s, warn=True)
+        else:
+            self._go(Phase.DONE, reason, wall_s)
+
+    def _ended_while_waiting(self, wall_s: float) -> bool:
+        """Paused / held: end when the vehicle is down and disarmed, or at the deadline."""
+        st = self.link.state
+        self._armed_while_waiting |= st.armed
+        if self._armed_while_waiting and st.on_ground and not st.armed:
+            self._go(Phase.ABORTED, f"vehicle landed and disarmed while {self.phase.value} "
+                                    f"(mode {st.mode}): ending the run", wall_s, warn=True)
+            return True
+        if self._deadline_passed(wall_s):
+            self._go(Phase.ABORTED, f"{self.phase.value} for {self.cfg.pause_timeout_s:.0f} s without an "
+                                    "operator command: ending the run (the vehicle stays in "
+                                    f"{st.mode})", wall_s, warn=True)
+            return True
+        return False
 
     def _due(self) -> bool:
         """True once per ``retry_s`` of vehicle time (first call in a phase: at once)."""
@@ -206,22 +308,47 @@ class FlightSequence:
 
     def _request_streams(self, wall_s: float) -> None:
         rates = dict(STREAM_RATES_HZ)
-        rates[44100] = 1.0 / self.cfg.dt_s
+        rates.update(dict(self.cfg.sensor_streams_hz))
         for msg_id, hz in rates.items():
-            self.link.request_interval(msg_id, hz, wall_s)
+            if msg_id not in self.refused_streams:
+                self._stream_cmds[msg_id] = self.link.request_interval(msg_id, hz, wall_s)
         self._streams_requested_wall = wall_s
 
+    def _check_stream_acks(self) -> None:
+        """A stream the vehicle refuses is logged once, naming it, and never asked for again."""
+        for msg_id, c in list(self._stream_cmds.items()):
+            if not c.done:
+                continue
+            del self._stream_cmds[msg_id]
+            if c.accepted or c.result == -1:  # unanswered: asked again with the next round
+                continue
+            name = _result_name(c.result)
+            self.refused_streams[msg_id] = name
+            log.warning("sysid %d: vehicle %d refused stream %s (id %d): %s; not asking again",
+                        self.link.cfg.sysid, self.link.cfg.sysid, stream_name(msg_id), msg_id, name)
+
     # ------------------------------------------------------------------ the machine
-    def update(self, wall_s: float, mission_done: bool = False) -> FlightOutput:
-        """Advance the sequence; returns what the agent may do until the next call."""
+    def update(self, wall_s: float, mission_done: bool = False, sensor_ok: bool = True) -> FlightOutput:
+        """Advance the sequence; returns what the agent may do until the next call.
+
+        ``sensor_ok``: gas readings arrived recently (the agent's watchdog); only used with
+        ``require_sensor``."""
         st = self.link.state
+        self._sensor_ok = sensor_ok
+        if self._stream_cmds:
+            self._check_stream_acks()
         if self.finished:
             self._operator.clear()
             return self._output()
+        if self._operator:
+            self._last_operator_wall = wall_s
         link_ok = self.link.link_ok(wall_s)
         if self.phase == Phase.LINK_LOST:
             self._operator_during_outage()
-            if link_ok:
+            if self._deadline_passed(wall_s):
+                self._go(Phase.ABORTED, f"vehicle link lost for {self.cfg.pause_timeout_s:.0f} s: ending the run",
+                         wall_s, warn=True)
+            elif link_ok:
                 prev = self._before_link_loss
                 if prev in _RESUMABLE_AFTER_LINK:
                     self._go(Phase.PAUSED, "link back: waiting for RESUME", wall_s, warn=True)
@@ -235,6 +362,10 @@ class FlightSequence:
         self._handle_operator(wall_s)
         if self.finished:
             return self._output()
+        if self.cfg.require_sensor and not sensor_ok and self.phase in _SENSOR_GUARDED:
+            self.end_action = "rtl"
+            self._abort_reason = "gas readings stopped in flight (--require-sensor): returned home"
+            self._go(Phase.END_ACTION, "no gas readings: returning home (--require-sensor)", wall_s, warn=True)
         handler = getattr(self, "_" + self.phase.value)
         handler(wall_s, mission_done)
         return self._output()
@@ -336,6 +467,15 @@ class FlightSequence:
 
     def _arming(self, wall_s: float, mission_done: bool) -> None:
         st = self.link.state
+        if self.cfg.require_sensor and not self._sensor_ok and not st.armed:
+            if self._elapsed() > self.cfg.sensor_wait_s:
+                self._go(Phase.FAILED, f"no gas readings after {self.cfg.sensor_wait_s:.0f} s: not arming "
+                                       "(--require-sensor)", wall_s, warn=True)
+            elif not self._sensor_wait_logged:
+                self._sensor_wait_logged = True
+                log.warning("sysid %d: no gas readings yet: waiting up to %.0f s before arming (--require-sensor)",
+                            self.link.cfg.sysid, self.cfg.sensor_wait_s)
+            return
         if st.armed:
             self._takeoff_attempts = 0
             self._go(Phase.TAKEOFF, "armed", wall_s)
@@ -368,13 +508,14 @@ class FlightSequence:
             else:
                 self._go(Phase.ARMING, "disarmed before takeoff", wall_s, warn=True)
             return
-        if st.altitude_m >= self._takeoff_target_m() - 0.5:
-            self._go(Phase.PRESTREAM, f"at {st.altitude_m:.1f} m", wall_s)
+        alt = self.altitude_above_home_m
+        if alt >= self._takeoff_target_m() - 0.5:
+            self._go(Phase.PRESTREAM, f"at {alt:.1f} m above home", wall_s)
             return
-        if st.altitude_m > 1.0 and abs(st.vel_m_s[2]) < 0.1 and self._elapsed() > 5.0:
+        if alt > 1.0 and abs(st.vel_m_s[2]) < 0.1 and self._elapsed() > 5.0:
             # the vehicle's own takeoff ended lower (e.g. its takeoff parameter could not be set):
             # the altitude loop of the setpoints climbs the rest
-            self._go(Phase.PRESTREAM, f"takeoff ended at {st.altitude_m:.1f} m", wall_s)
+            self._go(Phase.PRESTREAM, f"takeoff ended at {alt:.1f} m above home", wall_s)
             return
         if self._elapsed() > self.cfg.takeoff_timeout_s:
             self._go(Phase.FAILED, "takeoff did not reach altitude", wall_s, warn=True)
@@ -413,20 +554,22 @@ class FlightSequence:
             self._go(Phase.END_ACTION, f"mission complete: {self.end_action}", wall_s)
 
     def _paused(self, wall_s: float, mission_done: bool) -> None:
+        if self._ended_while_waiting(wall_s):
+            return
         if mission_done:
             self._go(Phase.END_ACTION, f"mission complete: {self.end_action}", wall_s)
 
     def _held(self, wall_s: float, mission_done: bool) -> None:
-        pass
+        self._ended_while_waiting(wall_s)
 
     def _end_action(self, wall_s: float, mission_done: bool) -> None:
         st = self.link.state
         mode = st.stack.end_mode(self.end_action)
         if st.on_ground and not st.armed:
-            self._go(Phase.DONE, "on the ground, disarmed", wall_s)
+            self._finish("on the ground, disarmed", wall_s)
         elif self._in_mode(mode) or (self.end_action != "hold" and st.on_ground):
             if self.end_action == "hold":
-                self._go(Phase.DONE, f"holding ({mode})", wall_s)
+                self._finish(f"holding ({mode})", wall_s)
             else:
                 self._go(Phase.LANDING, f"vehicle in {mode.upper()}", wall_s)
         elif self._elapsed() > self.cfg.offboard_timeout_s * 2:
@@ -445,7 +588,7 @@ class FlightSequence:
     def _disarming(self, wall_s: float, mission_done: bool) -> None:
         st = self.link.state
         if not st.armed:
-            self._go(Phase.DONE, "disarmed", wall_s)
+            self._finish("disarmed", wall_s)
         elif self._elapsed() > self.cfg.disarm_wait_s and self._due():
             self.link.command(MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0, 0, 0, 0, 0, 0], wall_s)
         elif self._elapsed() > self.cfg.land_timeout_s:
@@ -459,4 +602,7 @@ class FlightSequence:
         pass
 
     def _failed(self, wall_s: float, mission_done: bool) -> None:
+        pass
+
+    def _aborted(self, wall_s: float, mission_done: bool) -> None:
         pass
