@@ -36,6 +36,10 @@ __all__ = ["LineError", "parse_line", "UdpLineSource", "SerialLineSource", "Line
 log = logging.getLogger(__name__)
 
 MAX_LINE_BYTES = 128
+REORDER_WINDOW_S = 1.0
+"""Datagrams may arrive out of order: a stamp up to this much older than the newest is kept."""
+RESTART_JUMP_S = 10.0
+"""A stamp this much older than the newest means the sensor restarted its clock."""
 _TALKERS = ("$CH4", "$GAS")
 
 
@@ -91,8 +95,7 @@ class UdpLineSource:
     """Datagrams on a bound UDP socket (one or more lines each); non-blocking."""
 
     def __init__(self, host: str, port: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: the port is ours alone
         try:
             self.sock.bind((host, port))
         except OSError as exc:
@@ -229,7 +232,7 @@ class LineSensorAdapter:
     @property
     def clock_offset_s(self) -> float | None:
         """Sensor time -> vehicle time offset (time_base ``sensor``): min over recent arrivals."""
-        return min(self._offsets) if self._offsets else None
+        return float(min(self._offsets)) if self._offsets else None
 
     def read(self, vehicle_time_s: float) -> list[SensorFrame]:
         out = []
@@ -242,13 +245,19 @@ class LineSensorAdapter:
             if r is None:
                 continue
             t_stamp, value = r
-            if t_stamp <= self._last_stamp:
-                if t_stamp + 10.0 < self._last_stamp:  # the sensor restarted its clock
+            if t_stamp == self._last_stamp:
+                self.bad.bad("duplicate", raw)
+                continue
+            if t_stamp < self._last_stamp - REORDER_WINDOW_S:
+                if t_stamp + RESTART_JUMP_S < self._last_stamp:  # the sensor restarted its clock
+                    log.warning("sensor %s: stamps went back from %.3f to %.3f s: clock restarted",
+                                self.source.name, self._last_stamp, t_stamp)
                     self._offsets.clear()
+                    self._last_stamp = -math.inf
                 else:
-                    self.bad.bad("time_not_increasing", raw)
+                    self.bad.bad("time_back", raw, f"{t_stamp:.3f} after {self._last_stamp:.3f}")
                     continue
-            self._last_stamp = t_stamp
+            self._last_stamp = max(self._last_stamp, t_stamp)
             if self.cfg.time_base == "sensor":
                 if vehicle_time_s < 0:
                     self.bad.bad("before_vehicle_time", raw)
