@@ -98,6 +98,7 @@ class AgentState:
     mlp_loss: list = field(default_factory=list)    # (step, loss)
     up_events: int = 0
     down_events: int = 0
+    no_readings_s: float | None = None  # the agent's gas sensor silent this long (None: readings flow)
 
 
 class SwarmState:
@@ -245,6 +246,12 @@ class SwarmState:
             a = self._agent(msg.sender_sysid)
             a.status = msg
             a.last_status_wall_s = now_s
+            silent = getattr(msg, "no_readings_s", None)
+            if silent is not None and a.no_readings_s is None:
+                self.alert(now_s, "warning", f"agent {msg.sender_sysid}", f"NO GAS READINGS for {silent:.0f} s")
+            elif silent is None and a.no_readings_s is not None:
+                self.alert(now_s, "info", f"agent {msg.sender_sysid}", "gas readings back")
+            a.no_readings_s = silent
             if not math.isnan(msg.mlp_loss):
                 if not a.mlp_loss or a.mlp_loss[-1][0] != msg.mission_step:
                     a.mlp_loss.append((int(msg.mission_step), float(msg.mlp_loss)))
@@ -354,6 +361,7 @@ class SwarmState:
                      "mlp_loss": _num(st.mlp_loss, 5) if st else None,
                      "pos_m": [round(st.sender_pos_m[0], 2), round(st.sender_pos_m[1], 2)] if st else None,
                      "samples_version": a.samples_version,
+                     "no_readings_s": _num(a.no_readings_s, 1) if a.no_readings_s is not None else None,
                      "loss_series": a.mlp_loss[-300:]}
                 if with_samples and a.points_m is not None:
                     d["samples"] = np.round(a.points_m, 1).tolist()

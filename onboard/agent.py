@@ -28,7 +28,7 @@ from comms.runfolder import write_run
 
 from .config import AgentConfig
 from .core import D2ocConfig, ScoringModel
-from .flight import FlightConfig, FlightSequence, Phase, flight_state_of
+from .flight import FlightConfig, FlightSequence, Phase, flight_state_of, stream_name
 from .link import LinkConfig, VehicleLink
 from .mission import Mission
 from .sensors import SensorFeed, make_adapter
@@ -169,7 +169,8 @@ class Agent:
         return link.poll(now_s)
 
     def _watch_sensor(self, t: float) -> bool:
-        """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = fresh."""
+        """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = readings
+        arrived within the warning time (False before the first one)."""
         try:
             self.sensor.poll(t)
         except Exception:  # a sensor adapter never stalls or kills the flight loop
@@ -183,13 +184,13 @@ class Agent:
                 log.warning("agent %d: gas readings back from %s", self.cfg.sysid, self.cfg.sensor.url)
                 self.link.statustext(5, "D2OC: gas readings back")
                 self._sensor_warned_t = None
-            return True
+            return self.sensor.last_arrival_s is not None
         if self._sensor_warned_t is None or t - self._sensor_warned_t >= 60.0:
             self._sensor_warned_t = t
-            refused = ", ".join(f"{k} {v}" for k, v in self.flight.refused_streams.items())
+            refused = ", ".join(f"{stream_name(k)} ({v})" for k, v in self.flight.refused_streams.items())
             log.warning("agent %d: NO GAS READINGS for %.0f s from %s (%d so far%s): the map gets no "
                         "new data", self.cfg.sysid, silent, self.cfg.sensor.url,
-                        self.sensor.counters["readings"], f"; vehicle refused stream {refused}" if refused else "")
+                        self.sensor.counters["readings"], f"; the vehicle refused {refused}" if refused else "")
             self.link.statustext(4, f"D2OC: NO GAS READINGS {silent:.0f} s")
         return False
 

@@ -59,14 +59,17 @@ def run_agent(world, i: int = 0, max_s: float = 300.0, hook=None, drop_in=()) ->
 
 
 def refuse_stream(world, i: int, msg_id: int, result: int = 3) -> None:
-    """The vehicle answers SET_MESSAGE_INTERVAL(msg_id) with ``result`` and never streams it."""
+    """The vehicle answers SET_MESSAGE_INTERVAL(msg_id) with ``result``; for GAS_FOOTPRINT it has
+    no payload at all (as a real ArduCopter), so no frame is ever streamed."""
     v = world.core.vehicles[i]
+    if msg_id == 44100:
+        v.sensor_fn = None
+        world.core.take_outgoing()  # nothing sent yet: drop the frame the core built at start-up
     orig = v.handle
 
     def handle(msg, link, now_s):
         if msg.get_type() == "COMMAND_LONG" and msg.command == 511 and int(msg.param1) == msg_id:
-            ack = mavlink.MAVLink_command_ack_message(511, result, 0, 0, i + 1, 191)
-            world.inbox[i].extend(world._wire(ack, world._venc[i]))
+            v._ack(511, result, link, msg)  # in order with the vehicle's other answers
             return
         orig(msg, link, now_s)
     v.handle = handle
