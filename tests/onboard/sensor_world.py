@@ -22,6 +22,8 @@ class MemConnection:
         self.end_s = world.core.now_s + max_s
         self.hook = hook
         self.drop_in: set[str] = set()
+        self.rewrite: dict = {}
+        """vehicle->agent message type -> function editing the parsed message in place."""
         self.received: list = []
 
     def recv(self, timeout_s: float) -> list:
@@ -31,6 +33,8 @@ class MemConnection:
             if j == self.i and out.link in (None, "api"):
                 for m in w._wire(out.msg, w._venc[j]):
                     if m.get_type() not in self.drop_in:
+                        if m.get_type() in self.rewrite:
+                            self.rewrite[m.get_type()](m)
                         w.inbox[j].append(m)
         if self.hook is not None:
             self.hook(self)
@@ -51,9 +55,11 @@ class MemConnection:
         pass
 
 
-def run_agent(world, i: int = 0, max_s: float = 300.0, hook=None, drop_in=()) -> tuple[int, MemConnection]:
+def run_agent(world, i: int = 0, max_s: float = 300.0, hook=None, drop_in=(),
+              rewrite=None) -> tuple[int, MemConnection]:
     conn = MemConnection(world, i, max_s, hook)
     conn.drop_in |= set(drop_in)
+    conn.rewrite.update(rewrite or {})
     code = world.agents[i].run(conn, conn.stop, clock=lambda: world.core.now_s)
     return code, conn
 
