@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--no-readings-warn-s", type=float, default=10.0, help="warn loudly after this long without readings (default 10)")
     a("--require-sensor", action="store_true",
       help="do not arm without gas readings; return home (RTL) when they stop in flight")
+    a("--require-sensor-wait-s", type=float, default=30.0,
+      help="with --require-sensor: wait this long (vehicle time) for the first readings before refusing to arm (default 30)")
     a("--pause-timeout-s", type=float, default=180.0,
       help="paused/held/link lost this long without an operator command: end the run, exit 3 (default 180)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
@@ -96,7 +98,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss,
         sensor=SensorConfig(url=args.sensor, latency_s=args.sensor_latency_s, time_base=args.sensor_time,
                             value_scale=args.sensor_scale, background=args.sensor_background,
-                            no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor),
+                            no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor,
+                            require_wait_s=args.require_sensor_wait_s),
         pause_timeout_s=args.pause_timeout_s)
 
 
