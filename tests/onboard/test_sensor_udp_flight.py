@@ -62,6 +62,7 @@ def test_require_sensor_over_udp_arms_on_readings_and_returns_home_when_the_sens
     assert sen["kind"] == "udp" and sen["placed"] > 50 and sen["bad_lines"] == {} and sen["refused_streams"] == {}
     t_arming = next(t["vehicle_time_s"] for t in s["transitions"] if t["new"] == "arming")
     # the sensor clock (777 s at its start, shortly after the agent began waiting) vs vehicle time;
-    # the agent's newest telemetry lags by a few wall ms = tenths of a second of vehicle time at 10x
-    assert t_arming - 2.0 - 777.0 < sen["clock_offset_s"] < t_arming + 60.0 - 777.0
+    # loose: the simulator runs a little under its 10x under load while the fake sensor's clock
+    # runs at exactly 10x wall, so the offset drifts by up to ~0.5 s per wall second
+    assert abs(sen["clock_offset_s"] - (t_arming - 777.0)) < 10.0
     assert "NO GAS READINGS" in log
