@@ -203,6 +203,8 @@ class RunSummary:
     """Vehicle time of each trajectory point (onboard)."""
     counters: dict = _field({}, "dict")
     """Mission, setpoint, link and drop counters (onboard)."""
+    sensor: dict = _field({}, "dict")
+    """Gas-sensor adapter: kind, readings, bad lines by kind, refused streams (onboard)."""
     mlp_loss: list = _field([], "list")
     """``[step, loss]`` of each online MLP update (onboard; in-process ones are in extras)."""
     note: str | None = _field(None, "str?")
