@@ -75,7 +75,8 @@ def refuse_stream(world, i: int, msg_id: int, result: int = 3) -> None:
 
     def handle(msg, link, now_s):
         if msg.get_type() == "COMMAND_LONG" and msg.command == 511 and int(msg.param1) == msg_id:
-            v._ack(511, result, link, msg)  # in order with the vehicle's other answers
+            # in order with the vehicle's other answers
+            v.send(v.enc.command_ack_encode(511, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), link)
             return
         orig(msg, link, now_s)
     v.handle = handle

@@ -75,7 +75,7 @@ def test_an_agent_flies_on_a_replayed_log(tmp_path):
     assert code == 0 and a.mission.k == 40
     assert stream_requests(w, 0, 44100) == []          # nothing asked of the vehicle for the sensor
     assert a.mission.counters["births"] > 0             # the replayed readings reached the map
-    s = a.summary(code)["sensor"]
+    s = a.summary(code).sensor
     # one reading per replayed row (footprint frames, which the simulator streams by default, are
     # 16 readings each and not used); released up to the vehicle time at the end
     assert s["kind"] == "replay" and s["readings"] == s["frames"] >= 40
