@@ -10,7 +10,7 @@ From one footprint frame (reading positions in the agent's frame estimate and va
    laxer toward the footprint's rim, where a real sensor's reading is least trustworthy);
 4. every sample inside the footprint is marked visited (``last_visit_s``);
 5. if births push the set past N_s·(1 + birth_buffer), it is thinned back to N_s by removing
-   the less-observed sample of the closest pairs (``stage_c.thin_idx``).
+   the less-observed sample of the closest pairs (``samples.thin_idx``).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from . import cells as _cells
 from .config import D2ocConfig
-from .samples import SampleSet, take
+from .samples import SampleSet, concat, drop_to, thin_idx
 
 __all__ = ["Readings", "RenewalStats", "renew"]
 
@@ -127,7 +127,6 @@ def renew(s: SampleSet, frame: Readings, agent_pos_m: np.ndarray, t_s: float, sy
     thinned = 0
     cap = int(cfg.n_samples * (1.0 + cfg.birth_buffer))
     if new.n > cap:
-        from .stage_c import thin_idx
         before = new.n
         cells = new.cells
         new, kept = thin_idx(new, cfg.n_samples)
@@ -139,14 +138,8 @@ def renew(s: SampleSet, frame: Readings, agent_pos_m: np.ndarray, t_s: float, sy
     return new, RenewalStats(births=nb, deaths=int(die.sum()), updates=updates, thinned=thinned)
 
 
-def concat(sets: list[SampleSet]) -> SampleSet:
-    from .samples import _ARRAYS
-    return SampleSet(**{k: np.concatenate([getattr(x, k) for x in sets], axis=0) for k in _ARRAYS})
-
-
 def _drop(s: SampleSet, keep: np.ndarray) -> tuple[SampleSet, np.ndarray]:
     """Remove samples (returns the survivors and their indices in ``s``)."""
-    from .stage_c import drop_to
     if keep.all():
         return s, np.arange(s.n)
     if not keep.any():

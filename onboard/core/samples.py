@@ -25,7 +25,7 @@ from .config import D2ocConfig
 from .errors import SampleSetError
 
 __all__ = ["SampleSet", "from_prior", "derive", "support_areas", "check_invariants",
-           "empty_like", "take"]
+           "empty_like", "take", "concat", "drop_to", "thin_idx"]
 
 _ARRAYS = ("pos_m", "mu", "var", "n_obs", "sigma_v", "last_visit_s", "provenance", "consumed",
            "area_m2", "map_w", "ledger")
@@ -64,6 +64,53 @@ class SampleSet:
 def take(s: SampleSet, idx: np.ndarray) -> SampleSet:
     """Sub-select samples (derived fields are carried along and must be re-derived by the caller)."""
     return SampleSet(**{k: getattr(s, k)[idx] for k in _ARRAYS})
+
+
+def concat(sets: list[SampleSet]) -> SampleSet:
+    """The samples of several sets in one (derived fields carried along; re-derive after)."""
+    return SampleSet(**{k: np.concatenate([getattr(x, k) for x in sets], axis=0) for k in _ARRAYS})
+
+
+def thin_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
+    """Thin a set that is a little over k back to k by removing, pair by pair from the closest,
+    the less-observed sample of the closest pairs (cheap when few must go; used after births)."""
+    if s.n <= k:
+        return s, np.arange(s.n)
+    alive = np.ones(s.n, bool)
+    excess = s.n - k
+    while excess > 0:
+        idx = np.flatnonzero(alive)
+        d, nb = cKDTree(s.pos_m[idx]).query(s.pos_m[idx], k=2)
+        order = np.argsort(d[:, 1], kind="stable")
+        removed_any = False
+        for o in order:
+            a, b = idx[o], idx[nb[o, 1]]
+            if not (alive[a] and alive[b]):
+                continue
+            loser = a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b
+            alive[loser] = False
+            excess -= 1
+            removed_any = True
+            if excess == 0:
+                break
+        if not removed_any:
+            break
+    keep_idx = np.flatnonzero(alive)
+    return drop_to(s, keep_idx), keep_idx
+
+
+def drop_to(s: SampleSet, keep_idx: np.ndarray) -> SampleSet:
+    """Keep ``keep_idx``; the consumed coverage of the others moves to their nearest kept sample."""
+    keep = np.zeros(s.n, bool)
+    keep[keep_idx] = True
+    kept = take(s, keep_idx)
+    gone = np.flatnonzero(~keep)
+    if len(gone) and s.consumed[gone].sum() > 0:
+        _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
+        consumed = kept.consumed.copy()
+        np.add.at(consumed, tgt, s.consumed[gone])
+        kept = replace(kept, consumed=consumed)
+    return kept
 
 
 def empty_like(cfg: D2ocConfig) -> SampleSet:

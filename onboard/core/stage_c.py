@@ -22,9 +22,9 @@ from scipy.spatial import cKDTree
 
 from . import cells as _cells
 from .config import D2ocConfig
-from .samples import SampleSet, derive, take
+from .samples import SampleSet, concat, derive, drop_to, take
 
-__all__ = ["merge", "downsample", "downsample_idx", "thin_idx", "drop_to", "farthest_point_indices"]
+__all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices"]
 
 
 def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np.ndarray:
@@ -65,48 +65,6 @@ def downsample_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
     return drop_to(s, keep_idx), keep_idx
 
 
-def thin_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
-    """Thin a set that is a little over k back to k by removing, pair by pair from the closest,
-    the less-observed sample of the closest pairs (cheap when few must go; used after births)."""
-    if s.n <= k:
-        return s, np.arange(s.n)
-    alive = np.ones(s.n, bool)
-    excess = s.n - k
-    while excess > 0:
-        idx = np.flatnonzero(alive)
-        d, nb = cKDTree(s.pos_m[idx]).query(s.pos_m[idx], k=2)
-        order = np.argsort(d[:, 1], kind="stable")
-        removed_any = False
-        for o in order:
-            a, b = idx[o], idx[nb[o, 1]]
-            if not (alive[a] and alive[b]):
-                continue
-            loser = a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b
-            alive[loser] = False
-            excess -= 1
-            removed_any = True
-            if excess == 0:
-                break
-        if not removed_any:
-            break
-    keep_idx = np.flatnonzero(alive)
-    return drop_to(s, keep_idx), keep_idx
-
-
-def drop_to(s: SampleSet, keep_idx: np.ndarray) -> SampleSet:
-    """Keep ``keep_idx``; the consumed coverage of the others moves to their nearest kept sample."""
-    keep = np.zeros(s.n, bool)
-    keep[keep_idx] = True
-    kept = take(s, keep_idx)
-    gone = np.flatnonzero(~keep)
-    if len(gone) and s.consumed[gone].sum() > 0:
-        _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
-        consumed = kept.consumed.copy()
-        np.add.at(consumed, tgt, s.consumed[gone])
-        kept = replace(kept, consumed=consumed)
-    return kept
-
-
 def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
     """Merge gated peer sets into ``own`` and return a valid, derived set of at most N_s samples.
 
@@ -114,7 +72,6 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
     sample already in the accumulated set is unified with it; any other peer sample is appended.
     Samples of one set are never unified with each other (their own renewal keeps them apart).
     """
-    from .renewal import concat
     peers = [p for p in peers if p.n > 0]
     if not peers:
         return own
