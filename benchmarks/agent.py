@@ -7,7 +7,7 @@ The agents fly against the simulator's pure core in virtual time (no sockets bet
 vehicle), but every MAVLink message is packed to bytes and parsed again exactly as the network
 agent does (pymavlink, the project dialect). Timed per agent, per Δt of vehicle time: parsing of
 every message the vehicle sent it, all ``Agent.tick`` calls (link and flight state machines,
-the D²OC step with the scoring model, the sample-set publish/take and the status publish over
+the D²OC step with the estimator, the sample-set publish/take and the status publish over
 the chosen transport) and packing of what it sends. The vehicle's own work is not counted.
 Printed: median / p95 / max ms per step during the mission, the D²OC-step share, and the margin
 against Δt (the speedup the loop keeps up with on this machine: Δt / median).
@@ -26,7 +26,7 @@ def _build(args):
     from comms.dialect import load_mavlink
     from onboard.agent import Agent
     from onboard.config import AgentConfig, default_prior_path
-    from onboard.scoring_select import make_scoring
+    from onboard.estimators import make_estimator
     from sim_vehicle.cli import build_parser, config_from_args
     from sim_vehicle.simcore import SimCore
 
@@ -49,13 +49,13 @@ def _build(args):
         transports.append(tr)
         cfg = AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", prior_path=default_prior_path(),
                           n_agents=args.agents, steps=args.steps, no_ai=args.no_ai)
-        scoring, method = make_scoring(cfg.no_ai, None, 0, i + 1)
+        estimator, method = make_estimator(cfg.no_ai, None, 0, i + 1)
         if not cfg.no_ai and method != "d2oc-ai":
             # no MLP-MeanVar weights shipped yet: time MLP-AdaptiveStd alone (the online one)
-            from onboard.mlp import AdaptiveStdConfig, AiScoring
-            scoring, method = AiScoring([0, 7, i + 1], None, AdaptiveStdConfig(), meanvar=False), "d2oc-adaptive"
+            from onboard.mlp import AdaptiveStdConfig, AiEstimator
+            estimator, method = AiEstimator([0, 7, i + 1], None, AdaptiveStdConfig(), meanvar=False), "d2oc-adaptive"
         methods.append(method)
-        agents.append(Agent(cfg, scoring, method, tr))
+        agents.append(Agent(cfg, estimator, method, tr))
     mavlink = load_mavlink()
     return core, agents, transports, methods, mavlink
 
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=300, help="mission steps per agent (default 300)")
     p.add_argument("--comms", choices=("memory", "zenoh"), default="memory",
                    help="transport of the exchange and status (default memory)")
-    p.add_argument("--no-ai", action="store_true", help="EmpiricalScoring instead of the MLPs")
+    p.add_argument("--no-ai", action="store_true", help="EmpiricalEstimator instead of the MLPs")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
     p.add_argument("--zenoh-port", type=int, default=17590, help="first zenoh listen port (default 17590)")
     args = p.parse_args(argv)
@@ -126,9 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     med = float(np.median(loop))
     print(f"agent loop benchmark: {args.agents} agents x {args.steps} steps, method {','.join(sorted(set(r['methods'])))}, "
           f"comms {args.comms}, {args.autopilot}, N_s now {r['n_samples']}")
-    print(f"  loop per step (MAVLink parse+pack, state machines, D2OC, scoring, comms): "
+    print(f"  loop per step (MAVLink parse+pack, state machines, D2OC, estimator, comms): "
           f"median {med:.2f} ms, p95 {np.percentile(loop, 95):.2f} ms, max {loop.max():.2f} ms over {len(loop)} steps")
-    print(f"  of which the D2OC step (core + scoring + exchange): median {np.median(d2oc):.2f} ms, "
+    print(f"  of which the D2OC step (core + estimator + exchange): median {np.median(d2oc):.2f} ms, "
           f"p95 {np.percentile(d2oc, 95):.2f} ms")
     print(f"  margin vs dt = {dt_ms:.0f} ms: {dt_ms - med:.1f} ms free; keeps up to speedup ~{dt_ms / med:.0f}x "
           f"(p95: {dt_ms / np.percentile(loop, 95):.0f}x); target median <= 5 ms: {'met' if med <= 5.0 else 'NOT met'}")

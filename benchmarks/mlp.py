@@ -2,9 +2,9 @@
 
     python -m benchmarks mlp [--samples 300] [--steps 400] [--repeats 5] [--weights FILE]
 
-Per agent step the AI scoring does: the feature matrix (k-d tree neighbours), MLP-AdaptiveStd
+Per agent step the AI estimator does: the feature matrix (k-d tree neighbours), MLP-AdaptiveStd
 inference and, every T_MLP = 10 steps, one online Adam step (amortized over the period), then
-MLP-MeanVar inference. The baseline is the empirical scoring (D²OC without MLP). The sample set
+MLP-MeanVar inference. The baseline is the empirical estimator (D²OC without MLP). The sample set
 is a realistic mid-mission one (N_s samples, a third measured, agent moving) and each step gets a
 fresh set of arrays, as in the real loop, so nothing is served from the feature cache.
 Figures: median over repeats of the mean per-step wall time and process CPU time (the CPU time
@@ -31,7 +31,7 @@ def _set(n: int, rng):
     return s, cfg
 
 
-def _time(scoring, s, cfg, steps: int) -> tuple[float, float]:
+def _time(estimator, s, cfg, steps: int) -> tuple[float, float]:
     """(wall s, process CPU s) per step."""
     from onboard.core import AgentView
     t0 = time.perf_counter()
@@ -40,9 +40,9 @@ def _time(scoring, s, cfg, steps: int) -> tuple[float, float]:
         ts = 300.0 + k * cfg.dt_s
         view = AgentView(1, np.array([50.0 + 0.5 * k % 100, 60.0]), np.zeros(2), ts, 1500 + k)
         sk = replace(s, mu=s.mu.copy(), last_visit_s=s.last_visit_s.copy())  # fresh arrays per step
-        vu = scoring.update_virtual(sk, view, cfg)
+        vu = estimator.update_virtual(sk, view, cfg)
         sk = replace(sk, sigma_v=vu.sigma_v)
-        scoring.estimate(sk, view, cfg)
+        estimator.estimate(sk, view, cfg)
         s = sk
     return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
 
@@ -57,22 +57,22 @@ def main(argv: list[str] | None = None) -> int:
     if a.samples < 10 or a.steps < 10 or a.repeats < 1:
         print("error: need --samples >= 10, --steps >= 10, --repeats >= 1")
         return 2
-    from onboard.core import EmpiricalScoring
-    from onboard.mlp import AdaptiveStdConfig, AiScoring
+    from onboard.core import EmpiricalEstimator
+    from onboard.mlp import AdaptiveStdConfig, AiEstimator
     rng = np.random.default_rng(0)
     s, cfg = _set(a.samples, rng)
     rows = {"empirical (D2OC without MLP)": [], "MeanVar only": [], "AdaptiveStd only": [],
             "MeanVar + AdaptiveStd (d2oc-ai)": []}
     for r in range(a.repeats):
-        rows["empirical (D2OC without MLP)"].append(_time(EmpiricalScoring(), s, cfg, a.steps))
-        rows["MeanVar only"].append(_time(AiScoring(r, a.weights, AdaptiveStdConfig(enabled=False)), s, cfg, a.steps))
-        rows["AdaptiveStd only"].append(_time(AiScoring(r, meanvar=False), s, cfg, a.steps))
-        rows["MeanVar + AdaptiveStd (d2oc-ai)"].append(_time(AiScoring(r, a.weights), s, cfg, a.steps))
+        rows["empirical (D2OC without MLP)"].append(_time(EmpiricalEstimator(), s, cfg, a.steps))
+        rows["MeanVar only"].append(_time(AiEstimator(r, a.weights, AdaptiveStdConfig(enabled=False)), s, cfg, a.steps))
+        rows["AdaptiveStd only"].append(_time(AiEstimator(r, meanvar=False), s, cfg, a.steps))
+        rows["MeanVar + AdaptiveStd (d2oc-ai)"].append(_time(AiEstimator(r, a.weights), s, cfg, a.steps))
     med = {k: np.median(np.array(v), axis=0) for k, v in rows.items()}  # (wall, cpu)
     base = med["empirical (D2OC without MLP)"]
     print(f"N_s = {a.samples}, {a.steps} steps x {a.repeats} repeats (online update every 10 steps, amortized)")
     print("wall = elapsed time; CPU = this process's CPU time (the cost without other processes' contention)")
-    print(f"{'scoring':<34} {'wall ms/step':>13} {'added wall':>11} {'CPU ms/step':>12} {'added CPU':>10}")
+    print(f"{'estimator':<34} {'wall ms/step':>13} {'added wall':>11} {'CPU ms/step':>12} {'added CPU':>10}")
     for name, (w, c) in med.items():
         print(f"{name:<34} {1e3 * w:13.3f} {1e3 * (w - base[0]):11.3f} {1e3 * c:12.3f} {1e3 * (c - base[1]):10.3f}")
     aw, ac = med["MeanVar + AdaptiveStd (d2oc-ai)"] - base

@@ -22,9 +22,9 @@ def _mission_wall(method: str, steps: int, seed: int) -> tuple[float, float]:
 
 
 def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
-    """Time d2oc_step per agent inside a mission (the policy's own loop, instrumented)."""
+    """Time d2oc_step per agent inside a mission (the D²OC policy's call, instrumented)."""
     import onboard.core.step as stepmod
-    from experiments import policy
+    from onboard import policy
     from experiments.harness import MissionConfig, run_mission
     from sim_vehicle.world import load_scenario
     times: dict[str, list[float]] = {"all": [], "with_merge": [], "no_merge": []}

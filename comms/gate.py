@@ -89,10 +89,16 @@ class RangeGate(_Wrapper):
         self.gated_out = 0
         self._lock = threading.Lock()
 
+    @staticmethod
+    def distance_m(sender_pos_m, own_pos_m) -> float:
+        """Planar distance between the sender's tagged position and ours (m)."""
+        return math.hypot(float(sender_pos_m[0]) - float(own_pos_m[0]),
+                          float(sender_pos_m[1]) - float(own_pos_m[1]))
+
     def in_range(self, sender_pos_m, own_pos_m) -> bool:
-        dx = float(sender_pos_m[0]) - float(own_pos_m[0])
-        dy = float(sender_pos_m[1]) - float(own_pos_m[1])
-        return math.hypot(dx, dy) <= self.r_c_m
+        """The neighbour rule, judged on delivery here and again on merge by
+        ``onboard.wire.PeerExchange.take_fresh``."""
+        return self.distance_m(sender_pos_m, own_pos_m) <= self.r_c_m
 
     def subscribe(self, key_expr: str, handler: Handler) -> Subscription:
         def gated(key: str, payload: bytes) -> None:

@@ -17,12 +17,21 @@ import argparse
 import csv
 import json
 import logging
+import multiprocessing as mp
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
+
+from onboard.mlp import AdaptiveStdConfig, load_weights
+from sim_vehicle.world import load_scenario
+from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
+
+from .ai_methods import generated_scenario
+from .harness import MissionConfig, run_mission, team_map
+from .team import method_names
 
 log = logging.getLogger(__name__)
 
@@ -31,8 +40,6 @@ DEFAULT_METHODS = "static,d2oc,d2oc-ai"
 
 
 def load_named_scenario(name: str):
-    from sim_vehicle.world import load_scenario
-    from .ai_methods import generated_scenario
     if name == "landfill":
         return load_scenario()
     if name.startswith("gen") and name[3:].isdigit():
@@ -49,7 +56,6 @@ _TRUTH_CACHE: dict = {}
 def _truth(field_name: str, sc):
     """(2 m grid truth, prior W2 on it, Lloyd floor on it), once per field and process."""
     if field_name not in _TRUTH_CACHE:
-        from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
         g = grid_measure(sc.field, 2.0)
         _TRUTH_CACHE[field_name] = (g, w2(sc.prior.points_m, sc.prior.weights, g),
                                     lloyd_floor(sc.field, 300, 2.0).w2_m)
@@ -77,8 +83,6 @@ def run_one(job: dict) -> dict:
     series); the final team-map W2, the prior's and the floor are computed here on the 2 m grid.
     ``static`` keeps the prior map by definition, so unless ``job["run_static"]`` its final map
     W2 is the prior's, computed directly without flying the mission."""
-    from sim_vehicle.world.metrics import w2
-    from .harness import MissionConfig, run_mission, team_map
     sc = load_named_scenario(job["field"])
     truth2, w2_prior, floor = _truth(job["field"], sc)
     t0 = time.perf_counter()
@@ -86,7 +90,7 @@ def run_one(job: dict) -> dict:
         return {**job, "w2_map_final": w2_prior, "w2_coverage_final": None, "w2_prior": w2_prior,
                 "w2_floor": floor, "wall_s": time.perf_counter() - t0, "times_s": [],
                 "w2_map_series": [], "mlp_loss": {}, "direct": True}
-    from onboard.mlp.torch_models import configure_torch
+    from onboard.mlp.torch_models import configure_torch  # torch loads in the worker only (start-up time)
     configure_torch()
     core_hash = core_source_hash()
     opts = {"mlp_weights": job["weights"]} if job.get("weights") else {}
@@ -173,7 +177,7 @@ def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> tuple[
 
 
 def plot(rows: list[dict], fields: list[str], methods: list[str], out: Path) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib loads only for the figures (start-up time)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     colours = {"static": "tab:gray", "d2oc": "tab:blue", "d2oc-ai": "tab:red",
@@ -257,7 +261,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     fields = [f.strip() for f in a.fields.split(",") if f.strip()]
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
-    from .policy import method_names
     bad = [m for m in methods if m not in method_names()]
     if bad or not methods:
         print(f"error: unknown method(s) {bad}; choose from {', '.join(method_names())}", file=sys.stderr)
@@ -269,7 +272,6 @@ def main(argv: list[str] | None = None) -> int:
         for f in fields:
             load_named_scenario(f)
         if a.mlp_weights:
-            from onboard.mlp import load_weights
             load_weights(a.mlp_weights)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -279,7 +281,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         adaptive = json.loads(a.adaptive) if a.adaptive else None
         if adaptive is not None:
-            from onboard.mlp import AdaptiveStdConfig
             AdaptiveStdConfig(**adaptive)
     except (json.JSONDecodeError, TypeError, ValueError) as exc:
         print(f"error: --adaptive: {exc}", file=sys.stderr)
@@ -311,7 +312,6 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(r)
                 _progress(r, len(rows), len(jobs), t0)
         else:
-            import multiprocessing as mp
             with ProcessPoolExecutor(a.workers, mp_context=mp.get_context("spawn")) as ex:
                 futs = [ex.submit(run_cached, j) for j in jobs]
                 for fu in as_completed(futs):

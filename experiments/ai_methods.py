@@ -1,10 +1,11 @@
 """The AI-augmented D²OC methods and the generated test/training scenarios.
 
-Methods (registered with :mod:`experiments.policy`):
+Methods (registered with :mod:`experiments.team`):
 - ``d2oc-ai``: MLP-MeanVar (shipped weights) + online MLP-AdaptiveStd in every agent;
 - ``d2oc-meanvar``: MLP-MeanVar only (σ_v = 0) — ablation;
 - ``d2oc-adaptive``: MLP-AdaptiveStd only (empirical μ, σ²) — ablation.
-One scoring object per agent, its torch generator seeded from (mission seed, sysid).
+One estimator per agent (``onboard.mlp.AiEstimator``), its torch generator seeded from
+(mission seed, 7, sysid), exactly as the networked agent builds it (``onboard.estimators``).
 Options (``MissionConfig.options``): ``mlp_weights`` (path), ``adaptive`` (dict of
 :class:`onboard.mlp.AdaptiveStdConfig` fields).
 
@@ -14,17 +15,17 @@ field that misses one vent, displaces the others and turns the wind.
 """
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import numpy as np
 
-from onboard.mlp import AdaptiveStdConfig, AiScoring, load_weights, default_weights_path
+from onboard.mlp import AdaptiveStdConfig, AiEstimator, load_weights, default_weights_path
 from sim_vehicle.world import (PlumeConfig, PlumeSource, Scenario, biased_prior,
                                default_start_positions, generate_plume_field)
 
-from .policy import D2ocPolicy, MissionContext, register
+from .team import MissionContext, TeamPlan, d2oc_plan, register
 
-__all__ = ["generated_scenario", "ai_policy"]
+__all__ = ["generated_scenario", "ai_plan"]
 
 
 def _adaptive_cfg(ctx: MissionContext) -> AdaptiveStdConfig:
@@ -36,22 +37,21 @@ def _adaptive_cfg(ctx: MissionContext) -> AdaptiveStdConfig:
     return AdaptiveStdConfig(**opts)
 
 
-def ai_policy(ctx: MissionContext, meanvar: bool = True, adaptive: bool = True) -> D2ocPolicy:
+def ai_plan(ctx: MissionContext, meanvar: bool = True, adaptive: bool = True) -> TeamPlan:
     acfg = _adaptive_cfg(ctx)
     if not adaptive:
-        from dataclasses import replace
         acfg = replace(acfg, enabled=False)
     weights = load_weights(ctx.options.get("mlp_weights") or default_weights_path()) if meanvar else None
 
-    def factory(sysid: int) -> AiScoring:
-        return AiScoring([int(ctx.seed), 7, int(sysid)], weights, acfg, meanvar=meanvar)
+    def estimator(sysid: int) -> AiEstimator:
+        return AiEstimator([int(ctx.seed), 7, int(sysid)], weights, acfg, meanvar=meanvar)
 
-    return D2ocPolicy(ctx, factory, renewal=True)
+    return d2oc_plan(ctx, estimator, renewal=True)
 
 
-register("d2oc-ai", lambda ctx: ai_policy(ctx, True, True))
-register("d2oc-meanvar", lambda ctx: ai_policy(ctx, True, False))
-register("d2oc-adaptive", lambda ctx: ai_policy(ctx, False, True))
+register("d2oc-ai", lambda ctx: ai_plan(ctx, True, True))
+register("d2oc-meanvar", lambda ctx: ai_plan(ctx, True, False))
+register("d2oc-adaptive", lambda ctx: ai_plan(ctx, False, True))
 
 
 def generated_scenario(seed: int, n_sources: tuple[int, int] = (3, 4), name: str | None = None) -> Scenario:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import sys
@@ -14,7 +15,7 @@ from sim_vehicle.world import WorldError, load_scenario
 from .argtypes import nonneg_int, pos_int
 from .errors import ExperimentError
 from .harness import MissionConfig, run_mission
-from .policy import method_names
+from .team import method_names
 
 log = logging.getLogger("experiments")
 
@@ -56,7 +57,7 @@ def cmd_run(argv: list[str]) -> int:
     sc = load_scenario(a.field, a.prior)
     mc = mission_config(a, a.method)
     r = run_mission(mc, sc, progress=not a.no_progress)
-    from .runio import write_result
+    from .runio import write_result  # the report's matplotlib loads only here (start-up time)
     d = write_result(a.out, r, sc, a.field, a.prior)
     log.info("run folder: %s", d)
     print(json.dumps({"out": str(d), "w2_map_final": r.w2_map_final,
@@ -80,7 +81,7 @@ def cmd_paper(argv: list[str]) -> int:
             raise CliError(f"unknown method {m!r}; choose from {', '.join(method_names())}")
     sc = load_scenario(a.field, a.prior)
     out = Path(a.out)
-    from groundstation.report import fig_w2
+    from groundstation.report import fig_w2  # matplotlib loads only for the figures (start-up time)
     from .runio import write_result
     series, results = {}, {}
     for m in methods:
@@ -123,7 +124,6 @@ def main(argv: list[str] | None = None) -> int:
         if cmd in SUBCOMMANDS:
             return SUBCOMMANDS[cmd](rest)
         if cmd in EXTERNAL:
-            import importlib
             try:
                 mod = importlib.import_module(EXTERNAL[cmd])
             except ModuleNotFoundError as exc:

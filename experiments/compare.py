@@ -12,16 +12,24 @@ import argparse
 import csv
 import json
 import logging
+import multiprocessing as mp
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from onboard.core import D2ocConfig
 
 from .argtypes import nonneg_int, pos_int
 from .errors import ExperimentError
+from .fields import resolve_field, sources_found
+from .harness import MissionConfig, run_mission, team_map
+from .team import method_names
 
 __all__ = ["main", "run_one", "make_tasks", "summarize", "CSV_FIELDS"]
 
@@ -39,7 +47,6 @@ class CompareError(ExperimentError, ValueError):
 
 
 def default_methods() -> list[str]:
-    from .policy import method_names
     names = method_names()
     want = ["d2oc", "d2oc-ai", "d2oc-known", "lawnmower", "lawnmower-gp", "lloyd", "ergodic", "random"]
     return [m for m in want if m in names]
@@ -58,7 +65,7 @@ def _limit_threads() -> None:
     for v in _THREAD_VARS:
         os.environ.setdefault(v, "1")
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import threadpool_limits  # an optional dependency
         threadpool_limits(1)
     except Exception:  # threadpoolctl missing or unusable: env vars are the fallback
         pass
@@ -69,9 +76,6 @@ def run_one(task: dict) -> dict:
     _limit_threads()
     logging.getLogger("onboard").setLevel(logging.ERROR)
     logging.getLogger("comms").setLevel(logging.ERROR)
-    from onboard.core import D2ocConfig
-    from .fields import resolve_field, sources_found
-    from .harness import MissionConfig, run_mission, team_map
     row = {k: task[k] for k in ("field", "method", "seed", "steps", "agents")}
     row["field_spec"] = task["field"]
     t0 = time.perf_counter()
@@ -109,8 +113,6 @@ def _iter_pool(tasks: list[dict], workers: int):
         for t in tasks:
             yield run_one(t)
         return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                              initializer=_limit_threads) as ex:
         futs = [ex.submit(run_one, t) for t in tasks]
@@ -125,7 +127,7 @@ def _iter_pool(tasks: list[dict], workers: int):
 
 def _iter_ray(tasks: list[dict], address: str, workers: int):
     try:
-        import ray
+        import ray  # an optional extra
     except ModuleNotFoundError:
         raise CompareError("--ray needs Ray: pip install ray (optional extra)") from None
     started = False
@@ -193,10 +195,9 @@ def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> str:
 
 
 def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str]) -> list[Path]:
-    import matplotlib
+    import matplotlib  # matplotlib loads only for the figures (start-up time of the workers)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .fields import resolve_field
     paths = []
     ok = [r for r in rows if not r.get("error") and r.get("times_s")]
     fig, axes = plt.subplots(1, len(fields), figsize=(4.2 * len(fields), 3.6), squeeze=False)
@@ -289,8 +290,6 @@ def main(argv: list[str] | None = None) -> int:
     if "--tabulate" in argv:
         return tabulate_main(argv)
     a = _parser().parse_args(argv)
-    from .fields import resolve_field
-    from .policy import method_names
     methods = a.methods or default_methods()
     known = method_names()
     for m in methods:
@@ -312,7 +311,6 @@ def main(argv: list[str] | None = None) -> int:
     for v in _THREAD_VARS:
         os.environ.setdefault(v, "1")
     it = _iter_ray(tasks, a.ray, a.workers) if a.ray else _iter_pool(tasks, a.workers)
-    from tqdm import tqdm
     bar = tqdm(total=len(tasks), desc="runs", unit="run", disable=a.no_progress)
     rows: list[dict] = []
     t0 = time.perf_counter()

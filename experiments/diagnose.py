@@ -16,14 +16,21 @@ One mission of the in-process harness, then the final map scored four ways again
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import sys
 from dataclasses import replace
 
 import numpy as np
 
+from onboard.core import D2ocConfig, merge
+from sim_vehicle.world.metrics import grid_measure, w2
+
+from .ablation import load_named_scenario
 from .argtypes import nonneg_int, pos_int
+from .baselines import GpMapper
+from .fields import resolve_field
+from .harness import MissionConfig, run_mission, team_map
+from .team import method_names
 
 __all__ = ["map_views", "PooledGp", "main"]
 
@@ -32,7 +39,6 @@ log = logging.getLogger(__name__)
 
 def map_views(sample_sets: list, cfg) -> dict:
     """Fused and measured-only team maps, and each agent's unmeasured mass share."""
-    from onboard.core import merge
     fused = merge(sample_sets[0], list(sample_sets[1:]), cfg) if len(sample_sets) > 1 else sample_sets[0]
     pts, w = [], []
     for s in sample_sets:
@@ -46,48 +52,20 @@ def map_views(sample_sets: list, cfg) -> dict:
 
 
 class PooledGp:
-    """Wraps a policy: the same commands and maps, and every frame also goes into one GpMapper
-    (the map pipeline of ``lawnmower-gp``); its map is returned in ``extras()["pooled_gp_map"]``."""
+    """A harness observer: every frame of the flights also goes into one GpMapper (the map
+    pipeline of ``lawnmower-gp``); ``map()`` is its map of all the readings."""
 
-    def __init__(self, inner, ctx):
-        from .baselines import GpMapper
-        self.inner = inner
-        cfg = ctx.cfg
-        self.mapper = GpMapper(cfg.domain_m, cfg.uniform_density, np.random.default_rng([ctx.seed, 21]),
+    def __init__(self, cfg, seed: int):
+        self.mapper = GpMapper(cfg.domain_m, cfg.uniform_density, np.random.default_rng([seed, 21]),
                                n_points=cfg.n_samples)
 
-    @property
-    def samples(self):
-        from .harness import _sample_sets
-        return _sample_sets(self.inner)
-
-    def command(self, k, t_s, pos_m, vel_m_s, frames):
+    def __call__(self, k: int, frames: list, team) -> None:
         for fr in frames:
             if fr is not None and len(fr.values):
                 self.mapper.add(fr.positions_m, fr.values)
-        return self.inner.command(k, t_s, pos_m, vel_m_s, frames)
 
-    def maps(self):
-        return self.inner.maps()
-
-    def extras(self):
-        out = dict(self.inner.extras() or {})
-        m = self.mapper.density_map()
-        if m is not None:
-            out["pooled_gp_map"] = m
-        return out
-
-
-@contextlib.contextmanager
-def _pooled_method(method: str):
-    """Register ``method+pooled-gp`` for the duration of the block (process-local)."""
-    from . import policy as pol
-    name = f"{method}+pooled-gp"
-    pol.register(name, lambda ctx: PooledGp(pol.make_policy(method, ctx), ctx))
-    try:
-        yield name
-    finally:
-        pol._REGISTRY.pop(name, None)
+    def map(self):
+        return self.mapper.density_map()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,23 +79,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="also pool every reading of the same flights into the lawnmower-gp map pipeline")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    from onboard.core import D2ocConfig
-    from sim_vehicle.world.metrics import grid_measure, w2
-    from .harness import MissionConfig, run_mission, team_map
-    from .policy import method_names
     if a.method not in method_names():
         p.error(f"unknown method {a.method!r}; choose from {', '.join(method_names())}")
     if a.field.startswith("gen") or a.field == "landfill":
-        from .ablation import load_named_scenario
         sc = load_named_scenario(a.field)
     else:
-        from .fields import resolve_field
         sc = resolve_field(a.field).scenario
     d = replace(D2ocConfig(), t_op_s=a.steps * D2ocConfig().dt_s)
-    with contextlib.ExitStack() as stack:
-        method = stack.enter_context(_pooled_method(a.method)) if a.pooled_gp else a.method
-        r = run_mission(MissionConfig(method=method, seed=a.seed, steps=a.steps, eval_every_steps=0,
-                                      final_cell_m=a.final_cell, d2oc=d), sc)
+    pooled = PooledGp(d, a.seed) if a.pooled_gp else None
+    r = run_mission(MissionConfig(method=a.method, seed=a.seed, steps=a.steps, eval_every_steps=0,
+                                  final_cell_m=a.final_cell, d2oc=d), sc, observer=pooled)
     if r.sample_sets is None:
         p.error(f"method {a.method!r} keeps no D²OC sample sets (it brings its own map)")
     truth = grid_measure(sc.field, a.final_cell)
@@ -127,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     meas = w2(*v["measured"], truth) if v["measured"][1].sum() > 0 else float("nan")
     share = ", ".join(f"{x:.2f}" for x in v["unmeasured_share"])
     gp = ""
-    if a.pooled_gp and "pooled_gp_map" in r.extras:
-        gp = f" {w2(*r.extras['pooled_gp_map'], truth):.2f} |"
+    if pooled is not None and pooled.map() is not None:
+        gp = f" {w2(*pooled.map(), truth):.2f} |"
     print(f"{a.method} on {sc.name}, seed {a.seed}, {a.steps} steps, {a.final_cell:g} m grid")
     print("| team average W2 (m) | Stage-C fusion W2 (m) | measured samples only W2 (m) | unmeasured mass per agent |"
           + (" same flights, pooled GP map W2 (m) |" if a.pooled_gp else ""))

@@ -6,4 +6,4 @@ class ExperimentError(Exception):
 
 
 class UnknownMethodError(ExperimentError, ValueError):
-    """A method name that no policy is registered under."""
+    """A method name that no method is registered under (``experiments.team.register``)."""

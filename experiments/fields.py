@@ -31,6 +31,7 @@ from sim_vehicle.world import (Field, PlumeConfig, PlumeSource, Scenario, biased
                                build_landfill_scenario, default_start_positions, generate_gmm_field,
                                generate_plume_field, generate_ring_field, load_field, load_scenario,
                                make_field, prior_path_for, save_prior)
+from sim_vehicle.world.scenario import LANDFILL_SOURCES
 
 from .errors import ExperimentError
 
@@ -99,7 +100,6 @@ def _compact() -> tuple[Scenario, np.ndarray]:
 
 
 def _landfill() -> tuple[Scenario, np.ndarray]:
-    from sim_vehicle.world.scenario import LANDFILL_SOURCES
     return build_landfill_scenario(), np.array([[s.x_m, s.y_m] for s in LANDFILL_SOURCES])
 
 

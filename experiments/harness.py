@@ -1,24 +1,27 @@
-"""The in-process mission: world + N agent policies in one loop, no sockets.
+"""The in-process mission: the world + a team of N ``onboard.mission.Mission`` in one loop, no sockets.
 
-Per step: every vehicle senses at its TRUE position (``sim_vehicle.world`` sensor), the policy
-computes velocity commands from the agents' position estimates and the frames, and the world
-integrates the quadrotor physics for Δt. W2 of the team map and of the coverage are evaluated
+Per step: every vehicle senses at its TRUE position (``sim_vehicle.world`` sensor), the team
+(``experiments.team``: each agent's Mission with its method's policy, exchanging over the
+in-memory bus) computes velocity commands from the agents' position estimates and the frames,
+and the world integrates the quadrotor physics for Δt. W2 of the team map and of the coverage are evaluated
 every ``eval_every_steps`` on the 4 m grid, the finals on the 2 m grid.
 """
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
+from tqdm import tqdm
 
 from onboard.core import D2ocConfig, Readings
 from sim_vehicle.world import (FootprintSensor, QuadParams, Scenario, SensorConfig, initial_state,
                                step_quad)
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 
-from .policy import MissionContext, make_policy
+from .team import MissionContext, Team, make_team
 
 __all__ = ["MissionConfig", "MissionResult", "run_mission", "team_map", "coverage_points"]
 
@@ -30,13 +33,13 @@ class MissionConfig:
     """One in-process mission."""
 
     method: str = "d2oc"
-    """Policy name (static, d2oc, d2oc-ai, baselines)."""
+    """Method name (static, d2oc, d2oc-ai, baselines; ``experiments.team.method_names``)."""
     n_agents: int = 5
     """Number of agents (N_a)."""
     steps: int = 3000
     """Control steps to run (M = 3000 for the paper's 600 s at Δt = 0.2 s)."""
     seed: int = 0
-    """Seed of every random stream (sensor noise, policies, loss)."""
+    """Seed of every random stream (sensor noise, methods, loss)."""
     eval_every_steps: int = 150
     """Steps between W2 evaluations of the time series (0 = no time series)."""
     eval_cell_m: float = 4.0
@@ -77,8 +80,10 @@ class MissionResult:
     extras: dict
     metrics_wall_s: float = 0.0
     sample_sets: list | None = None
-    """The agents' final D²OC sample sets, for policies that keep them (D²OC methods and the
+    """The agents' final D²OC sample sets, for methods whose maps they are (D²OC methods and the
     baselines on the common estimator); None otherwise. Diagnostics only, never serialized."""
+    step_errors: int = 0
+    """Agent steps whose policy raised (held with a zero command); 0 in a sound mission."""
 
 
 def team_map(maps: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -98,16 +103,21 @@ def coverage_points(traj: np.ndarray, upto: int, max_points: int = 1500) -> np.n
     return pts
 
 
-def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -> MissionResult:
+Observer = Callable[[int, list, Team], None]
+"""Called after the team's command of step k with that step's frames and the team."""
+
+
+def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False,
+                observer: Observer | None = None) -> MissionResult:
+    """One mission of ``mc.steps`` steps on ``scenario``; ``observer`` sees every step."""
     cfg = mc.d2oc
     if mc.steps < 0:
         raise ValueError(f"steps must be >= 0, got {mc.steps}")
     if mc.n_agents < 1 or mc.n_agents > len(scenario.start_positions_m):
         raise ValueError(f"n_agents must be in 1..{len(scenario.start_positions_m)}, got {mc.n_agents}")
     if cfg.n_agents != mc.n_agents:
-        from dataclasses import replace as _r
-        cfg = _r(cfg, n_agents=mc.n_agents)
-        mc = _r(mc, d2oc=cfg)
+        cfg = replace(cfg, n_agents=mc.n_agents)
+        mc = replace(mc, d2oc=cfg)
     n = mc.n_agents
     fld = scenario.field
     starts = scenario.start_positions_m[:n]
@@ -119,7 +129,7 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
                          prior_weights=scenario.prior.weights, start_positions_m=starts,
                          seed=mc.seed, comm_loss=mc.comm_loss, truth_points_m=truth_pts,
                          truth_weights=truth_w, options=dict(mc.options))
-    policy = make_policy(mc.method, ctx)
+    team = make_team(mc.method, ctx, mc.steps)
     sensor = FootprintSensor(mc.sensor)
     sens_rng = [np.random.default_rng([mc.seed, 1, i]) for i in range(n)]
     gps_rng = np.random.default_rng([mc.seed, 2])
@@ -135,7 +145,7 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
     def evaluate(k: int) -> None:
         nonlocal metrics_s
         tm = time.perf_counter()
-        p, w = team_map(policy.maps())
+        p, w = team_map(team.maps())
         times.append(k * cfg.dt_s)
         w2m.append(w2(p, w, truth4))
         cov = coverage_points(traj, k)
@@ -144,7 +154,6 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
 
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=mc.steps, desc=f"{mc.method} seed {mc.seed}", unit="step", leave=False)
     step_s = 0.0
     for k in range(mc.steps):
@@ -157,8 +166,10 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
             fr = sensor.read(true_xy[i], fld, sens_rng[i])
             frames.append(Readings(est_xy[i] + fr.offsets_m, fr.values))
         ts = time.perf_counter()
-        cmds = policy.command(k, k * cfg.dt_s, est_xy, state.vel_m_s[:, :2], frames)
+        cmds = team.command(k, k * cfg.dt_s, est_xy, state.vel_m_s[:, :2], frames)
         step_s += time.perf_counter() - ts
+        if observer is not None:
+            observer(k, frames, team)
         cmd3 = np.column_stack([cmds, np.zeros(n)])
         state = step_quad(state, cmd3, mc.quad, cfg.dt_s, wind)
         traj[:, k + 1] = state.pos_m[:, :2]
@@ -166,7 +177,7 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
             bar.update(1)
     if bar is not None:
         bar.close()
-    maps = policy.maps()
+    maps = team.maps()
     w2_final = w2_cov = w2_prior = floor = None
     w2_agents: list[float] = []
     if mc.evaluate:
@@ -186,14 +197,6 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False) -
     return MissionResult(config=mc, trajectories_m=traj, maps=maps, times_s=times,
                          w2_map_series=w2m, w2_coverage_series=w2c, w2_map_final=w2_final,
                          w2_coverage_final=w2_cov, w2_agents_final=w2_agents, w2_prior=w2_prior,
-                         w2_floor=floor, wall_s=wall, step_wall_s=step_s, extras=policy.extras(),
-                         metrics_wall_s=metrics_s, sample_sets=_sample_sets(policy))
-
-
-def _sample_sets(policy) -> list | None:
-    """The policy's per-agent sample sets (its own, or those of its map estimator), if any."""
-    for owner in (policy, getattr(policy, "est", None)):
-        sets = getattr(owner, "samples", None)
-        if isinstance(sets, list) and sets and hasattr(sets[0], "map_w"):
-            return list(sets)
-    return None
+                         w2_floor=floor, wall_s=wall, step_wall_s=step_s, extras=team.extras(),
+                         metrics_wall_s=metrics_s, sample_sets=team.sample_sets(),
+                         step_errors=team.step_errors)

@@ -26,10 +26,11 @@ from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, Lossy
 from comms.runfolder import write_run
 
 from .config import AgentConfig
-from .core import D2ocConfig, Readings, ScoringModel
+from .core import D2ocConfig, Readings, Estimator
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of
 from .link import LinkConfig, VehicleLink
 from .mission import Mission
+from .policy import D2ocPolicy
 from .setpoint import SetpointLimits, safe_velocity
 from .wire import PeerExchange
 
@@ -63,7 +64,7 @@ def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
 class Agent:
     """One drone's agent. Build it, then ``run`` it (or drive ``tick`` in tests)."""
 
-    def __init__(self, cfg: AgentConfig, scoring: ScoringModel, method: str,
+    def __init__(self, cfg: AgentConfig, estimator: Estimator, method: str,
                  transport: Transport | None = None):
         self.cfg = cfg
         self.method = method
@@ -98,7 +99,8 @@ class Agent:
             except (AttributeError, NotImplementedError) as exc:
                 log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
         pts, w = load_prior(cfg.prior_path)
-        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, scoring, cfg.steps, self.exchange)
+        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, D2ocPolicy(estimator), cfg.steps,
+                               self.exchange)
         self._pos_hist: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
         self._next_step_t: float | None = None
         self._last_sp_t = -math.inf
@@ -219,7 +221,8 @@ class Agent:
             steps_total=self.cfg.steps, map_size=self.mission.samples.n,
             peers_in_range=self.mission.peers_in_range(), dropped_msgs=drops,
             merges=self.mission.counters["merged_sets"], mlp_loss=loss,
-            estimates=(("phase_code", float(list(Phase).index(phase))),))
+            estimates=(("phase_code", float(list(Phase).index(phase))),
+                       ("step_errors", float(self.mission.step_errors))))
         try:
             self.transport.put(self.keys.status(self.cfg.sysid), encode_status(msg))
         except Exception as exc:  # comms trouble never stalls or kills the flight loop

@@ -120,8 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         from comms import ConfigError as CommsConfigError
         from .agent import Agent
         from .mavconn import MavConnection
-        from .scoring_select import make_scoring
-        scoring, method = make_scoring(cfg.no_ai, cfg.mlp_weights, cfg.seed, cfg.sysid)
+        from .estimators import make_estimator
+        estimator, method = make_estimator(cfg.no_ai, cfg.mlp_weights, cfg.seed, cfg.sysid)
         if not cfg.no_zenoh:
             from comms import ZenohConfig, ZenohTransport
             try:
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             except SecurityError as exc:
                 raise AgentConfigError(f"field profile: {exc}") from exc
             transport = ZenohTransport(zc, name=f"agent{cfg.sysid}")
-        agent = Agent(cfg, scoring, method, transport)
+        agent = Agent(cfg, estimator, method, transport)
         try:
             conn = MavConnection(cfg.connect_url, cfg.sysid)
             if args.signing_key is not None:

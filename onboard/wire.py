@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -17,7 +18,7 @@ from comms import DecodeLimits, Inbox, Keys, RangeGate, SampleSetMsg, Transport,
 
 from .core import D2ocConfig, SampleSet
 
-__all__ = ["to_msg", "from_msg", "PeerExchange"]
+__all__ = ["to_msg", "from_msg", "PeerSet", "PeerExchange"]
 
 log = logging.getLogger(__name__)
 
@@ -52,11 +53,26 @@ def from_msg(m: SampleSetMsg, cfg: D2ocConfig) -> SampleSet:
     return s
 
 
+@dataclass(frozen=True)
+class PeerSet:
+    """A peer's sample set as taken for Stage C, with what its header said."""
+
+    samples: SampleSet
+    sender: int
+    """The peer's sysid."""
+    t_s: float
+    """The peer's vehicle time when it published."""
+    pos_m: tuple[float, float]
+    """The position the peer tagged the set with."""
+    distance_m: float | None
+    """Its distance from us when taken (None when taken without a position)."""
+
+
 class PeerExchange:
     """Publishes this agent's sample set and keeps the latest gated set of each peer.
 
     ``publish`` encodes and puts (the transport never blocks); ``take_fresh`` returns the sets
-    received since the last call, newest per peer, as core SampleSets. Bad payloads are dropped and
+    received since the last call, newest per peer, as core SampleSets (in ``PeerSet``). Bad payloads are dropped and
     counted by the Inbox, never raised.
     """
 
@@ -73,9 +89,8 @@ class PeerExchange:
         self._lock = threading.Lock()
         self.seq = 0
         self.received = 0
-        self.last_taken: list[tuple[int, float, tuple[float, float]]] = []
-        """(sender sysid, sender sim time, sender's tagged position) of the sets the last
-        ``take_fresh`` returned, in the same order (for logs and range checks)."""
+        self.out_of_range = 0
+        """Sets that passed the gate on arrival but were out of range when taken."""
         self._peer_pos: dict[int, tuple[float, np.ndarray]] = {}
         self._sub = self.gate.subscribe(keys.all_samples(), self._on_payload)
 
@@ -99,17 +114,26 @@ class PeerExchange:
         payload = encode_sample_set(to_msg(s, self.sysid, self.seq, t_s, pos_m), validate=False)
         self._transport.put(self.keys.samples(self.sysid), payload)
 
-    def take_fresh(self) -> list[SampleSet]:
+    def take_fresh(self, own_pos_m=None) -> list[PeerSet]:
+        """The sets received since the last call, newest per peer. With ``own_pos_m`` each is
+        judged again by the gate's rule (``RangeGate.in_range``) against where we are now: a set
+        that was in range when it arrived may have gone stale since (counted in
+        ``out_of_range``). The in-process harness and the networked agent both merge only these."""
         with self._lock:
             msgs, self._fresh = list(self._fresh.values()), {}
         out = []
-        self.last_taken = []
         for m in msgs:
+            if own_pos_m is not None and not self.gate.in_range(m.sender_pos_m, own_pos_m):
+                self.out_of_range += 1
+                continue
             try:
-                out.append(from_msg(m, self.cfg))
-                self.last_taken.append((m.sender_sysid, m.sim_time_s, m.sender_pos_m))
+                s = from_msg(m, self.cfg)
             except Exception:  # a validated message that still cannot be used: count, never raise
                 log.exception("agent %d: unusable sample set from %d", self.sysid, m.sender_sysid)
+                continue
+            d = None if own_pos_m is None else self.gate.distance_m(m.sender_pos_m, own_pos_m)
+            out.append(PeerSet(s, int(m.sender_sysid), float(m.sim_time_s),
+                               (float(m.sender_pos_m[0]), float(m.sender_pos_m[1])), d))
         return out
 
     def close(self) -> None:

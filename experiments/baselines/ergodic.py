@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import Limiter, MapEstimator
+from ..team import TeamPlan
+from ._common import EstimatorPolicy
 
-__all__ = ["SmcBasis", "SmcState", "ErgodicPolicy"]
+__all__ = ["SmcBasis", "SmcState", "SmcTeam", "ErgodicPolicy", "ergodic_plan"]
 
 
 class SmcBasis:
@@ -101,35 +102,63 @@ def _keep_inside(pos_m: np.ndarray, u: np.ndarray, domain_m, margin_m: float) ->
     return np.where((pos_m > hi) & (u > 0), -u, u)
 
 
-class ErgodicPolicy:
-    """SMC motion on each agent's own map + the common map estimator."""
+class SmcTeam:
+    """The team's shared trajectory statistics (all-to-all, as in the paper): each agent reports
+    its position when it senses; the first to act folds the step's positions in, in sysid order.
+    Also keeps the team's ergodic metric every 50 steps (from all agents' targets)."""
 
-    def __init__(self, ctx, n_modes: int | None = None):
-        cfg = ctx.cfg
-        n = len(ctx.start_positions_m)
-        self.cfg = cfg
-        self.basis = SmcBasis(cfg.domain_m, int(n_modes or ctx.options.get("smc_modes", 20)))
-        self.smc = SmcState(self.basis, n)
-        self.limit = Limiter(cfg, n)
-        self.est = MapEstimator(cfg, ctx.prior_points_m, ctx.prior_weights, ctx.start_positions_m,
-                                ctx.seed, ctx.comm_loss)
+    def __init__(self, basis: SmcBasis, n_agents: int, dt_s: float):
+        self.smc = SmcState(basis, n_agents)
+        self.dt_s = dt_s
         self.metric_series: list[tuple[int, float]] = []
-        self.margin_m = float(ctx.options.get("smc_margin_m", 5.0))
+        self._pos: dict[int, np.ndarray] = {}
+        self._mu: dict[int, np.ndarray] = {}
+        self._folded_step = -1
 
-    def command(self, k, t_s, pos_m, vel_m_s, frames):
-        pos = np.asarray(pos_m, float)
-        self.est.update(k, t_s, pos, frames)
-        self.smc.record(pos, self.cfg.dt_s)
-        mu = np.stack([self.basis.coefficients(s.pos_m, s.map_w) for s in self.est.samples])
-        if k % 50 == 0:
-            self.metric_series.append((k, self.smc.metric(mu.mean(0))))
-        u = self.smc.control(pos, mu, self.cfg.max_speed_m_s)
-        return self.limit(_keep_inside(pos, u, self.cfg.domain_m, self.margin_m))
+    def report(self, sysid: int, pos_m: np.ndarray) -> None:
+        self._pos[sysid] = np.asarray(pos_m, float)
 
-    def maps(self):
-        return self.est.maps()
+    def fold(self, step: int) -> None:
+        if step != self._folded_step:
+            self.smc.record(np.stack([self._pos[s] for s in sorted(self._pos)]), self.dt_s)
+            self._folded_step = step
 
-    def extras(self):
-        out = self.est.extras()
-        out["ergodic_metric"] = self.metric_series
-        return out
+    def target(self, step: int, sysid: int, mu_k: np.ndarray) -> None:
+        if step % 50:
+            return
+        self._mu[sysid] = mu_k
+        if len(self._mu) == self.smc.n:
+            mus = np.stack([self._mu[s] for s in sorted(self._mu)])
+            self.metric_series.append((step, self.smc.metric(mus.mean(0))))
+            self._mu = {}
+
+
+class ErgodicPolicy(EstimatorPolicy):
+    """One agent's SMC motion on its own map, with the team's trajectory statistics."""
+
+    def __init__(self, team: SmcTeam, margin_m: float):
+        self.team = team
+        self.margin_m = margin_m
+
+    def sense(self, agent, samples, frame, cfg):
+        self.team.report(agent.sysid, agent.pos_m)
+        return super().sense(agent, samples, frame, cfg)
+
+    def velocity(self, agent, samples, cfg):
+        t = self.team
+        t.fold(agent.step)
+        mu = t.smc.basis.coefficients(samples.pos_m, samples.map_w)
+        t.target(agent.step, agent.sysid, mu)
+        pos = agent.pos_m[None, :]
+        u = t.smc.control(pos, mu[None, :], cfg.max_speed_m_s)
+        return _keep_inside(pos, u, cfg.domain_m, self.margin_m)[0]
+
+
+def ergodic_plan(ctx, n_modes: int | None = None) -> TeamPlan:
+    cfg = ctx.cfg
+    n = len(ctx.start_positions_m)
+    basis = SmcBasis(cfg.domain_m, int(n_modes or ctx.options.get("smc_modes", 20)))
+    team = SmcTeam(basis, n, cfg.dt_s)
+    margin = float(ctx.options.get("smc_margin_m", 5.0))
+    return TeamPlan([ErgodicPolicy(team, margin) for _ in range(n)],
+                    extras=lambda: {"ergodic_metric": list(team.metric_series)})

@@ -16,11 +16,12 @@ import time
 
 import numpy as np
 
-from ._common import Limiter
+from ..team import TeamPlan
+from ._common import MotionPolicy
 from ._quantize import quantize
 from .lawnmower import LawnmowerMotion
 
-__all__ = ["GpMapper", "LawnmowerGpPolicy"]
+__all__ = ["GpMapper", "LawnmowerGpPolicy", "lawnmower_gp_plan"]
 
 
 class GpMapper:
@@ -80,6 +81,7 @@ class GpMapper:
     def fit(self) -> None:
         """Hyperparameters by marginal likelihood on a ``max_tune`` subsample (the optimizer is
         the costly part), then the posterior on up to ``max_train`` bins with them fixed."""
+        # scikit-learn loads on the first fit, not at import (start-up time of every harness run)
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
         t0 = time.perf_counter()
@@ -118,31 +120,37 @@ class GpMapper:
         return self._map
 
 
-class LawnmowerGpPolicy:
-    """Lawnmower motion; the map is the GP regression of all the team's readings."""
+class LawnmowerGpPolicy(MotionPolicy):
+    """Agent i flies its lawnmower strip and hands its readings to the team's pooled mapper;
+    its map is the pooled GP map (the prior before any reading)."""
 
-    def __init__(self, ctx):
-        cfg = ctx.cfg
-        n = len(ctx.start_positions_m)
-        self.n = n
-        self.motion = LawnmowerMotion(cfg, ctx.start_positions_m, ctx.options.get("track_spacing_m"))
-        self.limit = Limiter(cfg, n)
-        self.mapper = GpMapper(cfg.domain_m, cfg.uniform_density, np.random.default_rng([ctx.seed, 21]),
-                               n_points=cfg.n_samples)
-        self.prior = (np.asarray(ctx.prior_points_m, float), np.asarray(ctx.prior_weights, float))
+    def __init__(self, motion: LawnmowerMotion, i: int, mapper: GpMapper, prior):
+        self.motion = motion
+        self.i = i
+        self.mapper = mapper
+        self.prior = prior
 
-    def command(self, k, t_s, pos_m, vel_m_s, frames):
-        for fr in frames:
-            if fr is not None and len(fr.values):
-                self.mapper.add(fr.positions_m, fr.values)
-        return self.limit(self.motion.velocities(np.asarray(pos_m, float)))
+    def sense(self, agent, samples, frame, cfg):
+        if frame is not None and len(frame.values):
+            self.mapper.add(frame.positions_m, frame.values)
+        return super().sense(agent, samples, frame, cfg)
 
-    def maps(self):
+    def velocity(self, agent, samples, cfg):
+        return self.motion.velocity(self.i, agent.pos_m)
+
+    def map(self, samples):
         m = self.mapper.density_map()
-        if m is None:
-            m = self.prior
-        return [m] * self.n
+        return self.prior if m is None else m
 
-    def extras(self):
-        return {"passes": self.motion.passes.tolist(), "offstep_wall_s": self.mapper.wall_s,
-                "train_bins": int((self.mapper.cnt > 0).sum())}
+
+def lawnmower_gp_plan(ctx) -> TeamPlan:
+    cfg = ctx.cfg
+    n = len(ctx.start_positions_m)
+    motion = LawnmowerMotion(cfg, ctx.start_positions_m, ctx.options.get("track_spacing_m"))
+    mapper = GpMapper(cfg.domain_m, cfg.uniform_density, np.random.default_rng([ctx.seed, 21]),
+                      n_points=cfg.n_samples)
+    prior = (np.asarray(ctx.prior_points_m, float), np.asarray(ctx.prior_weights, float))
+    return TeamPlan([LawnmowerGpPolicy(motion, i, mapper, prior) for i in range(n)],
+                    exchange=False, sample_maps=False,
+                    extras=lambda: {"passes": motion.passes.tolist(), "offstep_wall_s": mapper.wall_s,
+                                    "train_bins": int((mapper.cnt > 0).sum())})

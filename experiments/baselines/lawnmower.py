@@ -5,7 +5,8 @@ order of their start positions); each strip is mown with north-south tracks no f
 ``spacing_m`` (default 2 r_s: adjacent footprints touch, so the survey leaves no gap), the first
 and last track half a spacing inside the strip, the turns half a spacing inside the domain. When
 the pattern is done it is flown again in reverse (a repeated survey), until the mission ends.
-The map comes from the common estimator (``_common.MapEstimator``).
+The map comes from the common estimator (``_common.EstimatorPolicy``). The strips are the team's
+plan, fixed at launch from the start positions; each agent then flies its own.
 """
 from __future__ import annotations
 
@@ -13,9 +14,10 @@ import math
 
 import numpy as np
 
-from ._common import Limiter, MapEstimator, waypoint_velocity
+from ..team import TeamPlan
+from ._common import EstimatorPolicy, waypoint_velocity
 
-__all__ = ["strip_tracks", "track_xs", "LawnmowerMotion", "LawnmowerPolicy"]
+__all__ = ["strip_tracks", "track_xs", "LawnmowerMotion", "LawnmowerPolicy", "lawnmower_plan"]
 
 
 def track_xs(x0: float, x1: float, spacing_m: float) -> np.ndarray:
@@ -42,7 +44,7 @@ def strip_tracks(domain_m, n_agents: int, rank: int, spacing_m: float) -> np.nda
 
 
 class LawnmowerMotion:
-    """Waypoint following of each agent's strip pattern, repeated back and forth."""
+    """The team's strip patterns and each agent's waypoint following, repeated back and forth."""
 
     def __init__(self, cfg, start_positions_m: np.ndarray, spacing_m: float | None = None,
                  reach_m: float = 2.0, slow_radius_m: float = 8.0):
@@ -62,40 +64,32 @@ class LawnmowerMotion:
     def target(self, i: int) -> np.ndarray:
         return self.patterns[i][self.idx[i]]
 
-    def velocities(self, pos_m: np.ndarray) -> np.ndarray:
-        u = np.zeros((len(self.patterns), 2))
-        for i, pat in enumerate(self.patterns):
-            if np.hypot(*(pat[self.idx[i]] - pos_m[i])) < self.reach_m:
+    def velocity(self, i: int, pos_m: np.ndarray) -> np.ndarray:
+        """Agent i's waypoint-following velocity at ``pos_m`` (advancing its waypoint)."""
+        pat = self.patterns[i]
+        if np.hypot(*(pat[self.idx[i]] - pos_m)) < self.reach_m:
+            nxt = self.idx[i] + (1 if self.forward[i] else -1)
+            if not 0 <= nxt < len(pat):  # pattern done: fly it again in reverse
+                self.forward[i] = not self.forward[i]
+                self.passes[i] += 1
                 nxt = self.idx[i] + (1 if self.forward[i] else -1)
-                if not 0 <= nxt < len(pat):  # pattern done: fly it again in reverse
-                    self.forward[i] = not self.forward[i]
-                    self.passes[i] += 1
-                    nxt = self.idx[i] + (1 if self.forward[i] else -1)
-                    nxt = min(max(nxt, 0), len(pat) - 1)
-                self.idx[i] = nxt
-            u[i] = waypoint_velocity(pos_m[i], pat[self.idx[i]], self.cfg.max_speed_m_s,
-                                     self.slow_radius_m)
-        return u
+                nxt = min(max(nxt, 0), len(pat) - 1)
+            self.idx[i] = nxt
+        return waypoint_velocity(pos_m, pat[self.idx[i]], self.cfg.max_speed_m_s, self.slow_radius_m)
 
 
-class LawnmowerPolicy:
-    """Lawnmower motion + the common map estimator."""
+class LawnmowerPolicy(EstimatorPolicy):
+    """Agent i's strip of the team's lawnmower plan, on the common map estimator."""
 
-    def __init__(self, ctx):
-        cfg = ctx.cfg
-        self.motion = LawnmowerMotion(cfg, ctx.start_positions_m, ctx.options.get("track_spacing_m"))
-        self.limit = Limiter(cfg, len(ctx.start_positions_m))
-        self.est = MapEstimator(cfg, ctx.prior_points_m, ctx.prior_weights, ctx.start_positions_m,
-                                ctx.seed, ctx.comm_loss)
+    def __init__(self, motion: LawnmowerMotion, i: int):
+        self.motion = motion
+        self.i = i
 
-    def command(self, k, t_s, pos_m, vel_m_s, frames):
-        self.est.update(k, t_s, pos_m, frames)
-        return self.limit(self.motion.velocities(np.asarray(pos_m, float)))
+    def velocity(self, agent, samples, cfg):
+        return self.motion.velocity(self.i, agent.pos_m)
 
-    def maps(self):
-        return self.est.maps()
 
-    def extras(self):
-        out = self.est.extras()
-        out["passes"] = self.motion.passes.tolist()
-        return out
+def lawnmower_plan(ctx) -> TeamPlan:
+    motion = LawnmowerMotion(ctx.cfg, ctx.start_positions_m, ctx.options.get("track_spacing_m"))
+    return TeamPlan([LawnmowerPolicy(motion, i) for i in range(len(ctx.start_positions_m))],
+                    extras=lambda: {"passes": motion.passes.tolist()})

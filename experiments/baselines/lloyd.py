@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._common import Limiter, MapEstimator
+from ..team import TeamPlan
+from ._common import EstimatorPolicy
 
-__all__ = ["voronoi_centroid", "LloydPolicy"]
+__all__ = ["voronoi_centroid", "LloydPolicy", "lloyd_plan"]
 
 
 def voronoi_centroid(own_m: np.ndarray, others_m: np.ndarray, points_m: np.ndarray,
@@ -32,34 +33,27 @@ def voronoi_centroid(own_m: np.ndarray, others_m: np.ndarray, points_m: np.ndarr
     return (pts[mine] * m[:, None]).sum(0) / m.sum()
 
 
-class LloydPolicy:
-    """Decentralized Lloyd descent on the agents' own maps."""
+class LloydPolicy(EstimatorPolicy):
+    """One agent's decentralized Lloyd descent on its own map."""
 
-    def __init__(self, ctx, gain_per_s: float | None = None):
-        cfg = ctx.cfg
-        n = len(ctx.start_positions_m)
-        self.cfg = cfg
-        self.gain = float(gain_per_s if gain_per_s is not None else ctx.options.get("lloyd_gain_per_s", 0.5))
-        self.limit = Limiter(cfg, n)
-        self.est = MapEstimator(cfg, ctx.prior_points_m, ctx.prior_weights, ctx.start_positions_m,
-                                ctx.seed, ctx.comm_loss)
-        self.centroids = np.array(ctx.start_positions_m, float)
+    def __init__(self, start_m: np.ndarray, gain_per_s: float = 0.5):
+        self.gain = float(gain_per_s)
+        self.centroid = np.array(start_m, float)
+        self.exchange = None
 
-    def command(self, k, t_s, pos_m, vel_m_s, frames):
-        pos = np.asarray(pos_m, float)
-        self.est.update(k, t_s, pos, frames)
-        u = np.zeros_like(pos)
-        for i, s in enumerate(self.est.samples):
-            peers = self.est.exchange[i].known_peer_positions()
-            others = np.array(list(peers.values())) if peers else np.zeros((0, 2))
-            c = voronoi_centroid(pos[i], others, s.pos_m, s.map_w)
-            if c is not None:
-                self.centroids[i] = c
-                u[i] = self.gain * (c - pos[i])
-        return self.limit(u)
+    def attach(self, exchange) -> None:
+        self.exchange = exchange
 
-    def maps(self):
-        return self.est.maps()
+    def velocity(self, agent, samples, cfg):
+        peers = self.exchange.known_peer_positions() if self.exchange is not None else {}
+        others = np.array(list(peers.values())) if peers else np.zeros((0, 2))
+        c = voronoi_centroid(agent.pos_m, others, samples.pos_m, samples.map_w)
+        if c is None:
+            return np.zeros(2)
+        self.centroid = c
+        return self.gain * (c - agent.pos_m)
 
-    def extras(self):
-        return self.est.extras()
+
+def lloyd_plan(ctx, gain_per_s: float | None = None) -> TeamPlan:
+    gain = float(gain_per_s if gain_per_s is not None else ctx.options.get("lloyd_gain_per_s", 0.5))
+    return TeamPlan([LloydPolicy(p, gain) for p in ctx.start_positions_m])

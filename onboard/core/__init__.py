@@ -3,7 +3,7 @@ from .config import D2ocConfig
 from .errors import ConfigError, CoreError, SampleSetError
 from .renewal import Readings, RenewalStats, renew
 from .samples import SampleSet, check_invariants, derive, empty_like, from_prior, support_areas
-from .scoring import AgentView, EmpiricalScoring, Estimates, ScoringModel, VirtualUpdate
+from .estimator import AgentView, EmpiricalEstimator, Estimates, Estimator, VirtualUpdate
 from .stage_a import Selection, control_input, limit_command, rollout, select_samples
 from .stage_b import coverage_update
 from .stage_c import downsample, farthest_point_indices, merge
@@ -12,7 +12,7 @@ from .step import AgentState, StepDiagnostics, StepResult, d2oc_step, initial_ag
 __all__ = [
     "D2ocConfig", "ConfigError", "CoreError", "SampleSetError", "Readings", "RenewalStats",
     "renew", "SampleSet", "check_invariants", "derive", "empty_like", "from_prior",
-    "support_areas", "AgentView", "EmpiricalScoring", "Estimates", "ScoringModel",
+    "support_areas", "AgentView", "EmpiricalEstimator", "Estimates", "Estimator",
     "VirtualUpdate", "Selection", "control_input", "limit_command", "rollout", "select_samples",
     "coverage_update", "downsample", "farthest_point_indices", "merge", "AgentState",
     "StepDiagnostics", "StepResult", "d2oc_step", "initial_agent",

@@ -5,6 +5,8 @@ interpretations; docs/ALGORITHM.md gives the reason for each.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, fields
 
 from .errors import ConfigError
@@ -126,12 +128,10 @@ class D2ocConfig:
 
     @property
     def max_accel_m_s2(self) -> float:
-        import math
         return 9.80665 * math.tan(math.radians(self.max_tilt_deg))
 
     @property
     def max_jerk_m_s3(self) -> float:
         """Bound on the change of commanded acceleration implied by the tilt-rate limit
         (small-angle: d(g·tanθ)/dt ≈ g·θ̇)."""
-        import math
         return 9.80665 * math.radians(self.max_tilt_rate_deg_s)

@@ -1,12 +1,12 @@
-"""One D²OC step of one agent: renewal → MLP scoring → Stage B → Stage C → Stage A.
+"""One D²OC step of one agent: renewal → estimator (MLPs) → Stage B → Stage C → Stage A.
 
-A pure function of (agent state, sample set, config, scoring model, readings, gated peer sets):
+A pure function of (agent state, sample set, config, estimator, readings, gated peer sets):
 no clock, socket, logging setup or global. The same function runs inside the in-process harness
 (``experiments``) and the networked agent (``onboard.agent``).
 
 Order within step k (agent at p^k, the position its previous command reached):
 1. renewal from the footprint frame sensed at p^k (birth, death, statistics);
-2. the scoring model updates σ_v (MLP-AdaptiveStd trains here, "prior to Stage B") and estimates
+2. the estimator updates σ_v (MLP-AdaptiveStd trains here, "prior to Stage B") and estimates
    (μ, σ²) (MLP-MeanVar); map weights and the ledger are re-derived from them;
 3. Stage B consumes the budget α at p^k (the trajectory point p^k enters the coverage measure);
 4. Stage C merges the peer sets gated to r_c (every ``merge_period_steps``);
@@ -22,7 +22,7 @@ import numpy as np
 from .config import D2ocConfig
 from .renewal import Readings, RenewalStats, renew
 from .samples import SampleSet, derive
-from .scoring import AgentView, EmpiricalScoring, Estimates, ScoringModel
+from .estimator import AgentView, EmpiricalEstimator, Estimates, Estimator
 from .stage_a import control_input, limit_command, rollout, select_samples
 from .stage_b import coverage_update
 from .stage_c import merge
@@ -76,19 +76,19 @@ class StepResult:
 
 
 def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
-              scoring: ScoringModel | None = None, frame: Readings | None = None,
+              estimator: Estimator | None = None, frame: Readings | None = None,
               peers: Sequence[SampleSet] = (), renewal: bool = True,
               with_plan: bool = False) -> StepResult:
     """Advance one agent by one step. ``renewal=False`` keeps the map fixed (method ``static``)."""
-    scoring = scoring or _EMPIRICAL
+    estimator = estimator or _EMPIRICAL
     pos = agent.pos_m
     rstats = RenewalStats()
     if renewal and frame is not None and len(frame.values):
         samples, rstats = renew(samples, frame, pos, agent.t_s, agent.sysid, cfg)
     view = AgentView(agent.sysid, pos, agent.vel_m_s, agent.t_s, agent.step)
-    vu = scoring.update_virtual(samples, view, cfg)
+    vu = estimator.update_virtual(samples, view, cfg)
     samples = replace(samples, sigma_v=np.maximum(np.asarray(vu.sigma_v, float), 0.0))
-    est = scoring.estimate(samples, view, cfg)
+    est = estimator.estimate(samples, view, cfg)
     samples = derive(samples, cfg, mu_est=est.mu)
     samples, removed = coverage_update(samples, pos, est.var, agent.sysid, cfg)
     n_peers = 0
@@ -97,7 +97,7 @@ def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
         samples = merge(samples, list(peers), cfg)
         n_peers = len(peers)
         if samples is not before:
-            est = scoring.estimate(samples, view, cfg)
+            est = estimator.estimate(samples, view, cfg)
             samples = derive(samples, cfg, mu_est=est.mu)
     phi = est.mu + cfg.c1 * est.var + cfg.c2 * samples.sigma_v ** 2
     sel = select_samples(samples.pos_m, pos, phi, samples.ledger, cfg.mass_budget, cfg)
@@ -117,4 +117,4 @@ def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
     return StepResult(cmd, new_agent, samples, est, diag)
 
 
-_EMPIRICAL = EmpiricalScoring()
+_EMPIRICAL = EmpiricalEstimator()

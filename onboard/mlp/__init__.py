@@ -4,11 +4,11 @@ Importing this package does not import torch; torch is loaded when a model objec
 """
 from .errors import FeatureError, MlpError, WeightsFileError
 from .features import FEATURE_NAMES, K_NEIGHBOURS, N_FEATURES, sample_features
-from .scoring import AdaptiveStdConfig, AiScoring, adaptive_target
+from .ai_estimator import AdaptiveStdConfig, AiEstimator, adaptive_target
 from .weights import (FORMAT, FORMAT_VERSION, MeanVarWeights, default_weights_path, load_weights,
                       save_weights)
 
 __all__ = ["FeatureError", "MlpError", "WeightsFileError", "FEATURE_NAMES", "K_NEIGHBOURS",
-           "N_FEATURES", "sample_features", "AdaptiveStdConfig", "AiScoring", "adaptive_target",
+           "N_FEATURES", "sample_features", "AdaptiveStdConfig", "AiEstimator", "adaptive_target",
            "FORMAT", "FORMAT_VERSION", "MeanVarWeights", "default_weights_path", "load_weights",
            "save_weights"]

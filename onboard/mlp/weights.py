@@ -26,7 +26,7 @@ _LAYERS = ("w0", "b0", "w1", "b1", "w2", "b2")
 
 
 def default_weights_path() -> Path:
-    """The shipped weights (trained by ``python -m onboard.mlp.train_meanvar``)."""
+    """The shipped weights (trained by ``python -m experiments.train_meanvar``)."""
     return Path(__file__).resolve().parent / "meanvar_v1.npz"
 
 

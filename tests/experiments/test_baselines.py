@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from onboard.core import D2ocConfig, Readings
-from experiments.baselines import (ErgodicPolicy, GpMapper, LawnmowerMotion, LloydPolicy, SmcBasis,
-                                   SmcState, quantize, strip_tracks, track_xs, voronoi_centroid)
+from experiments.baselines import (GpMapper, SmcBasis, SmcState, quantize, strip_tracks, track_xs,
+                                   voronoi_centroid)
 from experiments.harness import MissionConfig, run_mission
-from experiments.policy import MissionContext, make_policy, method_names
+from experiments.team import MissionContext, make_team, method_names
 from sim_vehicle.world import FootprintSensor, SensorConfig
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 
@@ -57,16 +57,15 @@ def test_lawnmower_flight_covers_area_with_footprint():
     """One survey pass on the real airframe (limiter + quadrotor physics): the footprints (r_s)
     cover the domain but for the corners outside the turns; every waypoint is reached."""
     from scipy.spatial import cKDTree
-    from experiments.baselines import Limiter
     from sim_vehicle.world import QuadParams, initial_state, step_quad
     cfg = D2ocConfig()
     starts = np.column_stack([15.0 + 12.0 * np.arange(5), np.full(5, 15.0)])
-    motion = LawnmowerMotion(cfg, starts)
-    limit = Limiter(cfg, 5)
+    team = make_team("lawnmower", _ctx(cfg, starts, np.ones(5), starts), 700)
+    motion = team.plan.policies[0].motion
     state = initial_state(starts)
     traj = [starts.copy()]
-    for _ in range(700):
-        cmd = limit(motion.velocities(state.pos_m[:, :2]))
+    for k in range(700):
+        cmd = team.command(k, k * cfg.dt_s, state.pos_m[:, :2], state.vel_m_s[:, :2], [None] * 5)
         state = step_quad(state, np.column_stack([cmd, np.zeros(5)]), QuadParams(), cfg.dt_s, np.zeros(2))
         traj.append(state.pos_m[:, :2].copy())
     traj = np.stack(traj, 1)
@@ -94,7 +93,7 @@ def test_lloyd_converges_to_centroidal_voronoi():
     cfg = replace(D2ocConfig(), n_agents=4, comm_radius_m=400.0)
     g = np.stack(np.meshgrid(np.arange(53.125, 150, 6.25), np.arange(53.125, 150, 6.25)), -1).reshape(-1, 2)
     starts = np.array([[60.0, 60.0], [70.0, 62.0], [64.0, 74.0], [80.0, 80.0]])
-    pol = LloydPolicy(_ctx(cfg, g, np.ones(len(g)), starts))
+    pol = make_team("lloyd", _ctx(cfg, g, np.ones(len(g)), starts), 900)
     pos, vel = starts.copy(), np.zeros((4, 2))
 
     def energy(p):
@@ -110,7 +109,8 @@ def test_lloyd_converges_to_centroidal_voronoi():
     want = np.array([[75.0, 75.0], [125.0, 75.0], [75.0, 125.0], [125.0, 125.0]])
     d = np.linalg.norm(pos[:, None] - want[None], axis=-1)
     assert np.all(d.min(1) < 3.0) and len(set(d.argmin(1))) == 4, pos
-    assert np.all(np.linalg.norm(pol.centroids - pos, axis=1) < 1.0)
+    centroids = np.array([p.centroid for p in pol.plan.policies])
+    assert np.all(np.linalg.norm(centroids - pos, axis=1) < 1.0)
     assert energy(pos) < 0.5 * e0
 
 
@@ -159,13 +159,13 @@ def test_ergodic_policy_on_airframe_decreases_metric_and_stays_inside():
     cfg = replace(D2ocConfig(), n_agents=3)
     pts, w = _blob()
     starts = np.array([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0]])
-    pol = ErgodicPolicy(_ctx(cfg, pts, w, starts))
+    pol = make_team("ergodic", _ctx(cfg, pts, w, starts), 1000)
     pos, vel = starts.copy(), np.zeros((3, 2))
     for k in range(1000):
         cmd = pol.command(k, k * cfg.dt_s, pos, vel, [None] * 3)
         vel, pos = cmd, pos + cmd * cfg.dt_s
         assert np.all(pos > -3.0) and np.all(pos < 203.0)
-    phi = [v for _, v in pol.metric_series]
+    phi = [v for _, v in pol.extras()["ergodic_metric"]]
     assert phi[-1] < 0.3 * phi[2]
 
 
@@ -193,11 +193,13 @@ def test_gp_ignores_bad_readings_and_reports_prior_before_data():
     from sim_vehicle.world import build_landfill_scenario
     sc = build_landfill_scenario()
     cfg = D2ocConfig()
-    pol = make_policy("lawnmower-gp", _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:5]))
-    m = pol.maps()
+    team = make_team("lawnmower-gp", _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:5]), 10)
+    m = team.maps()
     assert len(m) == 5 and np.array_equal(m[0][0], sc.prior.points_m)
-    pol.mapper.add(np.array([[np.nan, 3.0], [500.0, 5.0], [10.0, 10.0]]), np.array([1.0, 1.0, np.inf]))
-    assert pol.mapper.cnt.sum() == 0 and not pol.mapper.dirty
+    mapper = team.plan.policies[0].mapper
+    assert all(p.mapper is mapper for p in team.plan.policies)  # one pooled mapper for the team
+    mapper.add(np.array([[np.nan, 3.0], [500.0, 5.0], [10.0, 10.0]]), np.array([1.0, 1.0, np.inf]))
+    assert mapper.cnt.sum() == 0 and not mapper.dirty
 
 
 # ---------------------------------------------------------------- d2oc-known, quantizer
@@ -217,7 +219,7 @@ def test_d2oc_known_uses_the_truth_and_needs_it():
     sc = build_landfill_scenario()
     cfg = D2ocConfig()
     with pytest.raises(ExperimentError):
-        make_policy("d2oc-known", _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:5]))
+        make_team("d2oc-known", _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:5]), 30)
     r = run_mission(MissionConfig(method="d2oc-known", steps=30, eval_every_steps=0, final_cell_m=4.0), sc)
     assert r.w2_map_final < 1.5 * r.w2_floor < r.w2_prior
 
@@ -230,7 +232,7 @@ def test_commands_respect_airframe_limits_and_maps_learn(method):
     sc = build_landfill_scenario()
     cfg = D2ocConfig()
     n = 5
-    pol = make_policy(method, _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:n], seed=3))
+    pol = make_team(method, _ctx(cfg, sc.prior.points_m, sc.prior.weights, sc.start_positions_m[:n], seed=3), 80)
     sensor = FootprintSensor(SensorConfig())
     rng = np.random.default_rng(0)
     pos, vel = sc.start_positions_m[:n].copy(), np.zeros((n, 2))
@@ -254,4 +256,5 @@ def test_commands_respect_airframe_limits_and_maps_learn(method):
         c = pol.extras()["counters"]
         assert c["merges"] > 0  # agents start 12 m apart: Stage C ran over the gated bus
         # the common estimator folded the readings in: the map moved away from the prior
-        assert any(s.n_obs.sum() > 0 for s in pol.est.samples)
+        assert any(s.n_obs.sum() > 0 for s in pol.samples)
+    assert pol.step_errors == 0

@@ -36,7 +36,7 @@ def test_cli_prints_the_table_and_rejects_a_method_without_sample_sets(capsys):
 
 
 def test_pooled_gp_reports_a_gp_map_of_the_same_flights_and_leaves_the_registry_clean(capsys):
-    from experiments.policy import method_names
+    from experiments.team import method_names
     before = method_names()
     assert main(["--field", "plumes", "--method", "random", "--steps", "30", "--pooled-gp"]) == 0
     out = capsys.readouterr().out

@@ -23,6 +23,7 @@ def test_same_seed_same_figures():
     assert a.w2_map_series == b.w2_map_series and a.w2_map_final == b.w2_map_final
     assert np.array_equal(a.trajectories_m, b.trajectories_m)
     assert a.w2_map_final != c.w2_map_final
+    assert a.step_errors == b.step_errors == c.step_errors == 0  # no agent step was held
 
 
 def test_static_keeps_the_prior_map():
@@ -61,6 +62,7 @@ def test_range_gate_decides_whether_samples_cross(r_c, crosses):
 def test_d2oc_maps_better_than_prior_on_shipped_scenario():
     sc = load_scenario()
     r = run_mission(MissionConfig(method="d2oc", steps=1000, eval_every_steps=0, final_cell_m=4.0), sc)
+    assert r.step_errors == 0 and r.extras["counters"]["step_errors"] == 0
     assert r.w2_map_final < r.w2_prior
     assert r.w2_floor < r.w2_map_final
 

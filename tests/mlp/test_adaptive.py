@@ -3,7 +3,7 @@ from dataclasses import replace
 import numpy as np
 
 from onboard.core import AgentView, D2ocConfig
-from onboard.mlp import AdaptiveStdConfig, AiScoring, adaptive_target, sample_features
+from onboard.mlp import AdaptiveStdConfig, AiEstimator, adaptive_target, sample_features
 
 
 def _view(step, cfg, pos=(100.0, 100.0)):
@@ -37,7 +37,7 @@ def test_target_rule(prior_set):
 
 def test_sigma_v_grows_unvisited_and_stops_once_visited(prior_set, cfg):
     a = AdaptiveStdConfig(tau_visit_s=10.0, iters_per_update=1)
-    sc = AiScoring(0, adaptive=a, meanvar=False)
+    sc = AiEstimator(0, adaptive=a, meanvar=False)
     s, _ = _run(sc, prior_set, cfg, 600)            # 120 s, nothing visited
     assert s.sigma_v.mean() > 1.0 and np.all(s.sigma_v <= a.sigma_max)
     visited = np.arange(0, 300, 3)
@@ -50,7 +50,7 @@ def test_sigma_v_grows_unvisited_and_stops_once_visited(prior_set, cfg):
 
 def test_online_update_lowers_the_loss_on_its_batch(prior_set, cfg):
     a = AdaptiveStdConfig()
-    sc = AiScoring(1, adaptive=a, meanvar=False)
+    sc = AiEstimator(1, adaptive=a, meanvar=False)
     s = replace(prior_set, last_visit_s=np.where(np.arange(300) < 150, 290.0, -1.0))
     t = 300.0
     x = np.column_stack([sample_features(s, np.array([50.0, 50.0]), t, cfg), np.zeros(300, np.float32)])
@@ -62,7 +62,7 @@ def test_online_update_lowers_the_loss_on_its_batch(prior_set, cfg):
 
 
 def test_losses_recorded_every_update_period(prior_set, cfg):
-    sc = AiScoring(2, adaptive=AdaptiveStdConfig(update_period_steps=10), meanvar=False)
+    sc = AiEstimator(2, adaptive=AdaptiveStdConfig(update_period_steps=10), meanvar=False)
     _, out = _run(sc, prior_set, cfg, 41)
     steps = [k for k, vu in enumerate(out) if vu.loss is not None]
     assert steps == [10, 20, 30, 40] and [k for k, _ in sc.losses] == steps
@@ -71,7 +71,7 @@ def test_losses_recorded_every_update_period(prior_set, cfg):
 def test_deterministic_under_a_seed(prior_set, cfg):
     runs = []
     for seed in (5, 5, 6):
-        sc = AiScoring(seed, adaptive=AdaptiveStdConfig(tau_visit_s=5.0), meanvar=True)
+        sc = AiEstimator(seed, adaptive=AdaptiveStdConfig(tau_visit_s=5.0), meanvar=True)
         s, out = _run(sc, prior_set, cfg, 120)
         est = sc.estimate(s, _view(120, cfg), cfg)
         runs.append((s.sigma_v, est.mu, [vu.loss for vu in out if vu.loss is not None]))

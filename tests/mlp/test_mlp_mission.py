@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from experiments.harness import MissionConfig, run_mission
-from experiments.policy import method_names
+from experiments.team import method_names
 from experiments.ai_methods import generated_scenario
-from onboard.mlp.train_meanvar import main as train_main
+from experiments.train_meanvar import main as train_main
 
 
 @pytest.fixture(scope="module")

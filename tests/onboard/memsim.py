@@ -8,7 +8,7 @@ from comms import MemoryBus, MemoryTransport
 from comms.dialect import load_mavlink
 from onboard.agent import Agent
 from onboard.config import AgentConfig
-from onboard.core import EmpiricalScoring
+from onboard.core import EmpiricalEstimator
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.simcore import SimCore
 
@@ -33,7 +33,7 @@ class MemWorld:
         for i in range(n):
             cfg = AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", **kw)
             tr = MemoryTransport(self.bus) if transport else None
-            self.agents.append(Agent(cfg, EmpiricalScoring(), "d2oc", tr))
+            self.agents.append(Agent(cfg, EmpiricalEstimator(), "d2oc", tr))
         self._venc = [mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]
         self._aenc = [mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=191) for i in range(n)]
         self._parser = mavlink.MAVLink(None)

@@ -76,6 +76,7 @@ def test_two_agents_fly_exchange_in_range_land_and_improve_the_map(procs, tmp_pa
         assert len(traj) == steps
         assert np.linalg.norm(np.diff(traj, axis=0), axis=1).sum() > 30.0  # it moved
         assert sums[s]["counters"]["setpoints"]["non_finite"] == 0
+        assert sums[s]["counters"]["mission"]["step_errors"] == 0  # no D2OC step was held
     # exchange only within r_c: the tagged positions, and the peer's own trajectory at that time
     n_merges = 0
     for s, other in ((1, 2), (2, 1)):
@@ -119,6 +120,7 @@ def test_ardupilot_vehicle_flown_in_guided_with_no_zenoh_seed_reachable(procs, t
     assert ph[:4] == ["setup", "set_guided", "arming", "takeoff"], ph
     assert "mission" in ph and "enter_offboard" not in ph and ph[-1] == "done", ph
     assert s["counters"]["setpoints"]["sent"] >= 100
+    assert s["counters"]["mission"]["step_errors"] == 0
     from comms.runfolder import read_run
     traj = read_run(out).trajectories[1]
     assert np.linalg.norm(np.diff(traj, axis=0), axis=1).sum() > 5.0

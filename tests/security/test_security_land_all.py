@@ -26,7 +26,7 @@ from groundstation.state import SwarmState
 from groundstation.zenoh_link import ZenohIngest, ZenohMonitor
 from onboard.agent import Agent
 from onboard.config import AgentConfig
-from onboard.core import EmpiricalScoring
+from onboard.core import EmpiricalEstimator
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.modes import FlightMode
 from sim_vehicle.simcore import SimCore
@@ -48,7 +48,7 @@ class SignedWorld:
         self.bus = MemoryBus()
         self.agents = [Agent(AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", n_agents=n,
                                          steps=400, prior_path=PRIOR),
-                             EmpiricalScoring(), "d2oc", MemoryTransport(self.bus)) for i in range(n)]
+                             EmpiricalEstimator(), "d2oc", MemoryTransport(self.bus)) for i in range(n)]
         self.dt_s = self.agents[0].cfg.dt_s
         # each side packs with its own signed encoder and gates what it receives
         self.v_tx = [M.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]

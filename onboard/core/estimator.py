@@ -1,10 +1,10 @@
-"""The scoring interface: where the MLPs plug into D²OC.
+"""The estimator interface: where the MLPs plug into D²OC.
 
-The core asks a :class:`ScoringModel` for the statistics it scores samples with:
+The core asks an :class:`Estimator` for the statistics it scores samples with:
 ``estimate`` returns (μ_j, σ_j²) per sample (MLP-MeanVar, or the empirical statistics), and
 ``update_virtual`` returns the new virtual std σ_v per sample (MLP-AdaptiveStd, or zeros) plus the
 online loss when it trained this step. Implementations are numpy in / numpy out; torch stays in
-``onboard.mlp``. The default :class:`EmpiricalScoring` is the paper's "D²OC without MLP".
+``onboard.mlp``. The default :class:`EmpiricalEstimator` is the paper's "D²OC without MLP".
 """
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ import numpy as np
 from .config import D2ocConfig
 from .samples import SampleSet
 
-__all__ = ["ScoringModel", "Estimates", "VirtualUpdate", "EmpiricalScoring", "AgentView"]
+__all__ = ["Estimator", "Estimates", "VirtualUpdate", "EmpiricalEstimator", "AgentView"]
 
 
 @dataclass(frozen=True)
 class AgentView:
-    """What a scoring model may know about the agent at this step."""
+    """What an estimator may know about the agent at this step."""
 
     sysid: int
     pos_m: np.ndarray
@@ -46,13 +46,13 @@ class VirtualUpdate:
     """Online training loss when the model trained this step, else None."""
 
 
-class ScoringModel(Protocol):
+class Estimator(Protocol):
     def estimate(self, s: SampleSet, agent: AgentView, cfg: D2ocConfig) -> Estimates: ...
 
     def update_virtual(self, s: SampleSet, agent: AgentView, cfg: D2ocConfig) -> VirtualUpdate: ...
 
 
-class EmpiricalScoring:
+class EmpiricalEstimator:
     """Measured statistics, no virtual variance (σ_v = 0): the paper's D²OC without MLP."""
 
     def estimate(self, s: SampleSet, agent: AgentView, cfg: D2ocConfig) -> Estimates:

@@ -1,4 +1,4 @@
-"""``AiScoring``: MLP-MeanVar + MLP-AdaptiveStd behind the core's ScoringModel interface.
+"""``AiEstimator``: MLP-MeanVar + MLP-AdaptiveStd behind the core's Estimator interface.
 
 - ``estimate``: (μ, σ²) of every sample from MLP-MeanVar on the feature vector
   (:mod:`onboard.mlp.features`); with ``meanvar=False`` the empirical statistics (ablation).
@@ -21,10 +21,10 @@ import numpy as np
 
 from onboard.core import AgentView, D2ocConfig, Estimates, SampleSet, VirtualUpdate
 
-from .features import neighbours, sample_features
+from .features import N_FEATURES, neighbours, sample_features
 from .weights import MeanVarWeights, default_weights_path, load_weights
 
-__all__ = ["AdaptiveStdConfig", "AiScoring", "adaptive_target"]
+__all__ = ["AdaptiveStdConfig", "AiEstimator", "adaptive_target"]
 
 
 @dataclass(frozen=True)
@@ -69,13 +69,12 @@ def adaptive_target(s: SampleSet, t_s: float, sigma_v: np.ndarray, cfg: Adaptive
     return np.where(age > cfg.tau_visit_s, grow, 0.0)
 
 
-class AiScoring:
-    """One agent's AI scoring model (one object per agent; not shared)."""
+class AiEstimator:
+    """One agent's AI estimator (one object per agent; not shared)."""
 
     def __init__(self, seed, weights: MeanVarWeights | str | Path | None = None,
                  adaptive: AdaptiveStdConfig = AdaptiveStdConfig(), meanvar: bool = True):
-        from .torch_models import AdaptiveStdNet, MeanVarNet
-        from .features import N_FEATURES
+        from .torch_models import AdaptiveStdNet, MeanVarNet  # torch loads here, not at import (start-up time)
         self.adaptive = adaptive
         self.meanvar = None
         if meanvar:

@@ -13,11 +13,11 @@ from typing import Callable, Protocol
 import numpy as np
 
 from comms import Keys, LossyTransport, MemoryBus, MemoryTransport
-from onboard.core import (AgentState, D2ocConfig, EmpiricalScoring, Readings, SampleSet,
-                          ScoringModel, d2oc_step, from_prior, initial_agent)
+from onboard.core import (AgentState, D2ocConfig, EmpiricalEstimator, Readings, SampleSet,
+                          Estimator, d2oc_step, from_prior, initial_agent)
 from onboard.wire import PeerExchange
 
-from .errors import UnknownMethodError
+from experiments.errors import UnknownMethodError
 
 __all__ = ["MissionContext", "Policy", "register", "make_policy", "method_names", "D2ocPolicy"]
 
@@ -72,7 +72,7 @@ def make_policy(name: str, ctx: MissionContext) -> Policy:
 def _load_optional() -> None:
     """Import modules that register more methods (AI scoring, baselines) if they are present."""
     import importlib
-    for mod in ("experiments.ai_methods", "experiments.baselines"):
+    for mod in ("legacy_path.ai_methods", "legacy_path.baselines"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:
@@ -83,7 +83,7 @@ def _load_optional() -> None:
 class D2ocPolicy:
     """N agents running the D²OC core with range-gated exchange over the in-memory bus."""
 
-    def __init__(self, ctx: MissionContext, scoring_factory: Callable[[int], ScoringModel],
+    def __init__(self, ctx: MissionContext, scoring_factory: Callable[[int], Estimator],
                  renewal: bool = True, prior_points=None, prior_weights=None):
         self.cfg = cfg = ctx.cfg
         n = len(ctx.start_positions_m)
@@ -122,7 +122,7 @@ class D2ocPolicy:
         for i in range(n):
             a = replace(self.agents[i], pos_m=np.asarray(pos_m[i], float).copy(),
                         vel_m_s=np.asarray(vel_m_s[i], float).copy(), t_s=t_s)
-            peers = self.exchange[i].take_fresh() if merge_now else []
+            peers = [p.samples for p in self.exchange[i].take_fresh()] if merge_now else []
             r = d2oc_step(a, self.samples[i], cfg, self.scoring[i], frames[i], peers,
                           renewal=self.renewal)
             self.agents[i], self.samples[i] = r.agent, r.samples
@@ -154,8 +154,8 @@ class D2ocPolicy:
         return out
 
 
-def _empirical(_sysid: int) -> ScoringModel:
-    return EmpiricalScoring()
+def _empirical(_sysid: int) -> Estimator:
+    return EmpiricalEstimator()
 
 
 register("d2oc", lambda ctx: D2ocPolicy(ctx, _empirical, renewal=True))

@@ -1,4 +1,4 @@
-"""Train MLP-MeanVar offline from synthetic missions: ``python -m onboard.mlp.train_meanvar --out FILE``.
+"""Train MLP-MeanVar offline from synthetic missions: ``python -m experiments.train_meanvar --out FILE``.
 
 Data: missions of the in-process harness (5 agents, D²OC; every other mission with
 MLP-AdaptiveStd so the data also holds the states of exploring agents) on generated vent fields
@@ -6,71 +6,72 @@ MLP-AdaptiveStd so the data also holds the states of exploring agents) on genera
 generator and footprint sensor noise model, never the shipped landfill field). Every
 ``--snap-every`` steps each agent's sample set is turned into feature rows
 (:mod:`onboard.mlp.features`) with the target = true field value at the sample position
-(relative units). Training: Gaussian NLL of [μ, log σ²], Adam, seeded. Held-out fields
+(relative units); the missions are ``experiments.harness.run_mission`` with an observer. Training: Gaussian NLL of [μ, log σ²], Adam, seeded. Held-out fields
 (``--eval-seed0 ...``) give the RMSE of μ_MLP and of the empirical mean against the truth and the
 calibration of σ², written into the weights file.
 
-This is an offline developer tool: it is the one place in ``onboard`` that imports the simulated
-world and the harness (lazily, inside functions); the agent never imports this module.
+An offline developer tool of the experiments: it writes the weights file the agent loads
+(``onboard.mlp.default_weights_path``, format ``onboard.mlp.weights``).
 """
 from __future__ import annotations
 
 import argparse
 import logging
+import multiprocessing as mp
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+import torch
+from torch import nn
 
-from .errors import MlpError
-from .features import sample_features
-from .weights import MeanVarWeights, save_weights
+from onboard.core import D2ocConfig
+from onboard.mlp import MeanVarWeights, MlpError, sample_features, save_weights
+from onboard.mlp.torch_models import MeanVarNet, configure_torch, mlp_body, numpy_init
+
+from .ai_methods import generated_scenario
+from .harness import MissionConfig, run_mission
 
 log = logging.getLogger(__name__)
 
 
-def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: float) -> dict:
-    """One synthetic mission → feature rows, targets and the empirical baselines."""
-    from onboard.core import D2ocConfig, Readings
-    from onboard.mlp.torch_models import configure_torch
-    from experiments.ai_methods import generated_scenario, ai_policy
-    from experiments.policy import D2ocPolicy, MissionContext, _empirical
-    from sim_vehicle.world import FootprintSensor, QuadParams, initial_state, step_quad
+class _Snapshots:
+    """Harness observer: every ``snap_every`` steps, each agent's sample set as feature rows."""
 
+    def __init__(self, sc, cfg: D2ocConfig, seed: int, snap_every: int, row_frac: float):
+        self.sc, self.cfg, self.snap_every, self.row_frac = sc, cfg, snap_every, row_frac
+        self.sub = np.random.default_rng([seed, 99])
+        self.rows: dict[str, list] = {k: [] for k in ("x", "y", "mu_emp", "var_emp", "n_obs")}
+
+    def __call__(self, k: int, frames: list, team) -> None:
+        if (k + 1) % self.snap_every:
+            return
+        cfg, r = self.cfg, self.rows
+        for m in team.missions:
+            s, a = m.samples, m.agent
+            keep = self.sub.random(s.n) < self.row_frac
+            r["x"].append(sample_features(s, a.pos_m, a.t_s, cfg)[keep])
+            r["y"].append(self.sc.field.value_at(s.pos_m[keep]) / cfg.uniform_density)
+            r["mu_emp"].append(s.mu[keep])
+            r["var_emp"].append(s.belief_var(cfg)[keep])
+            r["n_obs"].append(s.n_obs[keep])
+
+    def data(self) -> dict:
+        return {k: (np.vstack(v) if k == "x" else np.concatenate(v)) for k, v in self.rows.items()}
+
+
+def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: float) -> dict:
+    """One synthetic mission of the in-process harness → feature rows, targets and the empirical
+    baselines. ``adaptive``: the agents fly with MLP-AdaptiveStd only (``d2oc-adaptive``)."""
     configure_torch()
     sc = generated_scenario(seed)
     cfg = D2ocConfig()
-    n = cfg.n_agents
-    starts = sc.start_positions_m[:n]
-    ctx = MissionContext(cfg=cfg, prior_points_m=sc.prior.points_m, prior_weights=sc.prior.weights,
-                         start_positions_m=starts, seed=seed)
-    policy = ai_policy(ctx, meanvar=False, adaptive=True) if adaptive else D2ocPolicy(ctx, _empirical)
-    sensor, quad = FootprintSensor(), QuadParams()
-    rngs = [np.random.default_rng([seed, 1, i]) for i in range(n)]
-    sub = np.random.default_rng([seed, 99])
-    state = initial_state(starts)
-    feats, tgt, mu_e, var_e, nobs = [], [], [], [], []
-    for k in range(steps):
-        xy = state.pos_m[:, :2]
-        frames = []
-        for i in range(n):
-            fr = sensor.read(xy[i], sc.field, rngs[i])
-            frames.append(Readings(xy[i] + fr.offsets_m, fr.values))
-        cmds = policy.command(k, k * cfg.dt_s, xy, state.vel_m_s[:, :2], frames)
-        if (k + 1) % snap_every == 0:
-            for i in range(n):
-                s, a = policy.samples[i], policy.agents[i]
-                keep = sub.random(s.n) < row_frac
-                f = sample_features(s, a.pos_m, a.t_s, cfg)
-                feats.append(f[keep])
-                tgt.append(sc.field.value_at(s.pos_m[keep]) / cfg.uniform_density)
-                mu_e.append(s.mu[keep])
-                var_e.append(s.belief_var(cfg)[keep])
-                nobs.append(s.n_obs[keep])
-        state = step_quad(state, np.column_stack([cmds, np.zeros(n)]), quad, cfg.dt_s)
-    return {"x": np.vstack(feats), "y": np.concatenate(tgt), "mu_emp": np.concatenate(mu_e),
-            "var_emp": np.concatenate(var_e), "n_obs": np.concatenate(nobs)}
+    snaps = _Snapshots(sc, cfg, seed, snap_every, row_frac)
+    mc = MissionConfig(method="d2oc-adaptive" if adaptive else "d2oc", n_agents=cfg.n_agents,
+                       steps=steps, seed=seed, evaluate=False, d2oc=cfg)
+    run_mission(mc, sc, observer=snaps)
+    return snaps.data()
 
 
 def _collect_args(a):
@@ -82,7 +83,6 @@ def gather(seeds: list[int], steps: int, snap_every: int, row_frac: float, worke
     parts = []
     t0 = time.perf_counter()
     if workers > 1:
-        import multiprocessing as mp
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
             for i, p in enumerate(ex.map(_collect_args, jobs)):
                 parts.append(p)
@@ -99,9 +99,6 @@ def gather(seeds: list[int], steps: int, snap_every: int, row_frac: float, worke
 def fit(x: np.ndarray, y: np.ndarray, seed: int, epochs: int, out_scale: float = 10.0,
         batch: int = 512, lr: float = 1e-3) -> dict:
     """Gaussian-NLL training of the 2×64 body; returns the numpy layer dict."""
-    import torch
-    from torch import nn
-    from .torch_models import configure_torch, mlp_body, numpy_init
     configure_torch()
     torch.manual_seed(seed)
     net = mlp_body(x.shape[1], 2)
@@ -135,7 +132,6 @@ def fit(x: np.ndarray, y: np.ndarray, seed: int, epochs: int, out_scale: float =
 
 def evaluate(w: MeanVarWeights, data: dict) -> dict:
     """Held-out comparison of MLP-MeanVar with the empirical statistics (relative units)."""
-    from .torch_models import MeanVarNet
     mu, var = MeanVarNet(w).predict(data["x"])
     y, me, ve = data["y"], data["mu_emp"], data["var_emp"]
     meas = data["n_obs"] > 0
@@ -166,7 +162,7 @@ def print_eval(ev: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m onboard.mlp.train_meanvar", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.train_meanvar", description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, help="weights file to write (.npz)")
     ap.add_argument("--missions", type=int, default=16, help="training missions (one generated field each)")
     ap.add_argument("--seed0", type=int, default=1000, help="first training field seed")
@@ -196,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         ho = gather(eval_seeds, a.steps, a.snap_every, a.row_frac, a.workers)
         print(f"training on {len(tr['y'])} rows ...", flush=True)
         layers = fit(tr["x"], tr["y"], a.seed, a.epochs)
-        cmd = "python -m onboard.mlp.train_meanvar " + " ".join(argv if argv is not None else sys.argv[1:])
+        cmd = "python -m experiments.train_meanvar " + " ".join(argv if argv is not None else sys.argv[1:])
         w = MeanVarWeights(layers=layers, out_scale=10.0, meta={})
         ev = evaluate(w, ho)
         meta = {"train_command": cmd, "train_field_seeds": train_seeds, "heldout_field_seeds": eval_seeds,

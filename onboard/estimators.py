@@ -1,0 +1,32 @@
+"""Which estimator the agent flies with: the MLPs (d2oc-ai) or the empirical statistics (d2oc)."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from .core import EmpiricalEstimator, Estimator
+
+__all__ = ["make_estimator"]
+
+log = logging.getLogger(__name__)
+
+
+def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int) -> tuple[Estimator, str]:
+    """(estimator, method name). ``--no-ai`` or a missing AI module gives EmpiricalEstimator
+    ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as the in-process harness
+    builds it (``experiments.ai_methods``: torch generator seeded from [seed, 7, sysid])."""
+    if no_ai:
+        return EmpiricalEstimator(), "d2oc"
+    try:
+        from onboard import mlp  # the AI module is optional: without it the agent flies d2oc
+    except ImportError as exc:
+        log.warning("agent %d: AI module unavailable (%s); flying d2oc without MLPs", sysid, exc)
+        return EmpiricalEstimator(), "d2oc"
+    try:
+        w = mlp.load_weights(weights or mlp.default_weights_path())
+        return mlp.AiEstimator([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(), meanvar=True), "d2oc-ai"
+    except (OSError, ValueError, ImportError) as exc:
+        if weights is not None:
+            raise
+        log.warning("agent %d: cannot build the MLPs (%s); flying d2oc without MLPs", sysid, exc)
+        return EmpiricalEstimator(), "d2oc"
