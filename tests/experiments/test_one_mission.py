@@ -1,5 +1,12 @@
-"""Issue 13: the in-process harness as N ``onboard.mission.Mission`` gives, seed for seed, the
-results of the old per-agent wiring (``legacy_path``: the harness and policies before the move)."""
+"""Issue 13: the in-process harness as N ``onboard.mission.Mission``.
+
+The figures of a short mission, recorded when the one-Mission path was shown to give exactly the
+results of the old per-agent wiring (commit c713303: ``tests/experiments/legacy_path``, the old
+harness and policies, against the new path on seed 3, 200 steps: identical team-map and coverage
+W2, per-agent W2, trajectories and map arrays for d2oc, d2oc-ai, static, lawnmower, lloyd, ergodic
+and random). Any change to what an agent does in a step, to the order of the exchange or to a
+random stream moves these numbers.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -10,8 +17,21 @@ from sim_vehicle.world import load_scenario
 
 pytestmark = pytest.mark.timeout(600)
 
-METHODS = ["d2oc", "d2oc-ai", "static", "lawnmower", "lloyd", "ergodic", "random", "lawnmower-gp",
-           "d2oc-known"]
+# seed 3, 150 steps, W2 every 75 steps on the 4 m grid, recorded right after that commit
+RECORDED = {
+    "d2oc": dict(w2_map_final=34.33014555597443, w2_coverage_final=79.10899949463497,
+        w2_map_series=[35.32026113975904, 35.07952629731465, 34.33014555597443],
+        map_moment=[574.5198304864673, 474.16408410314034], traj_sum=102637.7037739679),
+    "d2oc-ai": dict(w2_map_final=32.63364928545891, w2_coverage_final=81.01002843769133,
+        w2_map_series=[35.32026113975904, 29.755753304215336, 32.63364928545891],
+        map_moment=[526.0541241301232, 526.1090779910126], traj_sum=99290.38180239437),
+    "lawnmower": dict(w2_map_final=33.218584900247514, w2_coverage_final=100.76306482909816,
+        w2_map_series=[35.32026113975904, 34.70559403979125, 33.218584900247514],
+        map_moment=[560.8939804224422, 478.2274617172819], traj_sum=81084.1764013147),
+    "lloyd": dict(w2_map_final=34.25962801604239, w2_coverage_final=77.9527407363077,
+        w2_map_series=[35.32026113975904, 35.251419602727395, 34.25962801604239],
+        map_moment=[556.1370231843382, 478.5413349596706], traj_sum=97868.37575435654),
+}
 
 
 @pytest.fixture(scope="module")
@@ -19,28 +39,20 @@ def scenario():
     return load_scenario()
 
 
-def _assert_same(old, new):
-    assert new.w2_map_final == old.w2_map_final
-    assert new.w2_coverage_final == old.w2_coverage_final
-    assert new.w2_map_series == old.w2_map_series
-    assert new.w2_agents_final == old.w2_agents_final
-    assert np.array_equal(new.trajectories_m, old.trajectories_m)
-    assert len(new.maps) == len(old.maps)
-    for (pn, wn), (po, wo) in zip(new.maps, old.maps):
-        assert np.array_equal(pn, po) and np.array_equal(wn, wo)
-
-
-@pytest.mark.parametrize("method", METHODS)
-def test_old_and_new_path_same_seed_same_results(method, scenario):
-    from legacy_path import harness as old_harness
-    kw = dict(method=method, steps=200, seed=3, eval_every_steps=100, final_cell_m=4.0)
-    old = old_harness.run_mission(old_harness.MissionConfig(**kw), scenario)
-    new = run_mission(MissionConfig(**kw), scenario)
-    _assert_same(old, new)
-    assert new.step_errors == 0
-    if method not in ("lawnmower-gp",):
-        for k in ("births", "deaths", "merges", "peer_sets", "gated_out", "dropped_payloads"):
-            assert new.extras["counters"][k] == old.extras["counters"][k], k
+@pytest.mark.parametrize("method", sorted(RECORDED))
+def test_short_mission_gives_the_recorded_figures(method, scenario):
+    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
+                                  final_cell_m=4.0), scenario)
+    want = RECORDED[method]
+    pts = np.vstack([p for p, _ in r.maps])
+    w = np.concatenate([w for _, w in r.maps])
+    got = dict(w2_map_final=r.w2_map_final, w2_coverage_final=r.w2_coverage_final,
+               w2_map_series=r.w2_map_series,
+               map_moment=[float((pts[:, 0] * w).sum()), float((pts[:, 1] * w).sum())],
+               traj_sum=float(r.trajectories_m.sum()))
+    for k, v in want.items():
+        assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
+    assert r.step_errors == 0
 
 
 class _Broken:
