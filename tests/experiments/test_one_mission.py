@@ -4,7 +4,7 @@ The figures of a short mission, recorded when the one-Mission path was shown to 
 results of the old per-agent wiring (commit c713303: ``tests/experiments/legacy_path``, the old
 harness and policies, against the new path on seed 3, 200 steps: identical team-map and coverage
 W2, per-agent W2, trajectories and map arrays for d2oc, d2oc-ai, static, lawnmower, lloyd, ergodic
-and random). Any change to what an agent does in a step, to the order of the exchange or to a
+and random; lawnmower-gp and d2oc-known likewise on 80 steps). Any change to what an agent does in a step, to the order of the exchange or to a
 random stream moves these numbers.
 """
 from __future__ import annotations
