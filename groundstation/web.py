@@ -4,14 +4,28 @@ Routes: ``/`` the page, ``/static/*`` its JS and CSS (shipped in the package, no
 ``/api/state`` one snapshot, ``/api/field`` the ground truth (when known) as a small grid,
 ``/ws`` a WebSocket pushing the coalesced snapshot at ``rate_hz``, and ``POST /api/command``
 ``{"action": "hold|land|rtl", "sysid": 0|N}`` (the page asks for confirmation before it posts).
+
+Against cross-site request forgery and DNS rebinding (docs/SECURITY.md, "Dashboard"): every
+request must carry a ``Host`` that names the bound address and port; ``/ws`` and the command
+endpoint refuse a foreign ``Origin``; the command endpoint also needs the per-run token in the
+``X-D2OC-Token`` header. The token is printed with the URL (``http://127.0.0.1:8080/?token=...``);
+the page opened with it (or with the HttpOnly, SameSite=Strict cookie set on that first load)
+gets the token in a ``<meta>`` tag, which the page's script sends with each command.
 """
 from __future__ import annotations
 
 import asyncio
+import hmac
+import html
+import ipaddress
 import json
 import logging
+import math
+import secrets
+import socket
 import threading
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -19,13 +33,17 @@ from typing import Callable
 import numpy as np
 from aiohttp import WSMsgType, web
 
-from .errors import CommandError
+from .errors import CommandError, ConfigError
 from .state import SwarmState
 
-__all__ = ["WebConfig", "WebServer", "field_payload"]
+__all__ = ["WebConfig", "WebServer", "field_payload", "TOKEN_HEADER"]
 
 log = logging.getLogger(__name__)
 STATIC_DIR = Path(__file__).with_name("static")
+TOKEN_HEADER = "X-D2OC-Token"
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+_SECURITY_HEADERS = {"X-Frame-Options": "DENY", "Content-Security-Policy": "frame-ancestors 'none'",
+                     "X-Content-Type-Options": "nosniff", "Referrer-Policy": "no-referrer"}
 
 
 @dataclass(frozen=True)
@@ -38,6 +56,22 @@ class WebConfig:
     """HTTP port (0 = any free port; see ``WebServer.port`` after start)."""
     rate_hz: float = 4.0
     """Snapshots per second pushed to each browser."""
+    token: str = dataclasses.field(default="", repr=False)
+    """Command token; "" = a fresh random one per run (``WebServer.token``)."""
+    allowed_hosts: tuple[str, ...] = ()
+    """Extra host names the browser may use (``Host`` header), e.g. the laptop's name when bound
+    to 0.0.0.0; the bound address and, on loopback or a wildcard bind, 127.0.0.1/localhost/[::1]
+    are always allowed."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.host, str) or not self.host.strip():
+            raise ConfigError(f"dashboard host must be a non-empty address, got {self.host!r}")
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 0 <= self.port <= 65535:
+            raise ConfigError(f"dashboard port must be an integer in 0..65535, got {self.port!r}")
+        if not (isinstance(self.rate_hz, (int, float)) and math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError(f"dashboard rate_hz must be a positive number, got {self.rate_hz!r}")
+        if self.token and len(self.token) < 16:
+            raise ConfigError("dashboard token must be at least 16 characters")
 
 
 def field_payload(field, max_cells: int = 100) -> dict:
@@ -70,10 +104,61 @@ class WebServer:
         self._ready = threading.Event()
         self._stop: asyncio.Event | None = None
         self._error: BaseException | None = None
+        self.token = cfg.token or secrets.token_urlsafe(32)
+        self.refused: dict[str, int] = {}
+        """Requests refused by the Host / Origin / token checks, by reason (for logs and tests)."""
+
+    # ---------------------------------------------------------------- access checks
+    def allowed_hosts(self) -> set[str]:
+        """``host:port`` values the ``Host`` header may take (DNS-rebinding guard)."""
+        names = {self.cfg.host, *self.cfg.allowed_hosts}
+        try:
+            ip = ipaddress.ip_address(self.cfg.host)
+        except ValueError:
+            ip = None
+        if ip is not None and ip.version == 6:
+            names.add(f"[{self.cfg.host}]")
+            names.discard(self.cfg.host)
+        if ip is not None and (ip.is_loopback or ip.is_unspecified):
+            names.update(LOOPBACK_NAMES)
+        if ip is not None and ip.is_unspecified:
+            names.update({socket.gethostname(), socket.getfqdn()})
+        return {f"{n.lower()}:{self.port}" for n in names}
+
+    def allowed_origins(self) -> set[str]:
+        return {f"http://{h}" for h in self.allowed_hosts()}
+
+    def _refuse(self, reason: str, request) -> web.Response:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+        log.warning("dashboard: refused %s %s: %s (Host %r, Origin %r)", request.method, request.path, reason,
+                    request.headers.get("Host"), request.headers.get("Origin"))
+        return web.json_response({"ok": False, "error": f"forbidden: {reason}"}, status=403,
+                                 headers=_SECURITY_HEADERS)
+
+    def _origin_ok(self, request) -> bool:
+        """No Origin (not a browser, or a same-origin GET) or exactly our own origin."""
+        origin = request.headers.get("Origin")
+        return origin is None or origin.lower() in self.allowed_origins()
+
+    def _token_ok(self, presented: str | None) -> bool:
+        return bool(presented) and hmac.compare_digest(presented.encode(), self.token.encode())
+
+    @property
+    def cookie_name(self) -> str:
+        return f"d2oc_token_{self.port}"     # cookies ignore ports: one name per dashboard
+
+    @web.middleware
+    async def _guard(self, request, handler):
+        if request.headers.get("Host", "").lower() not in self.allowed_hosts():
+            return self._refuse("unexpected Host header", request)
+        response = await handler(request)
+        if not response.prepared:            # a WebSocket has sent its headers already
+            response.headers.update(_SECURITY_HEADERS)
+        return response
 
     # ---------------------------------------------------------------- app
     def app(self) -> web.Application:
-        app = web.Application()
+        app = web.Application(middlewares=[self._guard])
         app.router.add_get("/", self._index)
         app.router.add_get("/api/state", self._state)
         app.router.add_get("/api/field", self._field)
@@ -83,8 +168,17 @@ class WebServer:
         return app
 
     async def _index(self, request) -> web.Response:
-        html = (STATIC_DIR / "index.html").read_text().replace("{{TITLE}}", self.title)
-        return web.Response(text=html, content_type="text/html")
+        """The page; with ``?token=`` (or the cookie of that first load) it carries the token."""
+        url_token = request.query.get("token")
+        if url_token is not None and not self._token_ok(url_token):
+            return self._refuse("wrong token in the URL", request)
+        authed = url_token is not None or self._token_ok(request.cookies.get(self.cookie_name))
+        page = (STATIC_DIR / "index.html").read_text()
+        page = page.replace("{{TITLE}}", html.escape(self.title)).replace("{{TOKEN}}", self.token if authed else "")
+        resp = web.Response(text=page, content_type="text/html", headers={"Cache-Control": "no-store"})
+        if url_token is not None:
+            resp.set_cookie(self.cookie_name, self.token, httponly=True, samesite="Strict", path="/")
+        return resp
 
     def _snapshot_json(self) -> str:
         snap = self.state.snapshot(self.clock())
@@ -99,6 +193,13 @@ class WebServer:
         return web.Response(text=self.field_json, content_type="application/json")
 
     async def _command(self, request) -> web.Response:
+        if not self._origin_ok(request):
+            return self._refuse("cross-origin command", request)
+        if not self._token_ok(request.headers.get(TOKEN_HEADER)):
+            return self._refuse(f"missing or wrong {TOKEN_HEADER}", request)
+        if request.content_type != "application/json":
+            return web.json_response({"ok": False, "error": "commands are JSON (Content-Type: application/json)"},
+                                     status=415)
         if self.commander is None:
             return web.json_response({"ok": False, "error": "commands are disabled (replay)"}, status=409)
         try:
@@ -113,7 +214,9 @@ class WebServer:
             return web.json_response({"ok": False, "error": str(exc)}, status=400)
         return web.json_response({"ok": True, **result})
 
-    async def _ws(self, request) -> web.WebSocketResponse:
+    async def _ws(self, request) -> web.StreamResponse:
+        if not self._origin_ok(request):        # WebSockets are not bound by the same-origin policy
+            return self._refuse("cross-origin WebSocket", request)
         ws = web.WebSocketResponse(heartbeat=10.0)
         await ws.prepare(request)
         self.clients.add(ws)
@@ -186,12 +289,19 @@ class WebServer:
             raise TimeoutError("dashboard server did not start")
         if self._error is not None:
             raise self._error
-        log.info("dashboard on http://%s:%d/", self.cfg.host, self.port)
+        log.info("dashboard on %s", self.url)
         return self
 
     @property
+    def base_url(self) -> str:
+        """The page without the token (read-only view)."""
+        host = f"[{self.cfg.host}]" if ":" in self.cfg.host else self.cfg.host
+        return f"http://{host}:{self.port}/"
+
+    @property
     def url(self) -> str:
-        return f"http://{self.cfg.host}:{self.port}/"
+        """The page with the command token, as printed in the log (open this one)."""
+        return f"{self.base_url}?token={self.token}"
 
     def close(self) -> None:
         if self._loop is not None and self._stop is not None and self._thread.is_alive():

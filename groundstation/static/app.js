@@ -5,6 +5,14 @@
   const gs = { snapshots: 0, last: null, field: null, fieldImg: null, markers: {}, w2Points: 0, commandsSent: [] };
   window.__gs = gs;
   const $ = (id) => document.getElementById(id);
+  // The command token: the server put it in the page (opened with ?token=..., or with the cookie
+  // of that first load). Drop it from the address bar so it does not end up in the history.
+  const meta = document.querySelector('meta[name="d2oc-token"]');
+  const token = meta ? meta.content : "";
+  gs.hasToken = token.length > 0;
+  if (new URLSearchParams(location.search).has("token")) history.replaceState(null, "", location.pathname);
+  if (!gs.hasToken) $("readonly").classList.remove("hidden");
+  const canCommand = (s) => s.commands_enabled && gs.hasToken;
   const color = (sysid) => COLORS[(sysid - 1) % COLORS.length];
   const fmt = (v, nd) => (v === null || v === undefined || Number.isNaN(v)) ? "-" : Number(v).toFixed(nd);
 
@@ -152,7 +160,7 @@
       const tdc = document.createElement("td");
       for (const act of ["hold", "rtl", "land"]) {
         const b = document.createElement("button"); b.className = "small cmd" + (act === "land" ? " danger" : "");
-        b.textContent = act; b.dataset.action = act; b.dataset.sysid = sysid; b.disabled = !s.commands_enabled || !v;
+        b.textContent = act; b.dataset.action = act; b.dataset.sysid = sysid; b.disabled = !canCommand(s) || !v;
         tdc.appendChild(b);
       }
       tr.appendChild(tdc);
@@ -177,7 +185,7 @@
     const w = s.series.w2_map.filter((v) => v !== null);
     $("w2team").textContent = w.length ? fmt(w[w.length - 1], 2) + " m" : "-";
     $("coverage").textContent = fmt(100 * s.coverage_progress, 0) + " %";
-    for (const b of document.querySelectorAll("header button.cmd")) b.disabled = !s.commands_enabled;
+    for (const b of document.querySelectorAll("header button.cmd")) b.disabled = !canCommand(s);
   }
 
   function render(s) {
@@ -203,7 +211,8 @@
   $("confirm-yes").addEventListener("click", () => {
     if (!pending) return;
     const req = pending; closeConfirm();
-    fetch("/api/command", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(req) })
+    fetch("/api/command", { method: "POST", headers: { "Content-Type": "application/json", "X-D2OC-Token": token },
+                           body: JSON.stringify(req), credentials: "same-origin" })
       .then((r) => r.json()).then((res) => { gs.commandsSent.push({ req: req, res: res }); if (!res.ok) console.warn("command refused:", res.error); })
       .catch((e) => console.warn("command failed", e));
   });

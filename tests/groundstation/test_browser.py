@@ -8,11 +8,10 @@ import shutil
 
 import pytest
 
-from gs_helpers import wait_for
+from testdeps import require_chromium
 
-CHROMIUM = "/usr/bin/chromium"
-pytestmark = [pytest.mark.timeout(120),
-              pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="Debian chromium not installed")]
+CHROMIUM = require_chromium()    # a test dependency: missing = the run fails, not a skip
+pytestmark = [pytest.mark.timeout(120)]
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run"]
 
@@ -31,6 +30,7 @@ def test_dashboard_live_mission(live_mission, tmp_path):
             page = ctx.new_page()
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
+            assert "?token=" in mon.url and mon.p.web.token in mon.url   # the URL printed in the log
             page.goto(mon.url)
             # vehicle rows appear
             for sysid in (1, 2, 3):

@@ -88,6 +88,10 @@ def test_monitor_cli_serves_page_and_state_then_writes_run_folder(tmp_path):
                           "--http-port", "18092", "--out", str(out), "--duration-s", "6", "--log-level", "WARNING"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        first = p.stdout.readline()      # "dashboard: http://127.0.0.1:18092/?token=...  recording to ..."
+        assert first.startswith("dashboard: http://127.0.0.1:18092/?token="), first
+        token = first.split("?token=")[1].split()[0]
+
         def page():
             try:
                 return urllib.request.urlopen("http://127.0.0.1:18092/", timeout=2).read().decode()
@@ -99,12 +103,14 @@ def test_monitor_cli_serves_page_and_state_then_writes_run_folder(tmp_path):
         assert "WebSocket" in js and "http" not in js.replace("https:", "")
         st = json.loads(urllib.request.urlopen("http://127.0.0.1:18092/api/state", timeout=2).read())
         assert st["vehicles"] == [] and st["commands_enabled"] is True
-        req = urllib.request.Request("http://127.0.0.1:18092/api/command", data=b'{"action": "explode"}',
-                                    headers={"Content-Type": "application/json"})
-        with pytest.raises(urllib.error.HTTPError) as exc:
-            urllib.request.urlopen(req, timeout=5)
-        assert exc.value.code == 400 and "unknown action" in exc.value.read().decode()
+        for headers, code, text in (({}, 403, "X-D2OC-Token"), ({"X-D2OC-Token": token}, 400, "unknown action")):
+            req = urllib.request.Request("http://127.0.0.1:18092/api/command", data=b'{"action": "explode"}',
+                                        headers={"Content-Type": "application/json", **headers})
+            with pytest.raises(urllib.error.HTTPError) as exc:
+                urllib.request.urlopen(req, timeout=5)
+            assert exc.value.code == code and text in exc.value.read().decode()
         stdout, stderr = p.communicate(timeout=40)
+        stdout = first + stdout
     finally:
         if p.poll() is None:
             p.kill()
