@@ -83,8 +83,12 @@ def test_signed_agent_flies_a_short_mission_on_the_keyed_vehicle(keyed_sim, keyd
         gcs.close()
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    text = json.dumps(summary)
-    assert "mission" in text and "done" in text
+    # the whole mission flew and ended on the ground (end action land), not a signal or an error
+    assert summary["exit"]["code"] == 0 and summary["exit"]["phase"] == "done", summary["exit"]
+    assert summary["steps_done"] == summary["steps_total"] == 15, (summary["steps_done"], summary["steps_total"])
+    phases = [t["new"] for t in summary["transitions"]]
+    assert "mission" in phases and phases.index("mission") < phases.index("landing") < phases.index("done"), phases
+    assert summary["exit"]["reason"] in ("done: disarmed", "done: on the ground, disarmed"), summary["exit"]
     after = _counts(keyed_sim)
     assert after.get("signed_ok", 0) - before.get("signed_ok", 0) > 50  # its setpoints and commands
     assert after.get("unsigned", 0) == before.get("unsigned", 0)  # the agent sent nothing unsigned

@@ -84,8 +84,8 @@ def _intruder_gets_nothing(honest, cfg: ZenohConfig, tag: bytes) -> None:
     a1, gcs, sinks = honest
     bad = ZenohTransport(cfg, "intruder")
     try:
-        if not bad.wait_open(3.0):
-            return  # could not even open a session: nothing can flow
+        # the intruder's own session must open (its connects are retried), else the test tries nothing
+        assert bad.wait_open(5.0), "the intruder's session did not open: the test would prove nothing"
         heard = Sink()
         bad.subscribe(f"d2oc/{SWARM}/**", heard, history=False)
         time.sleep(1.0)
@@ -99,6 +99,7 @@ def _intruder_gets_nothing(honest, cfg: ZenohConfig, tag: bytes) -> None:
         assert bad_zid not in _peers(a1) and bad_zid not in _peers(gcs)
         assert tag not in sinks["agent1"].payloads() | sinks["gcs"].payloads()
         assert heard.payloads() <= {tag}, f"intruder received {heard.payloads() - {tag}}"  # only its own puts
+        assert not [p for _, p in heard.items if p.startswith(b"genuine-")], "intruder got honest traffic"
     finally:
         bad.close()
 
@@ -120,7 +121,7 @@ def test_tls_peer_without_certificate_gets_nothing(honest, keydir):
 
     cfg = NoCert(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
                     if f.name not in ("listen_endpoints", "connect_endpoints")},
-                 listen_endpoints=("tls/127.0.0.1:17711",),
+                 listen_endpoints=(),       # connect-only: a TLS listener without a certificate cannot open
                  connect_endpoints=("tls/127.0.0.1:17701", "tls/127.0.0.1:17702"))
     _intruder_gets_nothing(honest, cfg, b"nocert")
 
