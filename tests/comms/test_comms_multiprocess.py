@@ -2,7 +2,8 @@
 
 Five agent peers meet through one seed endpoint, mesh and exchange; a late ground station gets
 every agent's latest sample set; a killed peer's presence drops at once, a frozen one (SIGSTOP)
-within the link lease and comes back when thawed; thousands of hostile payloads are all dropped while valid traffic flows.
+within the link lease and comes back when thawed; thousands of hostile payloads (mutations of valid sets that break a documented rule, made
+without asking the decoder) are all dropped while valid traffic flows.
 """
 
 from __future__ import annotations
@@ -125,38 +126,112 @@ def test_presence_drops_for_killed_and_frozen_peers(swarm):
         mon.close()
 
 
-def hostile_payloads(rng: np.random.Generator, valid: list[bytes], n: int) -> list[bytes]:
-    """Random and mutated payloads, each certain to fail validation or the replay check."""
+# The wire layout as documented in comms/schema.py (not taken from the decoder): 38-byte header
+# (magic 0:2, version 2, type 3, sender 4:6, seq 6:10, sim time 10:18, sender x, y 18:34, body
+# length 34:38), then the sample-set body: counts N, A (2 x uint32), one float64 block of
+# positions (2N), mu, var, sigma_v, last_visit_s, map_weights (N each) and consumed (N*A), then
+# n_obs (uint32) and provenance (uint16).
+HDR, COUNTS = 38, 8
+WIRE_VERSION = 1
+F8 = {"positions": 0, "mu": 2, "var": 3, "sigma_v": 4, "last_visit": 5, "weights": 6, "consumed": 7}
+# kind -> the drop reasons (DropReason values) that name the broken rule
+EXPECTED = {"truncated": {"truncated", "bad_length"}, "extended": {"bad_length"}, "magic": {"bad_magic"},
+            "version": {"bad_version"}, "type": {"bad_type"}, "body_len": {"truncated", "bad_length"},
+            "count": {"bad_length"}, "nonfinite": {"not_finite"}, "huge": {"not_finite"},
+            "negative": {"negative"}, "weights_sum": {"weights_sum"}, "last_visit": {"negative"},
+            "sender0": {"bad_sender"}, "sender_far": {"out_of_domain"}, "sample_far": {"out_of_domain"},
+            "time_nan": {"not_finite"}}
+MUTATIONS = (*EXPECTED, "replay")
+
+
+def _f8_offset(n: int, field: str, j: int) -> int:
+    return HDR + COUNTS + 8 * (F8[field] * n + j)
+
+
+def mutate(rng: np.random.Generator, good: bytes, kind: str) -> bytes:
+    """One payload that breaks a documented rule of the format, by construction."""
+    import struct
+    b = bytearray(good)
+    n, a = struct.unpack_from("<II", b, HDR)
+    j = int(rng.integers(n))
+    put = lambda off, v: struct.pack_into("<d", b, off, v)  # noqa: E731
+    if kind == "truncated":                  # shorter than the header says
+        return bytes(b[: int(rng.integers(0, len(b)))])
+    if kind == "extended":                   # longer than the header says
+        return bytes(b) + rng.bytes(int(rng.integers(1, 64)))
+    if kind == "magic":
+        b[0:2] = bytes([b"D2"[0] ^ int(rng.integers(1, 256)), int(rng.integers(256))])
+    elif kind == "version":
+        b[2] = int(rng.choice([v for v in range(256) if v != WIRE_VERSION]))
+    elif kind == "type":                     # types are 1..3
+        b[3] = int(rng.choice([0] + list(range(4, 256))))
+    elif kind == "body_len":
+        struct.pack_into("<I", b, 34, len(b) - HDR + int(rng.choice([-1, 1])) * int(rng.integers(1, 40)))
+    elif kind == "count":                    # N no longer matches the body's size (or is 0)
+        struct.pack_into("<I", b, HDR, int(rng.choice([0, n + int(rng.integers(1, 9)), max(0, n - 1 - int(rng.integers(3)))]))
+                         if n > 1 else int(rng.choice([0, n + 1])))
+    elif kind == "nonfinite":                # any float64 of the body
+        put(HDR + COUNTS + 8 * int(rng.integers(n * (7 + a))), float(rng.choice([np.nan, np.inf, -np.inf])))
+    elif kind == "huge":                     # beyond the 1e12 bound on every float
+        put(HDR + COUNTS + 8 * int(rng.integers(n * (7 + a))), float(rng.choice([-1e300, 1e300, 5e12])))
+    elif kind == "negative":                 # var, sigma_v, weights, consumed are >= 0
+        field = str(rng.choice(["var", "sigma_v", "weights", "consumed"]))
+        off = _f8_offset(n, field, int(rng.integers(n * a)) if field == "consumed" else j)
+        put(off, -float(rng.uniform(0.01, 10.0)))
+    elif kind == "weights_sum":              # map weights sum to 1
+        off = _f8_offset(n, "weights", j)
+        put(off, struct.unpack_from("<d", b, off)[0] + 0.25)
+    elif kind == "last_visit":               # -1 = never; below that is invalid
+        put(_f8_offset(n, "last_visit", j), -float(rng.uniform(1.5, 100.0)))
+    elif kind == "sender0":                  # sysid 0 is reserved
+        struct.pack_into("<H", b, 4, 0)
+    elif kind == "sender_far":               # extent 0..200 m + 50 m margin
+        struct.pack_into("<d", b, 18 + 8 * int(rng.integers(2)), float(rng.choice([-1e4, 1e4, 251.0, -51.0])))
+    elif kind == "sample_far":
+        put(_f8_offset(n, "positions", 2 * j + int(rng.integers(2))), float(rng.choice([-1e4, 1e4, 251.0, -51.0])))
+    elif kind == "time_nan":
+        struct.pack_into("<d", b, 10, float(rng.choice([np.nan, np.inf, -1.0])))
+    else:
+        raise ValueError(kind)
+    return bytes(b)
+
+
+def hostile_payloads(rng: np.random.Generator, valid: list[bytes], n: int) -> list[tuple[str, bytes]]:
+    """``n`` (kind, payload): every mutation kind in turn on a random valid set; "replay" resends
+    the first valid set, delivered already. No decoder is consulted."""
+    out: list[tuple[str, bytes]] = []
+    for i in range(n):
+        kind = MUTATIONS[i % len(MUTATIONS)]
+        out.append((kind, bytes(valid[0]) if kind == "replay"
+                    else mutate(rng, valid[int(rng.integers(len(valid)))], kind)))
+    return out
+
+
+def test_every_mutation_is_rejected_by_the_decoder_and_the_originals_pass():
+    """Offline: the decoder refuses each mutation (replays aside, which the inbox catches) and
+    accepts every unmutated set, so the stream test below can account for both."""
     from comms.errors import DecodeError
     from comms.schema import decode
 
+    rng = np.random.default_rng(11)
     lim = DecodeLimits()
-    out: list[bytes] = []
-    while len(out) < n:
-        base = bytearray(valid[int(rng.integers(len(valid)))])
-        kind = int(rng.integers(6))
-        if kind == 0:
-            p = rng.bytes(int(rng.integers(0, 2000)))
-        elif kind == 1:
-            p = bytes(base[: int(rng.integers(0, len(base)))])
-        elif kind == 2:
-            p = bytes(base) + rng.bytes(int(rng.integers(1, 64)))
-        elif kind == 3:  # flip random header bytes
-            for _ in range(int(rng.integers(1, 4))):
-                base[int(rng.integers(0, 38))] ^= int(rng.integers(1, 256))
-            p = bytes(base)
-        elif kind == 4:  # poison one float of the body with NaN/inf/huge/negative
-            off = 38 + 8 + 8 * int(rng.integers(0, (len(base) - 46) // 8))
-            base[off:off + 8] = np.array([rng.choice([np.nan, np.inf, -np.inf, -1e300, 1e300])]).tobytes()
-            p = bytes(base)
-        else:  # replay of an already delivered valid payload
-            out.append(bytes(valid[0]))
+    valid = [encode_sample_set(make_sample_set(n=int(rng.integers(1, 120)), a=5, sender=2, seq=i + 1, seed=i))
+             for i in range(40)]
+    for p in valid:
+        decode(p, lim)
+    missed, wrong = [], set()
+    for kind, p in hostile_payloads(rng, valid, 3400):
+        if kind == "replay":
             continue
         try:
             decode(p, lim)
-        except DecodeError:
-            out.append(p)
-    return out
+        except DecodeError as exc:
+            if exc.reason.value not in EXPECTED[kind]:
+                wrong.add((kind, exc.reason.value))
+            continue
+        missed.append(kind)
+    assert missed == [], f"accepted invalid payloads: {sorted(set(missed))}"
+    assert wrong == set(), f"dropped for another rule than the one broken: {sorted(wrong)}"
 
 
 @pytest.mark.timeout(60)
@@ -166,7 +241,7 @@ def test_hostile_payloads_are_all_dropped_and_valid_traffic_flows():
     rng = np.random.default_rng(7)
     valid = [encode_sample_set(make_sample_set(n=int(rng.integers(1, 120)), a=5, sender=2, seq=i + 1, seed=i))
              for i in range(40)]
-    hostile = hostile_payloads(rng, valid, 3000)
+    hostile = [p for _, p in hostile_payloads(rng, valid, 3000)]
     with open_seed(f"tcp/127.0.0.1:{seed_port}"):
         # "block" congestion control: a burst of thousands must not be shed by zenoh's tx queue,
         # or we could not account for every payload
