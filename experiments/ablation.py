@@ -72,6 +72,33 @@ def core_source_hash() -> str:
     return _CORE_HASH[0]
 
 
+_CODE_HASH: list[str] = []
+REPO_ROOT = Path(__file__).resolve().parent.parent
+# what decides a mission's result: the agent (core, MLPs, weights shipped beside them), the world
+# (field, plume, sensor, quadrotor, metrics, shipped scenarios), the in-process exchange (comms
+# codec, gate, inbox) and this harness (policies, methods, baselines, fields, the final W2 here)
+RESULT_SOURCES = ("onboard/**/*.py", "onboard/**/*.npz", "sim_vehicle/world/**/*.py",
+                  "sim_vehicle/world/**/*.npz", "comms/*.py", "experiments/harness.py",
+                  "experiments/policy.py", "experiments/ai_methods.py", "experiments/fields.py",
+                  "experiments/baselines/*.py", "experiments/ablation.py")
+
+
+def code_source_hash() -> str:
+    """SHA-256 (16 hex) over the path and bytes of every file in ``RESULT_SOURCES``, computed once
+    per process: part of every cache key, so a code change re-runs the missions it affects."""
+    if not _CODE_HASH:
+        import hashlib
+        h = hashlib.sha256()
+        files = sorted({f for pat in RESULT_SOURCES for f in REPO_ROOT.glob(pat) if f.is_file()})
+        if not files:
+            raise FileNotFoundError(f"no source files under {REPO_ROOT} to hash for the ablation cache")
+        for f in files:
+            h.update(f.relative_to(REPO_ROOT).as_posix().encode() + b"\0")
+            h.update(f.read_bytes())
+        _CODE_HASH.append(h.hexdigest()[:16])
+    return _CODE_HASH[0]
+
+
 def run_one(job: dict) -> dict:
     """One mission (runs in a worker process). The harness evaluates on the 4 m grid (time
     series); the final team-map W2, the prior's and the floor are computed here on the 2 m grid.
@@ -101,7 +128,7 @@ def run_one(job: dict) -> dict:
             "w2_prior": w2_prior, "w2_floor": floor, "wall_s": time.perf_counter() - t0,
             "times_s": r.times_s, "w2_map_series": r.w2_map_series,
             "mlp_loss": {k: [list(x) for x in v] for k, v in loss.items()}, "direct": False,
-            "core_hash": core_hash}
+            "core_hash": core_hash, "code_hash": code_source_hash()}
 
 
 def _job_key(job: dict) -> str:
@@ -116,6 +143,7 @@ def _job_key(job: dict) -> str:
         from onboard.mlp import AdaptiveStdConfig
         h["adaptive_effective"] = asdict(AdaptiveStdConfig(**(job.get("adaptive") or {})))
     h.pop("weights", None)
+    h["code_hash"] = code_source_hash()     # a result is valid only for the code that produced it
     blob = json.dumps(h, sort_keys=True).encode()
     return f"{job['field']}_s{job['seed']}_{job['method']}_{job['steps']}_{hashlib.sha256(blob).hexdigest()[:10]}"
 
