@@ -132,7 +132,8 @@ def test_bad_arguments_are_rejected_before_any_run(tmp_path):
 
 def test_compare_on_a_local_ray_instance(tmp_path):
     # "local", not "auto": a private instance, so a concurrent test run's instance is never joined
-    pytest.importorskip("ray", reason="Ray is an optional extra (pip install ray)")
+    from testdeps import require_module
+    require_module("ray", "the compare sweep on Ray")  # a test dependency: missing = fail, not skip
     out = tmp_path / "ray"
     rc = main(["--fields", "compact", "--methods", "random", "lloyd", "--seeds", "1", "--steps", "20", "--agents", "2",
                "--eval-every", "10", "--final-cell", "4", "--workers", "2", "--ray", "local",

@@ -13,7 +13,8 @@ from comms.security.proxy import ProxyCore, SigningProxy
 from polling import wait_for
 from security_fixtures import keydir, start_keyed_sim  # noqa: F401 (keydir: a pytest fixture)
 
-mavsdk = pytest.importorskip("mavsdk")
+from testdeps import require_module  # noqa: E402
+mavsdk = require_module("mavsdk", "MAVSDK conformance")  # a test dependency: missing = fail, not skip
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402

@@ -10,7 +10,8 @@ import pytest
 from mavclient import API_OUT
 from polling import wait_or_fail
 
-mavsdk = pytest.importorskip("mavsdk")
+from testdeps import require_module  # noqa: E402
+mavsdk = require_module("mavsdk", "MAVSDK conformance")  # a test dependency: missing = fail, not skip
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Offboard, VelocityNedYaw  # noqa: E402
