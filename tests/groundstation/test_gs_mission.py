@@ -32,7 +32,16 @@ def test_short_mission_with_faults_completes_and_reports(tmp_path):
     assert s["extras"]["agents"]["agent1"]["steps_done"] == 150
     assert set(s["extras"]["vehicles"]) == {"1", "2"}
     assert all(v["landed"] == 1 for v in s["extras"]["vehicles"].values())
-    assert s["w2_map_final"] is not None and 1.0 < s["w2_map_final"] < 80.0
+    # baseline: the prior's exact W2 on the final 2 m grid. 150 steps (30 s) with agent 2 lost at
+    # 12 s move the team map little from the prior (measured 38.2 m against the prior's 35.4 m,
+    # +8 %): the team map must stay within 25 % of it (an emptied or collapsed map is far outside)
+    from sim_vehicle.world import load_scenario
+    from sim_vehicle.world.metrics import grid_measure, w2
+    sc = load_scenario()
+    prior_w2 = w2(sc.prior.points_m, sc.prior.weights, grid_measure(sc.field, 2.0))
+    assert s["w2_prior"] == pytest.approx(prior_w2, rel=1e-6)
+    assert s["w2_map_final"] is not None and abs(s["w2_map_final"] - prior_w2) <= 0.25 * prior_w2, \
+        (s["w2_map_final"], prior_w2)
     assert len(s["series"]["t_s"]) >= 2 and s["timings"]["speedup_held"] > 1.0
     md = (out / "report.md").read_text()
     assert "agent 2: [launcher] fault: agent killed" in md and "Fault injection" in md

@@ -128,7 +128,10 @@ def test_scorer_on_known_truth():
     assert scorer.step()
     assert st.series["t_s"] == [10.0, 31.0]
     w = st.series["w2_map"][0]
-    assert 20.0 < w < 60.0 and st.w2_agents[1][0][1] == pytest.approx(w, rel=1e-6)
+    # the map heard is the prior itself: its W2 is the prior's exact W2 on the scorer's 4 m grid
+    from sim_vehicle.world.metrics import grid_measure, w2
+    prior_w2 = w2(sc.prior.points_m, sc.prior.weights, grid_measure(sc.field, ScorerConfig().cell_m))
+    assert w == pytest.approx(prior_w2, abs=0.005) and st.w2_agents[1][0][1] == pytest.approx(w, rel=1e-6)  # kept in cm
 
 
 def test_replay_of_a_recording_rebuilds_the_state(tmp_path):
