@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from comms.netcheck import listen_port_arg
+
 
 def _build(args):
     from comms import MemoryBus, MemoryTransport
@@ -115,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="transport of the exchange and status (default memory)")
     p.add_argument("--no-ai", action="store_true", help="EmpiricalScoring instead of the MLPs")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    p.add_argument("--zenoh-port", type=int, default=17590, help="first zenoh listen port (default 17590)")
+    p.add_argument("--zenoh-port", type=listen_port_arg, default=17590, help="first zenoh listen port (default 17590)")
     args = p.parse_args(argv)
     if args.agents < 1 or args.steps < 10:
         p.error("--agents >= 1 and --steps >= 10")

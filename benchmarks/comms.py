@@ -23,6 +23,8 @@ import timeit
 
 import numpy as np
 
+from comms.netcheck import listen_port_arg
+
 N_AGENT_SLOTS = 5
 
 
@@ -183,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=300, help="samples per set (default 300)")
     ap.add_argument("--seed-mode", default="peer", choices=("peer", "router"), help="zenoh mode of the seed (default peer)")
     ap.add_argument("--no-gossip", action="store_true", help="turn gossip scouting off on the peers (star through the seed)")
-    ap.add_argument("--port", type=int, default=17480, help="seed port; peers use the next N ports (default 17480)")
+    ap.add_argument("--port", type=listen_port_arg, default=17480, help="seed port; peers use the next N ports (default 17480)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--codec-only", action="store_true", help="only time encode/decode")
     g.add_argument("--no-codec", action="store_true", help="skip the codec timing")

@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
+
 
 def run_one(k: float, args, rep: int) -> dict:
     out = Path(args.out) / f"k{k:g}_r{rep}"
@@ -52,9 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-ai", action="store_true")
     p.add_argument("--repeats", type=int, default=1, help="runs per K (median reported)")
     p.add_argument("--out", default="runs/bench_mission")
-    p.add_argument("--port-offset", type=int, default=0)
-    p.add_argument("--zenoh-port", type=int, default=7447)
-    p.add_argument("--http-port", type=int, default=8080)
+    p.add_argument("--port-offset", type=port_offset_arg, default=0)
+    p.add_argument("--zenoh-port", type=listen_port_arg, default=7447)
+    p.add_argument("--http-port", type=port_arg, default=8080)
     p.add_argument("--timeout-s", type=float, default=1800.0)
     args = p.parse_args(argv)
     ks = [float(x) for x in args.speedups.split(",") if x.strip()]

@@ -13,6 +13,7 @@ is the fair figure on a shared, contended machine); target ≤ 2 ms added per st
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import replace
 
@@ -58,7 +59,13 @@ def main(argv: list[str] | None = None) -> int:
         print("error: need --samples >= 10, --steps >= 10, --repeats >= 1")
         return 2
     from onboard.core import EmpiricalScoring
-    from onboard.mlp import AdaptiveStdConfig, AiScoring
+    from onboard.mlp import AdaptiveStdConfig, AiScoring, WeightsFileError, load_weights
+    if a.weights is not None:
+        try:
+            load_weights(a.weights)
+        except WeightsFileError as exc:
+            print(f"python -m benchmarks mlp: error: --weights: {exc}", file=sys.stderr)
+            return 2
     rng = np.random.default_rng(0)
     s, cfg = _set(a.samples, rng)
     rows = {"empirical (D2OC without MLP)": [], "MeanVar only": [], "AdaptiveStd only": [],

@@ -21,6 +21,7 @@ import tempfile
 import timeit
 
 from . import comms as bcomms
+from comms.netcheck import listen_port_arg
 
 
 def secured_peer_main(keydir: str, agents: str, acl: bool, sysid: int, *args) -> None:
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=20.0, help="publishing time per run (default 20)")
     ap.add_argument("--rate-hz", type=float, default=5.0, help="sample sets per second per agent (default 5)")
     ap.add_argument("--samples", type=int, default=300, help="samples per set (default 300)")
-    ap.add_argument("--port", type=int, default=17760, help="seed port; peers use the next ports (default 17760)")
+    ap.add_argument("--port", type=listen_port_arg, default=17760, help="seed port; peers use the next ports (default 17760)")
     ap.add_argument("--no-acl", action="store_true", help="mTLS without the access-control rules")
     ap.add_argument("--plain", action="store_true", help="also run the plain-TCP exchange for comparison")
     g = ap.add_mutually_exclusive_group()

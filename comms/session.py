@@ -26,6 +26,7 @@ from typing import Any, Callable, Mapping
 
 from .errors import ConfigError, TransportError
 from .keys import Keys
+from .netcheck import check_endpoint
 from .transport import Handler, call_handler
 
 __all__ = ["DEFAULT_SEED_ENDPOINT", "SeedSession", "ZenohConfig", "ZenohTransport", "add_zenoh_args",
@@ -34,7 +35,6 @@ __all__ = ["DEFAULT_SEED_ENDPOINT", "SeedSession", "ZenohConfig", "ZenohTranspor
 log = logging.getLogger(__name__)
 
 DEFAULT_SEED_ENDPOINT = "tcp/127.0.0.1:7447"
-_ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
 _MODES = ("peer", "router", "client")
 
 
@@ -74,8 +74,7 @@ class ZenohConfig:
                 raise ConfigError(f"{name} must be a list of strings, got {value!r}")
             object.__setattr__(self, name, tuple(value))
         for ep in self.listen_endpoints + self.connect_endpoints:
-            if not isinstance(ep, str) or not _ENDPOINT_RE.match(ep):
-                raise ConfigError(f"bad zenoh endpoint {ep!r}: expected e.g. tcp/127.0.0.1:7447")
+            check_endpoint(ep)  # protocol known, port in 0..65535 (ConfigError names it)
         for ep in self.listen_endpoints:
             if "0.0.0.0" in ep or "[::]" in ep:
                 log.warning("listening on %s: a wildcard address slows discovery; prefer an explicit IP", ep)

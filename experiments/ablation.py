@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .argtypes import nonneg_int, pos_int
+
 log = logging.getLogger(__name__)
 
 DEFAULT_FIELDS = "landfill,gen1,gen2"
@@ -266,19 +268,19 @@ def plot(rows: list[dict], fields: list[str], methods: list[str], out: Path) -> 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments ablation", description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=10, help="seeds per field (0..N-1)")
-    ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--seeds", type=pos_int, default=10, help="seeds per field (0..N-1)")
+    ap.add_argument("--seed0", type=nonneg_int, default=0, help="first seed")
     ap.add_argument("--fields", default=DEFAULT_FIELDS, help="comma list: landfill, genN or field .npz paths")
     ap.add_argument("--methods", default=DEFAULT_METHODS, help="comma list of method names")
-    ap.add_argument("--steps", type=int, default=3000, help="steps per mission")
-    ap.add_argument("--eval-every", type=int, default=300, help="steps between W2 time-series points (4 m grid)")
+    ap.add_argument("--steps", type=pos_int, default=3000, help="steps per mission")
+    ap.add_argument("--eval-every", type=nonneg_int, default=300, help="steps between W2 time-series points (4 m grid)")
     ap.add_argument("--run-static", action="store_true",
                     help="fly the static missions too (their map is the prior, so by default its W2 is computed directly)")
     ap.add_argument("--adaptive", default=None, help="JSON dict of AdaptiveStdConfig overrides (AI methods)")
     ap.add_argument("--fresh", action="store_true", help="ignore cached per-mission results in OUT/missions")
     ap.add_argument("--cached-only", action="store_true",
                     help="run nothing: tabulate the missions already cached in OUT/missions")
-    ap.add_argument("--workers", type=int, default=2, help="worker processes")
+    ap.add_argument("--workers", type=pos_int, default=2, help="worker processes")
     ap.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights (default: shipped)")
     ap.add_argument("--out", default="runs/ablation", help="output folder")
     a = ap.parse_args(argv)

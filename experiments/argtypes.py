@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 
-__all__ = ["nonneg_int", "pos_int"]
+__all__ = ["nonneg_int", "pos_int", "pos_float", "prob"]
 
 
 def nonneg_int(s: str) -> int:
@@ -20,4 +21,26 @@ def pos_int(s: str) -> int:
     v = nonneg_int(s)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def pos_float(s: str) -> float:
+    """A finite number > 0 (a cell size, a duration)."""
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {s}")
+    return v
+
+
+def prob(s: str) -> float:
+    """A probability in [0, 1)."""
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {s}")
     return v

@@ -11,7 +11,7 @@ from pathlib import Path
 from onboard.core import D2ocConfig
 from sim_vehicle.world import WorldError, load_scenario
 
-from .argtypes import nonneg_int, pos_int
+from .argtypes import nonneg_int, pos_int, prob
 from .errors import ExperimentError
 from .harness import MissionConfig, run_mission
 from .policy import method_names
@@ -30,7 +30,7 @@ def add_mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=nonneg_int, default=3000, help="control steps (M; 3000 = 600 s at 0.2 s)")
     p.add_argument("--agents", type=pos_int, default=5, help="number of agents N_a")
     p.add_argument("--eval-every", type=nonneg_int, default=150, help="steps between W2 evaluations (0: none)")
-    p.add_argument("--comm-loss", type=float, default=0.0, help="random loss probability on the exchange")
+    p.add_argument("--comm-loss", type=prob, default=0.0, help="random loss probability on the exchange")
     p.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights file (d2oc-ai)")
 
 
@@ -104,7 +104,8 @@ def cmd_paper(argv: list[str]) -> int:
 
 
 SUBCOMMANDS = {"run": cmd_run, "paper": cmd_paper}
-EXTERNAL = {"ablation": "experiments.ablation", "compare": "experiments.compare"}
+EXTERNAL = {"ablation": "experiments.ablation", "compare": "experiments.compare",
+            "diagnose": "experiments.diagnose"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
               "  run       one in-process mission -> run folder\n"
               "  paper     the paper's figures (Fig. 2 panels, Fig. 3 W2 vs time)\n"
               "  ablation  static / d2oc / d2oc-ai over seeds and fields\n"
-              "  compare   D2OC against baseline methods")
+              "  compare   D2OC against baseline methods\n"
+              "  diagnose  one mission's motion / estimator breakdown")
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
     try:

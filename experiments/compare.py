@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .argtypes import nonneg_int, pos_int
+from .argtypes import nonneg_int, pos_float, pos_int
 from .errors import ExperimentError
 
 __all__ = ["main", "run_one", "make_tasks", "summarize", "CSV_FIELDS"]
@@ -275,7 +275,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=nonneg_int, default=3000, help="control steps per mission (3000 = 600 s)")
     p.add_argument("--agents", type=pos_int, default=5, help="agents per mission")
     p.add_argument("--eval-every", type=pos_int, default=150, help="steps between W2 time-series points")
-    p.add_argument("--final-cell", type=float, default=2.0, help="grid cell (m) of the final W2 figures")
+    p.add_argument("--final-cell", type=pos_float, default=2.0, help="grid cell (m) of the final W2 figures")
     p.add_argument("--workers", type=pos_int, default=os.cpu_count() or 1, help="local worker processes")
     p.add_argument("--ray", default=None, metavar="auto|local|ADDRESS",
                    help="run on Ray: 'auto' joins a running instance or starts a local one, "

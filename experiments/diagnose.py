@@ -23,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .argtypes import nonneg_int, pos_int
+from .argtypes import nonneg_int, pos_float, pos_int
 
 __all__ = ["map_views", "PooledGp", "main"]
 
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="d2oc-ai")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--steps", type=pos_int, default=3000)
-    p.add_argument("--final-cell", type=float, default=4.0, help="grid cell (m) of the W2")
+    p.add_argument("--final-cell", type=pos_float, default=4.0, help="grid cell (m) of the W2")
     p.add_argument("--pooled-gp", action="store_true",
                    help="also pool every reading of the same flights into the lawnmower-gp map pipeline")
     a = p.parse_args(argv)

@@ -24,6 +24,16 @@ def _port(s: str) -> int:
     return v
 
 
+def pos_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--http-host", default="127.0.0.1", help="dashboard bind address (default 127.0.0.1)")
     p.add_argument("--http-port", type=_port, default=8080, help="dashboard port (default 8080; 0 = any)")

@@ -454,16 +454,19 @@ def _finish(cfg, mon, run, out_dir, agent_exit, wm, t_wall0, field_path, prior_p
 
 
 def mission_parser() -> argparse.ArgumentParser:
+    from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
+
+    from .cli import pos_int
     p = argparse.ArgumentParser(prog="python -m groundstation mission",
                                 description="One-command simulated mission: zenoh seed + sim_vehicle + "
                                             "N onboard agents + the monitor; report at the end.")
-    p.add_argument("--n", type=int, default=5, help="vehicles / agents (default 5)")
+    p.add_argument("--n", type=pos_int, default=5, help="vehicles / agents (default 5)")
     p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
     p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sim and the agents (default 0)")
     p.add_argument("--field", default=None, help="ground-truth .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
-    p.add_argument("--steps", type=int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
+    p.add_argument("--steps", type=pos_int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
     p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
@@ -472,9 +475,9 @@ def mission_parser() -> argparse.ArgumentParser:
                    help="packet loss probability on the agents' Zenoh gate")
     p.add_argument("--link-outage", action="append", default=[], metavar="I@T+D",
                    help="vehicle I loses both MAVLink links at mission time T for D s (repeatable)")
-    p.add_argument("--port-offset", type=int, default=0, help="added to every MAVLink port (default 0)")
-    p.add_argument("--zenoh-port", type=int, default=7447, help="zenoh seed TCP port (default 7447)")
-    p.add_argument("--http-port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--port-offset", type=port_offset_arg, default=0, help="added to every MAVLink port (default 0)")
+    p.add_argument("--zenoh-port", type=listen_port_arg, default=7447, help="zenoh seed TCP port (default 7447)")
+    p.add_argument("--http-port", type=port_arg, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="wall-time bound (default 3x nominal + 120 s)")
     p.add_argument("--no-report", action="store_true", help="skip the report")
     p.add_argument("--no-auto-resume", action="store_true",

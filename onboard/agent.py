@@ -57,6 +57,11 @@ def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise AgentConfigError(f"--prior {path}: unreadable ({exc})") from exc
     if pts.ndim != 2 or pts.shape[1] != 2 or w.shape != (len(pts),) or len(w) == 0:
         raise AgentConfigError(f"--prior {path}: points {pts.shape} and weights {w.shape} do not match")
+    if not (np.isfinite(pts).all() and np.isfinite(w).all()):
+        raise AgentConfigError(f"--prior {path}: points or weights hold NaN or inf")
+    if (w < 0).any() or not w.sum() > 0:
+        raise AgentConfigError(f"--prior {path}: weights must be >= 0 with a positive sum "
+                               f"(min {w.min():g}, sum {w.sum():g})")
     return pts, w
 
 

@@ -29,7 +29,9 @@ def make_scoring(no_ai: bool, weights: Path | None, seed: int, sysid: int) -> tu
         w = mlp.load_weights(weights or mlp.default_weights_path())
         return mlp.AiScoring([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(), meanvar=True), "d2oc-ai"
     except (OSError, ValueError, ImportError) as exc:
-        if weights is not None:
-            raise
+        if weights is not None:    # asked for by name: a bad file is the operator's error
+            from .errors import AgentConfigError
+            named = str(weights) in str(exc)
+            raise AgentConfigError(f"--mlp-weights: {exc}" if named else f"--mlp-weights {weights}: {exc}") from exc
         log.warning("agent %d: cannot build the MLPs (%s); flying d2oc without MLPs", sysid, exc)
         return EmpiricalScoring(), "d2oc"
