@@ -29,9 +29,10 @@ from onboard.mlp import AdaptiveStdConfig, load_weights
 from sim_vehicle.world import load_scenario
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 
-from .ai_methods import generated_scenario
 from runfolder import team_map
 
+from .ai_methods import generated_scenario
+from .argtypes import nonneg_int, pos_int
 from .harness import MissionConfig, run_mission
 from .team import method_names
 
@@ -80,6 +81,33 @@ def core_source_hash() -> str:
     return _CORE_HASH[0]
 
 
+_CODE_HASH: list[str] = []
+REPO_ROOT = Path(__file__).resolve().parent.parent
+# what decides a mission's result: the agent (core, MLPs, weights shipped beside them), the world
+# (field, plume, sensor, quadrotor, metrics, shipped scenarios), the in-process exchange (comms
+# codec, gate, inbox), the team-map rule and this harness (team, methods, baselines, fields, the final W2 here)
+RESULT_SOURCES = ("onboard/**/*.py", "onboard/**/*.npz", "sim_vehicle/world/**/*.py",
+                  "sim_vehicle/world/**/*.npz", "comms/*.py", "experiments/harness.py",
+                  "experiments/team.py", "experiments/ai_methods.py", "experiments/fields.py", "runfolder/teammap.py",
+                  "experiments/baselines/*.py", "experiments/ablation.py")
+
+
+def code_source_hash() -> str:
+    """SHA-256 (16 hex) over the path and bytes of every file in ``RESULT_SOURCES``, computed once
+    per process: part of every cache key, so a code change re-runs the missions it affects."""
+    if not _CODE_HASH:
+        import hashlib
+        h = hashlib.sha256()
+        files = sorted({f for pat in RESULT_SOURCES for f in REPO_ROOT.glob(pat) if f.is_file()})
+        if not files:
+            raise FileNotFoundError(f"no source files under {REPO_ROOT} to hash for the ablation cache")
+        for f in files:
+            h.update(f.relative_to(REPO_ROOT).as_posix().encode() + b"\0")
+            h.update(f.read_bytes())
+        _CODE_HASH.append(h.hexdigest()[:16])
+    return _CODE_HASH[0]
+
+
 def run_one(job: dict) -> dict:
     """One mission (runs in a worker process). The harness evaluates on the 4 m grid (time
     series); the final team-map W2, the prior's and the floor are computed here on the 2 m grid.
@@ -107,7 +135,7 @@ def run_one(job: dict) -> dict:
             "w2_prior": w2_prior, "w2_floor": floor, "wall_s": time.perf_counter() - t0,
             "times_s": r.times_s, "w2_map_series": r.w2_map_series,
             "mlp_loss": {k: [list(x) for x in v] for k, v in loss.items()}, "direct": False,
-            "core_hash": core_hash}
+            "core_hash": core_hash, "code_hash": code_source_hash()}
 
 
 def _job_key(job: dict) -> str:
@@ -122,6 +150,7 @@ def _job_key(job: dict) -> str:
         from onboard.mlp import AdaptiveStdConfig
         h["adaptive_effective"] = asdict(AdaptiveStdConfig(**(job.get("adaptive") or {})))
     h.pop("weights", None)
+    h["code_hash"] = code_source_hash()     # a result is valid only for the code that produced it
     blob = json.dumps(h, sort_keys=True).encode()
     return f"{job['field']}_s{job['seed']}_{job['method']}_{job['steps']}_{hashlib.sha256(blob).hexdigest()[:10]}"
 
@@ -244,19 +273,19 @@ def plot(rows: list[dict], fields: list[str], methods: list[str], out: Path) -> 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments ablation", description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", type=int, default=10, help="seeds per field (0..N-1)")
-    ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--seeds", type=pos_int, default=10, help="seeds per field (0..N-1)")
+    ap.add_argument("--seed0", type=nonneg_int, default=0, help="first seed")
     ap.add_argument("--fields", default=DEFAULT_FIELDS, help="comma list: landfill, genN or field .npz paths")
     ap.add_argument("--methods", default=DEFAULT_METHODS, help="comma list of method names")
-    ap.add_argument("--steps", type=int, default=3000, help="steps per mission")
-    ap.add_argument("--eval-every", type=int, default=300, help="steps between W2 time-series points (4 m grid)")
+    ap.add_argument("--steps", type=pos_int, default=3000, help="steps per mission")
+    ap.add_argument("--eval-every", type=nonneg_int, default=300, help="steps between W2 time-series points (4 m grid)")
     ap.add_argument("--run-static", action="store_true",
                     help="fly the static missions too (their map is the prior, so by default its W2 is computed directly)")
     ap.add_argument("--adaptive", default=None, help="JSON dict of AdaptiveStdConfig overrides (AI methods)")
     ap.add_argument("--fresh", action="store_true", help="ignore cached per-mission results in OUT/missions")
     ap.add_argument("--cached-only", action="store_true",
                     help="run nothing: tabulate the missions already cached in OUT/missions")
-    ap.add_argument("--workers", type=int, default=2, help="worker processes")
+    ap.add_argument("--workers", type=pos_int, default=2, help="worker processes")
     ap.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights (default: shipped)")
     ap.add_argument("--out", default="runs/ablation", help="output folder")
     a = ap.parse_args(argv)

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
+
 from .errors import GroundStationError
 
 if TYPE_CHECKING:
@@ -25,6 +27,16 @@ def _port(s: str) -> int:
     v = int(s)
     if not 0 <= v <= 65535:
         raise argparse.ArgumentTypeError(f"port {v} outside 0..65535")
+    return v
+
+
+def pos_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
     return v
 
 
@@ -210,9 +222,9 @@ def mission_parser() -> argparse.ArgumentParser:
                    help="packet loss probability on the agents' Zenoh gate")
     p.add_argument("--link-outage", action="append", default=[], metavar="I@T+D",
                    help="vehicle I loses both MAVLink links at mission time T for D s (repeatable)")
-    p.add_argument("--port-offset", type=int, default=0, help="added to every MAVLink port (default 0)")
-    p.add_argument("--zenoh-port", type=int, default=7447, help="zenoh seed TCP port (default 7447)")
-    p.add_argument("--http-port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--port-offset", type=port_offset_arg, default=0, help="added to every MAVLink port (default 0)")
+    p.add_argument("--zenoh-port", type=listen_port_arg, default=7447, help="zenoh seed TCP port (default 7447)")
+    p.add_argument("--http-port", type=port_arg, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="wall-time bound (default 3x nominal + 120 s)")
     p.add_argument("--no-report", action="store_true", help="skip the report")
     p.add_argument("--no-auto-resume", action="store_true",

@@ -8,6 +8,8 @@ from .core import EmpiricalEstimator, Estimator
 
 __all__ = ["make_estimator"]
 
+from .errors import AgentConfigError
+
 log = logging.getLogger(__name__)
 
 
@@ -26,7 +28,8 @@ def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int) -> 
         w = mlp.load_weights(weights or mlp.default_weights_path())
         return mlp.AiEstimator([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(), meanvar=True), "d2oc-ai"
     except (OSError, ValueError, ImportError) as exc:
-        if weights is not None:
-            raise
+        if weights is not None:    # asked for by name: a bad file is the operator's error
+            named = str(weights) in str(exc)
+            raise AgentConfigError(f"--mlp-weights: {exc}" if named else f"--mlp-weights {weights}: {exc}") from exc
         log.warning("agent %d: cannot build the MLPs (%s); flying d2oc without MLPs", sysid, exc)
         return EmpiricalEstimator(), "d2oc"
