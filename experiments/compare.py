@@ -9,6 +9,7 @@ finished), ``series.json`` (W2 time series), ``table.md`` and the figures ``w2_v
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import logging
@@ -73,11 +74,28 @@ def _limit_threads() -> None:
         pass
 
 
+@contextlib.contextmanager
+def _quiet(names: tuple[str, ...] = ("onboard", "comms"), level: int = logging.ERROR):
+    """Quiet the agent's loggers for one mission and restore their levels after it (a sweep run in
+    the caller's process must not leave the caller's logging changed)."""
+    saved = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(level)
+    try:
+        yield
+    finally:
+        for n, lv in saved.items():
+            logging.getLogger(n).setLevel(lv)
+
+
 def run_one(task: dict) -> dict:
     """One mission, returned as a plain dict (picklable; a failure is reported, not raised)."""
     _limit_threads()
-    logging.getLogger("onboard").setLevel(logging.ERROR)
-    logging.getLogger("comms").setLevel(logging.ERROR)
+    with _quiet():
+        return _run_one(task)
+
+
+def _run_one(task: dict) -> dict:
     row = {k: task[k] for k in ("field", "method", "seed", "steps", "agents")}
     row["field_spec"] = task["field"]
     t0 = time.perf_counter()

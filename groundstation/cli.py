@@ -207,13 +207,13 @@ def mission_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m groundstation mission",
                                 description="One-command simulated mission: zenoh seed + sim_vehicle + "
                                             "N onboard agents + the monitor; report at the end.")
-    p.add_argument("--n", type=int, default=5, help="vehicles / agents (default 5)")
+    p.add_argument("--n", type=pos_int, default=5, help="vehicles / agents (default 5)")
     p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time, in (0, 1000] like sim_vehicle's (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
     p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sim and the agents (default 0)")
     p.add_argument("--field", default=None, help="ground-truth .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
-    p.add_argument("--steps", type=int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
+    p.add_argument("--steps", type=pos_int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
     p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",

@@ -2,6 +2,8 @@
 faults, and the port plan every process is started with. Validated here, once."""
 from __future__ import annotations
 
+import math
+
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,6 +122,10 @@ class MissionConfig:
     def __post_init__(self) -> None:
         if self.n < 1:
             raise ConfigError(f"--n must be >= 1, got {self.n}")
+        if self.steps < 1:
+            raise ConfigError(f"--steps must be >= 1, got {self.steps}")
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ConfigError(f"--dt must be a positive number of seconds, got {self.dt_s}")
         try:
             check_speedup(self.speedup)      # the simulator's rule, so the launcher refuses what it refuses
         except ValueError as exc:

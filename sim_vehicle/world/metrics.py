@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import ot
 
 from .field import Field
 
@@ -50,6 +49,8 @@ def w2_points(a_pts: np.ndarray, a_w: np.ndarray, b_pts: np.ndarray, b_w: np.nda
     keep_b = b_w > 0
     a_pts, a_w = np.asarray(a_pts, float)[keep_a], a_w[keep_a] / a_w[keep_a].sum()
     b_pts, b_w = np.asarray(b_pts, float)[keep_b], b_w[keep_b] / b_w[keep_b].sum()
+    import ot  # POT loads torch through its backends (~3 s): only when a W2 is computed
+
     cost = ot.dist(a_pts, b_pts, metric="sqeuclidean")
     val = ot.emd2(a_w, b_w, cost, numItermax=20_000_000)
     return float(np.sqrt(max(float(val), 0.0)))
