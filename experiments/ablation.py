@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comms.argtypes import nonneg_int, pos_int
 from onboard.mlp import AdaptiveStdConfig, load_weights
 from sim_vehicle.world import load_scenario
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
@@ -32,7 +33,6 @@ from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 from runfolder import team_map
 
 from .ai_methods import generated_scenario
-from .argtypes import nonneg_int, pos_int
 from .harness import MissionConfig, run_mission
 from .team import method_names
 

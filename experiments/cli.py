@@ -9,10 +9,10 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from comms.argtypes import nonneg_int, pos_int, prob
 from onboard.core import D2ocConfig
 from sim_vehicle.world import WorldError, load_scenario
 
-from .argtypes import nonneg_int, pos_int, prob
 from .errors import ExperimentError
 from .harness import MissionConfig, run_mission
 from .team import method_names

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from comms.argtypes import nonneg_int, pos_float, pos_int
 from onboard.core import D2ocConfig
 
-from .argtypes import nonneg_int, pos_float, pos_int
 from .errors import ExperimentError
 from .fields import resolve_field, sources_found
 from runfolder import team_map

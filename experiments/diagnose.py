@@ -22,12 +22,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from comms.argtypes import nonneg_int, pos_float, pos_int
 from onboard.core import D2ocConfig, merge
 from runfolder import team_map
 from sim_vehicle.world.metrics import grid_measure, w2
 
 from .ablation import load_named_scenario
-from .argtypes import nonneg_int, pos_float, pos_int
 from .baselines import GpMapper
 from .fields import resolve_field
 from .harness import MissionConfig, run_mission

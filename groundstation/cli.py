@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from comms.argtypes import pos_int
 from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
 
 from .errors import GroundStationError
@@ -30,14 +31,6 @@ def _port(s: str) -> int:
     return v
 
 
-def pos_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
 
 
 def add_common(p: argparse.ArgumentParser) -> None:

@@ -1,4 +1,4 @@
-"""argparse value types shared by the experiments CLIs (one-line errors, no traceback)."""
+"""argparse value types shared by the CLIs (one-line errors, no traceback): counts, sizes, probabilities."""
 from __future__ import annotations
 
 import argparse
