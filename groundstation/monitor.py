@@ -19,7 +19,7 @@ from runfolder import RunSummary, team_map, write_report, write_run
 
 from .errors import CommandError
 from .gcs_link import ACTIONS, GcsLink, GcsLinkConfig
-from .recorder import TlogWriter, ZenohLogWriter
+from .recorder import TlogWriter, ZenohLogWriter, next_segment_path
 from .scoring import Scorer, ScorerConfig
 from .state import StateConfig, SwarmState
 from .web import WebConfig, WebServer
@@ -101,8 +101,11 @@ class Monitor:
         self.out.mkdir(parents=True, exist_ok=True)
         self.started_wall_s = time.time()
         p = self.p
-        p.tlog = TlogWriter(self.out / TLOG_NAME)
-        p.zlog = ZenohLogWriter(self.out / ZLOG_NAME)
+        p.tlog = TlogWriter(next_segment_path(self.out, TLOG_NAME))     # a restart: next segment
+        p.zlog = ZenohLogWriter(next_segment_path(self.out, ZLOG_NAME))
+        if p.tlog.path.name != TLOG_NAME:
+            log.warning("run folder %s already has a recording: writing segments %s, %s",
+                        self.out, p.tlog.path.name, p.zlog.path.name)
         signing = None
         if self.cfg.signing_key is not None:
             from comms.security import LinkSigning

@@ -6,12 +6,23 @@ bytes of one MAVLink message. pymavlink writes nothing on UDP links, so we write
 
 Zenoh log (``zenoh.log``, our own): a 8-byte magic ``D2ZLOG01`` then records
 ``>Q`` µs timestamp, ``>H`` key length, key (UTF-8), ``>I`` payload length, payload.
+
+Segments: a ground station restarted on the same run folder never reopens a recording. The first
+process writes ``mavlink.tlog`` / ``zenoh.log``; each later one the next free ``mavlink.<k>.tlog`` /
+``zenoh.<k>.log`` (k = 1, 2, ...). ``segment_paths`` lists them in order, ``read_tlog_segments`` and
+``read_zenoh_segments`` join them in time order. Records reach the file whole: the writer collects
+complete records and hands them to one ``os.write`` at a time (every 0.25 s or 64 KiB), so a crash
+(SIGKILL) loses at most the last quarter second and never leaves half a record.
 """
 from __future__ import annotations
 
+import heapq
 import logging
+import os
+import re
 import struct
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Iterator
@@ -19,7 +30,8 @@ from typing import BinaryIO, Iterator
 from .errors import RecordingError
 
 __all__ = ["TlogWriter", "ZenohLogWriter", "read_zenoh_log", "read_tlog", "ZenohRecord",
-           "ZLOG_MAGIC"]
+           "ZLOG_MAGIC", "segment_paths", "next_segment_path", "read_tlog_segments",
+           "read_zenoh_segments"]
 
 log = logging.getLogger(__name__)
 ZLOG_MAGIC = b"D2ZLOG01"
@@ -30,34 +42,84 @@ MAX_ZENOH_PAYLOAD = 1 << 24
 
 
 class _Writer:
-    """Thread-safe appending writer with periodic flush."""
+    """Thread-safe appending writer: whole records, flushed by one ``os.write`` per batch."""
+
+    FLUSH_EVERY_S = 0.25
+    FLUSH_BYTES = 64 * 1024
 
     def __init__(self, path: str | Path, header: bytes = b"") -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f: BinaryIO | None = open(self.path, "wb")
+        try:        # O_EXCL: a recording is never reopened (a restart writes the next segment)
+            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except OSError as exc:
+            raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
         self._lock = threading.Lock()
+        self._buf = bytearray(header)
+        self._last_flush = time.monotonic()
         self.records = 0
         self.bytes = 0
-        if header:
-            self._f.write(header)
+        self._flush_locked()
 
     def _write(self, data: bytes) -> None:
         with self._lock:
-            if self._f is None:
+            if self._fd is None:
                 return
-            self._f.write(data)
+            self._buf += data
             self.records += 1
             self.bytes += len(data)
-            if self.records % 500 == 0:
-                self._f.flush()
+            if len(self._buf) >= self.FLUSH_BYTES or time.monotonic() - self._last_flush >= self.FLUSH_EVERY_S:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        view = memoryview(self._buf)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        view.release()
+        self._buf.clear()
+        self._last_flush = time.monotonic()
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._fd is not None:
+                self._flush_locked()
 
     def close(self) -> None:
         with self._lock:
-            if self._f is not None:
-                self._f.flush()
-                self._f.close()
-                self._f = None
+            if self._fd is not None:
+                try:
+                    self._flush_locked()
+                finally:
+                    os.close(self._fd)
+                    self._fd = None
+
+
+_SEG = re.compile(r"^(?P<stem>.+?)(?:\.(?P<k>[1-9][0-9]*))?(?P<suf>\.[^.]+)$")
+
+
+def segment_paths(run_dir: str | Path, name: str) -> list[Path]:
+    """The segments of recording ``name`` (``mavlink.tlog``) in ``run_dir``, in writing order:
+    ``name`` itself, then ``<stem>.1<suffix>``, ``<stem>.2<suffix>``, ..."""
+    d, base = Path(run_dir), Path(name)
+    found: list[tuple[int, Path]] = []
+    if not d.is_dir():
+        return []
+    for p in d.iterdir():
+        m = _SEG.match(p.name)
+        if m and p.is_file() and m["stem"] == base.stem and m["suf"] == base.suffix:
+            found.append((int(m["k"] or 0), p))
+    return [p for _, p in sorted(found)]
+
+
+def next_segment_path(run_dir: str | Path, name: str) -> Path:
+    """Where a new recording ``name`` goes: ``name`` if there is none yet, else the next segment."""
+    d, base = Path(run_dir), Path(name)
+    have = segment_paths(d, name)
+    if not have:
+        return d / name
+    m = _SEG.match(have[-1].name)
+    return d / f"{base.stem}.{int(m['k'] or 0) + 1}{base.suffix}"
 
 
 class TlogWriter(_Writer):
@@ -127,6 +189,22 @@ def read_tlog(path: str | Path, dialect_module=None):
             yield float(getattr(m, "_timestamp", 0.0)), m
     finally:
         mlog.close()
+
+
+def read_tlog_segments(run_dir: str | Path, name: str = "mavlink.tlog"):
+    """Yield ``(t_wall_s, msg)`` from every segment of ``name`` in ``run_dir``, joined in time order."""
+    segs = segment_paths(run_dir, name)
+    if not segs:
+        raise RecordingError(f"no {name} segment in {run_dir}")
+    yield from heapq.merge(*(read_tlog(p) for p in segs), key=lambda r: r[0])
+
+
+def read_zenoh_segments(run_dir: str | Path, name: str = "zenoh.log") -> Iterator[ZenohRecord]:
+    """The records of every segment of ``name`` in ``run_dir``, joined in time order."""
+    segs = segment_paths(run_dir, name)
+    if not segs:
+        raise RecordingError(f"no {name} segment in {run_dir}")
+    yield from heapq.merge(*(read_zenoh_log(p) for p in segs), key=lambda r: r.t_wall_s)
 
 
 def _use_dialect() -> None:

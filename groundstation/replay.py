@@ -17,7 +17,7 @@ from comms import DecodeLimits, Keys
 
 from .errors import RecordingError
 from .monitor import TLOG_NAME, ZLOG_NAME
-from .recorder import read_tlog, read_zenoh_log
+from .recorder import read_tlog_segments, read_zenoh_segments, segment_paths
 from .state import StateConfig, SwarmState
 from .zenoh_link import ZenohIngest
 
@@ -41,15 +41,16 @@ class ReplayConfig:
 
 
 def merged_records(run_dir: Path):
-    """Yield ``(t_wall_s, kind, item)`` from both logs in time order (kind 'mav' or 'zenoh')."""
-    tl, zl = run_dir / TLOG_NAME, run_dir / ZLOG_NAME
-    if not tl.is_file() and not zl.is_file():
+    """Yield ``(t_wall_s, kind, item)`` from both logs in time order (kind 'mav' or 'zenoh');
+    every segment of each (a restarted ground station writes one more) is joined in."""
+    has_tl, has_zl = bool(segment_paths(run_dir, TLOG_NAME)), bool(segment_paths(run_dir, ZLOG_NAME))
+    if not has_tl and not has_zl:
         raise RecordingError(f"{run_dir}: no {TLOG_NAME} or {ZLOG_NAME} to replay")
     streams = []
-    if tl.is_file():
-        streams.append(((t, 0, "mav", m) for t, m in read_tlog(tl)))
-    if zl.is_file():
-        streams.append(((r.t_wall_s, 1, "zenoh", r) for r in read_zenoh_log(zl)))
+    if has_tl:
+        streams.append(((t, 0, "mav", m) for t, m in read_tlog_segments(run_dir, TLOG_NAME)))
+    if has_zl:
+        streams.append(((r.t_wall_s, 1, "zenoh", r) for r in read_zenoh_segments(run_dir, ZLOG_NAME)))
     for t, _, kind, item in heapq.merge(*streams, key=lambda r: (r[0], r[1])):
         yield t, kind, item
 

@@ -10,6 +10,8 @@ only drawn.
 from __future__ import annotations
 
 import re
+import struct
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ from .figures import fig_mlp_loss, fig_panels, fig_w2
 from .folder import read_run
 from .summary import RunSummary
 
-__all__ = ["write_report", "w2_curves"]
+__all__ = ["write_report", "w2_curves", "tlog_segments", "TLOG_SEGMENT"]
 
 
 def _fmt(v, unit=" m"):
@@ -62,6 +64,71 @@ def _group_events(events: list) -> list[dict]:
     return out
 
 
+TLOG_SEGMENT = re.compile(r"^mavlink(?:\.([1-9][0-9]*))?\.tlog$")
+"""``mavlink.tlog`` then ``mavlink.1.tlog``, ``mavlink.2.tlog``, ...: one per ground-station start."""
+
+
+def _tlog_times(data: bytes) -> tuple[list[float], int]:
+    """Record timestamps (s) of a ``.tlog`` (8-byte big-endian µs + one MAVLink 1/2 frame each)
+    and the number of trailing bytes that are not a whole record."""
+    ts, off, n = [], 0, len(data)
+    while off + 8 + 2 <= n:
+        magic, ln = data[off + 8], data[off + 9]
+        if magic == 0xFD:
+            size = 12 + ln + (13 if off + 10 < n and data[off + 10] & 1 else 0)
+        elif magic == 0xFE:
+            size = 8 + ln
+        else:
+            break
+        if off + 8 + size > n:
+            break
+        ts.append(struct.unpack_from(">Q", data, off)[0] / 1e6)
+        off += 8 + size
+    return ts, n - off
+
+
+def tlog_segments(run_dir) -> list[dict]:
+    """The ``.tlog`` segments of a run folder in writing order, each with its record count, first
+    and last timestamp (Unix s) and trailing bytes that are not a whole record."""
+    d = Path(run_dir)
+    segs = sorted((int(m.group(1) or 0), p) for p in d.glob("mavlink*.tlog")
+                  if (m := TLOG_SEGMENT.match(p.name)))
+    out = []
+    for _, p in segs:
+        ts, tail = _tlog_times(p.read_bytes())
+        out.append({"name": p.name, "records": len(ts), "t_first": min(ts) if ts else None,
+                    "t_last": max(ts) if ts else None, "trailing_bytes": tail})
+    return out
+
+
+def _utc(t: float | None) -> str:
+    return "?" if t is None else datetime.fromtimestamp(t, timezone.utc).strftime("%H:%M:%S.%f")[:-3]
+
+
+def _recording_lines(run_dir) -> list[str]:
+    """The joined recording: one row per segment, the gaps between them (a restart) and the total."""
+    segs = tlog_segments(run_dir)
+    if not segs:
+        return []
+    lines = ["", "## Recordings", "", "| MAVLink segment | records | first (UTC) | last (UTC) | gap before |",
+             "|---|---|---|---|---|"]
+    prev = None
+    for g in segs:
+        gap = "" if prev is None or g["t_first"] is None else f"{g['t_first'] - prev:.1f} s"
+        bad = f" ({g['trailing_bytes']} trailing bytes)" if g["trailing_bytes"] else ""
+        lines.append(f"| {g['name']} | {g['records']}{bad} | {_utc(g['t_first'])} | {_utc(g['t_last'])} | {gap} |")
+        prev = g["t_last"] if g["t_last"] is not None else prev
+    firsts = [g["t_first"] for g in segs if g["t_first"] is not None]
+    lasts = [g["t_last"] for g in segs if g["t_last"] is not None]
+    span = f", {max(lasts) - min(firsts):.1f} s" if firsts else ""
+    lines.append(f"| joined ({len(segs)} segments) | {sum(g['records'] for g in segs)} | {_utc(min(firsts, default=None))}"
+                 f" | {_utc(max(lasts, default=None))} | {span.lstrip(', ')} span |")
+    if len(segs) > 1:
+        lines += ["", f"The ground station was started {len(segs)} times on this folder; "
+                  "`groundstation.recorder.read_tlog_segments` and `replay` read the segments as one recording."]
+    return lines
+
+
 def write_report(run_dir, field=None, prior=None) -> Path:
     """Figures + ``report.md`` for one run folder; returns the report path."""
     run = read_run(run_dir)
@@ -75,6 +142,7 @@ def write_report(run_dir, field=None, prior=None) -> Path:
     if loss:
         out.append(loss)
     lines = [f"# Mission report: {title}", ""] + _merit_lines(s) + _event_lines(s.events)
+    lines += _recording_lines(run.path)
     lines += [""] + [f"![{p.stem}](figures/{p.name})" for p in out] + [""]
     rp = Path(run.path) / "report.md"
     rp.write_text("\n".join(lines))
