@@ -7,7 +7,9 @@ action (land / rtl / hold) -> landing -> disarm -> done.
 Safety phases: ``paused`` (the vehicle left OFFBOARD/GUIDED by failsafe or pilot: no setpoints
 until the operator's RESUME), ``held`` (operator HOLD), ``link_lost`` (the agent's own watchdog:
 no heartbeat/position for ``link_timeout_s`` of wall time; after the link returns the sequence
-waits in ``paused`` for RESUME). No silent hangs: ``paused``, ``held`` and ``link_lost`` keep a
+waits in ``paused`` for RESUME; a vehicle that came back restarted (its clock went back, or it
+was armed and is now disarmed on the ground) is set up again on RESUME: setup, arm, take off,
+then the mission continues from its step count). No silent hangs: ``paused``, ``held`` and ``link_lost`` keep a
 deadline (``pause_timeout_s`` of wall time without an operator command), and a vehicle that
 lands and disarms while paused or held ends the run: both end in ``aborted`` (exit code 3).
 ``update`` is fed the agent's wall time; sequence timeouts run on vehicle time. Every transition
@@ -195,6 +197,11 @@ class FlightSequence:
         self._last_try_t = -math.inf
         self._streams_requested_wall = -math.inf
         self._before_link_loss = Phase.WAIT_VEHICLE
+        self._t_at_link_loss = -1.0
+        self._armed_at_link_loss = False
+        self.vehicle_restarts = 0
+        """Times the vehicle came back from a link loss restarted (clock back, or down and disarmed)."""
+        self._setup_again = False
         self._on_ground_since_t = -1.0
         self._takeoff_attempts = 0
         self.setpoint_timeout_s: float | None = None
@@ -354,13 +361,20 @@ class FlightSequence:
                          wall_s, warn=True)
             elif link_ok:
                 prev = self._before_link_loss
-                if prev in _RESUMABLE_AFTER_LINK:
+                restarted = self._came_back_restarted()
+                if restarted and prev in _RESUMABLE_AFTER_LINK:
+                    self.vehicle_restarts += 1
+                    self._setup_again = True
+                    self._go(Phase.PAUSED, f"link back: waiting for RESUME ({restarted}; RESUME sets it up, "
+                                           "arms and takes off again, then continues the mission)", wall_s, warn=True)
+                elif prev in _RESUMABLE_AFTER_LINK:
                     self._go(Phase.PAUSED, "link back: waiting for RESUME", wall_s, warn=True)
                 else:
                     self._go(prev, "link back", wall_s)
             return self._output()
         if self.phase not in (Phase.WAIT_VEHICLE, Phase.DRY_RUN) and not link_ok:
             self._before_link_loss = self.phase
+            self._t_at_link_loss, self._armed_at_link_loss = self._t, st.armed
             self._go(Phase.LINK_LOST, "vehicle link lost: stop", wall_s, warn=True)
             return self._output()
         self._handle_operator(wall_s)
@@ -410,8 +424,27 @@ class FlightSequence:
             log.info("sysid %d: operator %s in phase %s: nothing to do", self.link.cfg.sysid,
                      code.name, before.value)
 
+    def _came_back_restarted(self) -> str:
+        """Why the vehicle that is back after a link loss looks restarted ('' if it does not)."""
+        st = self.link.state
+        if self._t + 1.0 < self._t_at_link_loss:
+            return f"vehicle restarted: its clock went from {self._t_at_link_loss:.1f} to {self._t:.1f} s"
+        if self._armed_at_link_loss and not st.armed and st.on_ground:
+            return "vehicle back disarmed on the ground"
+        return ""
+
     def _resume(self, wall_s: float) -> None:
         st = self.link.state
+        if self._setup_again and not (st.armed and not st.on_ground):
+            # a restarted vehicle knows nothing of this agent: streams and parameters again, then
+            # arm and take off; the mission keeps its step count, map and samples
+            self._setup_again = False
+            self._go(Phase.SETUP, "operator RESUME (restarted vehicle: setup, arm, take off, then the mission)",
+                     wall_s)
+            self._request_streams(wall_s)
+            self._start_setup(wall_s)
+            return
+        self._setup_again = False
         if st.armed and not st.on_ground:
             self._go(Phase.PRESTREAM, "operator RESUME", wall_s)
         elif st.stack.guided_before_arm:
