@@ -4,14 +4,14 @@
                               [--out runs/soak] [--port-offset 500] [--zenoh-port 7947]
                               [--sample-every-s 5] [--no-groundstation]
 
-Starts the processes a launched mission starts, with the launcher's own command lines
-(``groundstation.launch.argv``): the Zenoh seed, ``sim_vehicle --n N``, N ``python -m onboard``
-and a recording ground station (``python -m groundstation``). Every process's resident set size
+Runs the mission launcher, ``python -m groundstation mission`` (the Zenoh seed, ``sim_vehicle --n
+N``, N ``python -m onboard``, and the launcher itself, which is the recording ground station and
+the operator's auto-RESUME after a failsafe), on its own ports. Every process's resident set size
 (VmRSS from /proc/<pid>/status; psutil when installed) is sampled every ``--sample-every-s``:
 "start" is the first sample once every vehicle is in OFFBOARD (the mission flying), "end" the last
 sample taken while the process was alive (the agents exit when their steps are done). Printed: one
-row per process (RSS start, end, delta, peak, exit code) and whether every run folder was written
-(each agent's summary.json with all its steps, the ground station's team folder and report).
+row per process (RSS start, end, delta, peak) and whether every run folder was written (each
+agent's summary.json with all its steps and exit 0, maps.npz; the team folder and report).
 Not a test: it takes sim-minutes x 60 / speedup wall seconds and most of the machine.
 """
 from __future__ import annotations
@@ -55,15 +55,39 @@ def rss_kib(pid: int) -> int | None:
 @dataclass
 class Proc:
     name: str
-    popen: subprocess.Popen
+    pid: int
     samples: list[tuple[float, int]] = field(default_factory=list)
     """(wall s since start, RSS KiB)"""
 
     def sample(self, t: float) -> None:
-        if self.popen.poll() is None:
-            r = rss_kib(self.popen.pid)
-            if r is not None:
-                self.samples.append((t, r))
+        r = rss_kib(self.pid)
+        if r is not None:
+            self.samples.append((t, r))
+
+
+def _children(pid: int) -> list[int]:
+    """Direct children of ``pid`` (from /proc/<pid>/task/*/children)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except (OSError, ValueError):
+            pass
+    return out
+
+
+def _name(pid: int) -> str | None:
+    """A short name for one of the launcher's processes, from its command line."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return None
+    if "-m" not in argv:
+        return None
+    mod = argv[argv.index("-m") + 1] if argv.index("-m") + 1 < len(argv) else ""
+    if mod == "onboard" and "--sysid" in argv:
+        return f"agent{argv[argv.index('--sysid') + 1]}"
+    return {"sim_vehicle": "sim_vehicle", "comms": "zenoh seed"}.get(mod)
 
 
 def _all_offboard(control_port: int, n: int) -> bool:
@@ -76,127 +100,105 @@ def _all_offboard(control_port: int, n: int) -> bool:
     return len(vs) == n and all(v.get("mode") == "OFFBOARD" for v in vs)
 
 
-def _start(name: str, argv: list[str], logs: Path) -> Proc:
-    f = open(logs / f"{name}.log", "wb")
-    return Proc(name, subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
-                                       env=dict(os.environ, PYTHONUNBUFFERED="1")))
-
-
-def _stop(p: Proc, sig=signal.SIGTERM, wait_s: float = 20.0) -> None:
-    if p.popen.poll() is None:
-        p.popen.send_signal(sig)
-        try:
-            p.popen.wait(wait_s)
-        except subprocess.TimeoutExpired:
-            p.popen.kill()
-            p.popen.wait(5)
-
-
 def run(args) -> int:
-    from groundstation.launch.argv import agent_argv, seed_argv, sim_argv
-    from groundstation.launch.config import MissionConfig
-    from sim_vehicle.world import default_scenario_path, prior_path_for
+    from groundstation.launch.config import MissionPorts
 
     out = Path(args.out).resolve()
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     steps = int(round(args.sim_minutes * 60.0 / 0.2))
-    cfg = MissionConfig(out_dir=out, n=args.agents, speedup=args.speedup, steps=steps, ai=not args.no_ai,
-                        port_offset=args.port_offset, zenoh_port=args.zenoh_port)
-    fp = str(default_scenario_path())
-    pp = str(prior_path_for(fp))
-    py, ports = sys.executable, cfg.ports
     nominal_s = steps * 0.2 / args.speedup
-    bound_s = 3.0 * nominal_s + 300.0
+    bound_s = 4.0 * nominal_s + 300.0
+    argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.agents), "--speedup", str(args.speedup),
+            "--steps", str(steps), "--out", str(out), "--port-offset", str(args.port_offset),
+            "--zenoh-port", str(args.zenoh_port), "--http-port", "0", "--timeout-s", str(bound_s)]
+    if args.no_ai:
+        argv.append("--no-ai")
     print(f"soak: {args.agents} agents, {args.sim_minutes:g} sim minutes ({steps} steps), speedup {args.speedup:g} "
           f"(nominal {nominal_s:.0f} s wall, bound {bound_s:.0f} s), {'d2oc' if args.no_ai else 'd2oc-ai'}, "
-          f"out {out}", flush=True)
-    procs: list[Proc] = []
+          f"out {out}\n  {' '.join(argv[1:])}", flush=True)
     t0 = time.monotonic()
+    launcher = subprocess.Popen(argv, stdout=open(out / "launcher.log", "wb"), stderr=subprocess.STDOUT,
+                                start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    procs: dict[int, Proc] = {launcher.pid: Proc("launcher+GS", launcher.pid)}
+    control = MissionPorts(args.port_offset).control
+    start_t = None
+    next_sample = next_print = 0.0
     try:
-        procs.append(_start("seed", seed_argv(py, cfg, []), logs))
-        time.sleep(1.0)
-        procs.append(_start("sim_vehicle", sim_argv(py, cfg, fp, []), logs))
-        if not args.no_groundstation:
-            procs.append(_start("groundstation", [
-                py, "-m", "groundstation", "--mavlink-port", str(ports.gcs_out), "--gcs-in-base", str(ports.gcs_in),
-                "--zenoh-connect", cfg.zenoh_endpoint, "--http-port", "0", "--out", str(out / "groundstation"),
-                "--field", fp, "--prior", pp, "--log-level", "WARNING"], logs))
-        agents = [_start(f"agent{i}", agent_argv(py, cfg, i, pp, out, [], []), logs)
-                  for i in range(1, args.agents + 1)]
-        procs += agents
-        start_t = None
-        next_sample = next_print = 0.0
-        while True:
+        while launcher.poll() is None:
             now = time.monotonic() - t0
-            if start_t is None and _all_offboard(ports.control, args.agents):
-                start_t = now
+            for c in _children(launcher.pid):
+                if c not in procs and (nm := _name(c)):
+                    procs[c] = Proc(nm, c)
+            if start_t is None and _all_offboard(control, args.agents):
+                start_t = next_sample = now
                 print(f"all {args.agents} vehicles in OFFBOARD after {now:.0f} s wall: start sample", flush=True)
-                next_sample = now
             if now >= next_sample:
-                for p in procs:
+                for p in procs.values():
                     p.sample(now)
                 next_sample = now + args.sample_every_s
             if start_t is not None and now >= next_print:
-                alive = sum(a.popen.poll() is None for a in agents)
-                rss = sum(p.samples[-1][1] for p in procs if p.samples) / 1024
-                print(f"  t = {now:.0f} s wall, {alive} agents flying, total RSS {rss:.0f} MiB", flush=True)
+                alive = sum(1 for p in procs.values() if p.name.startswith("agent") and rss_kib(p.pid) is not None)
+                rss = sum(p.samples[-1][1] for p in procs.values() if p.samples) / 1024
+                print(f"  t = {now:.0f} s wall, {alive} agents up, total RSS {rss:.0f} MiB", flush=True)
                 next_print = now + 60.0
-            if all(a.popen.poll() is not None for a in agents):
-                break
-            if now > bound_s:
-                print(f"wall bound {bound_s:.0f} s passed: stopping", flush=True)
-                break
+            if now > bound_s + 120:
+                print("launcher past its own bound: stopping it", flush=True)
+                launcher.send_signal(signal.SIGINT)
             time.sleep(0.5)
-        mission_wall_s = time.monotonic() - t0 - (start_t or 0.0)
-        for p in procs:
-            if p.name == "groundstation":
-                _stop(p, signal.SIGINT, 120.0)        # writes the team run folder and the report
-        for p in reversed(procs):
-            _stop(p)
+    except KeyboardInterrupt:
+        launcher.send_signal(signal.SIGINT)
+        raise
     finally:
-        for p in procs:
-            if p.popen.poll() is None:
-                p.popen.kill()
-                p.popen.wait(5)
-    return _print_table(procs, start_t, out, steps, args, mission_wall_s)
+        try:
+            launcher.wait(120)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait(5)
+    wall_s = time.monotonic() - t0
+    order = sorted(procs.values(), key=lambda p: (not p.name.startswith("launcher"), not p.name.startswith("zenoh"),
+                                                  not p.name.startswith("sim"), len(p.name), p.name))
+    return _print_table(order, start_t, out, steps, args, wall_s, launcher.returncode)
 
 
-def _print_table(procs, start_t, out: Path, steps: int, args, mission_wall_s: float) -> int:
+def _print_table(procs, start_t, out: Path, steps: int, args, wall_s: float, rc: int) -> int:
     print(f"\n{'process':>14} {'RSS start MiB':>13} {'RSS end MiB':>11} {'delta MiB':>9} {'delta %':>7} "
-          f"{'peak MiB':>8} {'span s':>7} {'exit':>5}")
+          f"{'peak MiB':>8} {'span s':>7}")
     ok = start_t is not None
     for p in procs:
         s = [x for x in p.samples if start_t is not None and x[0] >= start_t]
         if not s:
-            print(f"{p.name:>14}  no samples in mission (exit {p.popen.returncode})")
+            print(f"{p.name:>14}  no samples in mission")
             ok = False
             continue
         a, b = s[0], s[-1]
         d = (b[1] - a[1]) / 1024
         print(f"{p.name:>14} {a[1] / 1024:13.1f} {b[1] / 1024:11.1f} {d:+9.1f} {100 * d * 1024 / a[1]:+7.1f} "
-              f"{max(r for _, r in s) / 1024:8.1f} {b[0] - a[0]:7.0f} {p.popen.returncode!s:>5}")
+              f"{max(r for _, r in s) / 1024:8.1f} {b[0] - a[0]:7.0f}")
     folders = []
-    for p in procs:
-        if not p.name.startswith("agent"):
-            continue
-        sp = out / "agents" / p.name / "summary.json"
+    for i in range(1, args.agents + 1):
+        sp = out / "agents" / f"agent{i}" / "summary.json"
         try:
-            done = json.loads(sp.read_text()).get("steps_done")
+            sj = json.loads(sp.read_text())
+            done, code = sj.get("steps_done"), (sj.get("exit") or {}).get("code")
         except (OSError, ValueError):
-            done = None
-        good = done == steps and p.popen.returncode == 0 and (sp.parent / "maps.npz").is_file()
-        folders.append((p.name, good, done))
-    gs = out / "groundstation"
-    gs_ok = args.no_groundstation or ((gs / "summary.json").is_file() and (gs / "report.md").is_file())
-    bad = [f"{n} (steps {d})" for n, g, d in folders if not g]
-    print(f"\nrun folders: {sum(g for _, g, _ in folders)}/{len(folders)} agent folders complete "
-          f"(summary.json with {steps} steps, maps.npz, exit 0){'; missing/incomplete: ' + ', '.join(bad) if bad else ''}; "
-          f"ground station team folder + report: {'yes' if gs_ok else 'NO'}")
-    print(f"mission wall time (all OFFBOARD to the last agent's exit): {mission_wall_s:.0f} s for "
-          f"{steps * 0.2:.0f} s of sim time: speedup held {steps * 0.2 / max(mission_wall_s, 1e-9):.2f} "
-          f"(asked {args.speedup:g})")
-    return 0 if ok and not bad and gs_ok else 1
+            done = code = None
+        good = done == steps and code == 0 and (sp.parent / "maps.npz").is_file()
+        folders.append((f"agent{i}", good, done, code))
+    team_ok = (out / "summary.json").is_file() and (out / "report.md").is_file()
+    resumes = 0
+    if (out / "summary.json").is_file():
+        ev = json.loads((out / "summary.json").read_text()).get("events", [])
+        resumes = sum(1 for e in ev if "auto-resume" in str(e.get("text", "")))
+    bad = [f"{n} (steps {d}, exit {c})" for n, g, d, c in folders if not g]
+    print(f"\nrun folders: {sum(g for _, g, _, _ in folders)}/{len(folders)} agent folders complete "
+          f"(summary.json with {steps} steps and exit 0, maps.npz){'; incomplete: ' + ', '.join(bad) if bad else ''}; "
+          f"team folder + report: {'yes' if team_ok else 'NO'}; launcher exit {rc}; auto-resumes {resumes}")
+    held = None
+    if (out / "summary.json").is_file():
+        held = json.loads((out / "summary.json").read_text()).get("timings", {}).get("speedup_held")
+    print(f"wall time {wall_s:.0f} s for {steps * 0.2:.0f} s of sim time; speedup held over the mission "
+          f"{held if held is None else round(held, 2)} (asked {args.speedup:g})")
+    return 0 if ok and not bad and team_ok and rc == 0 else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -209,7 +211,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port-offset", type=port_offset_arg, default=500)
     p.add_argument("--zenoh-port", type=listen_port_arg, default=7947)
     p.add_argument("--sample-every-s", type=float, default=5.0, help="wall seconds between RSS samples")
-    p.add_argument("--no-groundstation", action="store_true", help="no recording ground station")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
