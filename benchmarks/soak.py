@@ -145,9 +145,9 @@ def run(args) -> int:
                 print("launcher past its own bound: stopping it", flush=True)
                 launcher.send_signal(signal.SIGINT)
             time.sleep(0.5)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:       # stop early: the launcher ends the mission and writes the folders
+        print("interrupted: stopping the mission", flush=True)
         launcher.send_signal(signal.SIGINT)
-        raise
     finally:
         try:
             launcher.wait(120)
