@@ -24,12 +24,16 @@ def pos_int(s: str) -> int:
     return v
 
 
-def pos_float(s: str) -> float:
-    """A finite number > 0 (a cell size, a duration)."""
+def _number(s: str) -> float:
     try:
-        v = float(s)
+        return float(s)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+
+
+def pos_float(s: str) -> float:
+    """A finite number > 0 (a cell size, a duration)."""
+    v = _number(s)
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {s}")
     return v
@@ -37,10 +41,7 @@ def pos_float(s: str) -> float:
 
 def prob(s: str) -> float:
     """A probability in [0, 1)."""
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    v = _number(s)
     if not 0.0 <= v < 1.0:
         raise argparse.ArgumentTypeError(f"must be in [0, 1), got {s}")
     return v

@@ -23,10 +23,8 @@ from dataclasses import dataclass
 from enum import Enum
 
 from comms import CommandCode, FlightState
-from comms.dialect import load_mavlink
+from comms.dialect import GAS_FOOTPRINT_ID, load_mavlink
 from comms.mavlink.enums import MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING
-
-from comms.dialect import load_mavlink
 
 from .link import VehicleLink
 
@@ -122,7 +120,7 @@ class FlightConfig:
     """On the ground, let the vehicle auto-disarm this long before sending a disarm."""
     stream_rerequest_wall_s: float = 3.0
     """Ask for the streams again when no position arrived within this long (wall)."""
-    sensor_streams_hz: tuple[tuple[int, float], ...] = ((44100, 5.0),)
+    sensor_streams_hz: tuple[tuple[int, float], ...] = ((GAS_FOOTPRINT_ID, 5.0),)
     """Streams the sensor adapter needs (message id, Hz): GAS_FOOTPRINT at 1/Δt for the footprint
     adapter, none for a line or replay sensor. A stream the vehicle refuses is not asked again."""
     require_sensor: bool = False

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from comms.dialect import GAS_FOOTPRINT_ID
+
 from ..link import VehicleLink
 from .base import SensorFrame
 
 __all__ = ["FootprintAdapter", "GAS_FOOTPRINT_ID"]
 
-GAS_FOOTPRINT_ID = 44100
 
 
 class FootprintAdapter:
