@@ -201,7 +201,11 @@ def mission_parser() -> argparse.ArgumentParser:
                                 description="One-command simulated mission: zenoh seed + sim_vehicle + "
                                             "N onboard agents + the monitor; report at the end.")
     p.add_argument("--n", type=pos_int, default=5, help="vehicles / agents (default 5)")
-    p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time, in (0, 1000] like sim_vehicle's (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
+    p.add_argument("--speedup", type=float, default=6.0,
+                   help="real time: sim time / wall time, in (0, 1000] like sim_vehicle's (default 6: the highest "
+                        "speedup that held for 5 agents on a 2-core machine); lockstep: ignored while agents are "
+                        "attached (the clock runs as fast as they answer), the pace while none is")
+    _add_clock_flags(p)
     p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sim and the agents (default 0)")
     p.add_argument("--field", default=None, help="ground-truth .npz (default: the shipped landfill scenario)")
@@ -228,13 +232,30 @@ def mission_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _add_clock_flags(p: argparse.ArgumentParser) -> None:
+    """``--lockstep`` (the default) / ``--realtime``, and the lockstep graces."""
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                       help="lockstep (default): the simulator advances one step of vehicle time once every "
+                            "agent has answered, as fast as the CPU allows and deterministic")
+    clock.add_argument("--realtime", "--no-lockstep", dest="lockstep", action="store_false",
+                       help="real-time pacing: the simulator runs at wall time x --speedup whatever the agents do")
+    p.add_argument("--lockstep-grace-s", type=float, default=2.0,
+                   help="lockstep: wall seconds the simulator waits for an agent's answer before it detaches "
+                        "its vehicle (whose failsafe then acts in sim time; default 2)")
+    p.add_argument("--exchange-grace-s", type=float, default=1.0,
+                   help="lockstep: wall seconds an agent waits for its peers' sample sets at an exchange step (default 1)")
+
+
 def mission_config(argv: list[str]) -> tuple[MissionConfig, str]:
     """``python -m groundstation mission`` flags -> (validated ``MissionConfig``, log level); ConfigError on bad values."""
     # the launcher's parts pull in the world and pymavlink (~1.5 s): only for this subcommand
     from .launch import MissionConfig, parse_kill, parse_outage
     a = mission_parser().parse_args(argv)
     faults = tuple(parse_kill(k) for k in a.kill_agent) + tuple(parse_outage(o) for o in a.link_outage)
-    cfg = MissionConfig(out_dir=Path(a.out), n=a.n, speedup=a.speedup, seed=a.seed, field_path=a.field,
+    cfg = MissionConfig(out_dir=Path(a.out), n=a.n, speedup=a.speedup, lockstep=a.lockstep,
+                        lockstep_grace_s=a.lockstep_grace_s, exchange_grace_s=a.exchange_grace_s,
+                        seed=a.seed, field_path=a.field,
                         prior_path=a.prior, steps=a.steps, dt_s=a.dt, ai=not a.no_ai,
                         comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
                         zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,

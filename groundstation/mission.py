@@ -1,10 +1,15 @@
 """``python -m groundstation mission``: the whole simulated mission with one command.
 
-Starts a Zenoh seed (``python -m comms seed``), ``python -m sim_vehicle --n N --speedup K``, N x
-``python -m onboard`` (separate processes) and the monitor (in this process, with its dashboard),
+Starts a Zenoh seed (``python -m comms seed``), ``python -m sim_vehicle --n N`` (``--lockstep`` by
+default, else real time at ``--speedup K``), N x ``python -m onboard`` (separate processes, also in
+lockstep) and the monitor (in this process, with its dashboard),
 runs the mission, lands everyone, writes the team run folder and the report, and shuts every
 process down (also on Ctrl-C: agents get SIGTERM and save their run folders; a second Ctrl-C
 kills). Faults: ``--kill-agent K@T``, ``--comm-loss P``, ``--link-outage I@T+D`` (sim seconds).
+The faults fall due on sim time read from telemetry (never wall time), in both clocks; in lockstep
+the launcher looks more often while a fault is near, since sim time then runs as fast as the CPU
+allows. The simulator's status is polled for the lockstep clock's detaches and the vehicles' mode
+changes (exact sim times), which the summary's ``extras.outcome`` and the report tell.
 
 This module only wires the parts in ``groundstation.launch``: the config (``MissionConfig``), the
 process ``Supervisor``, the ``FaultSchedule``, the ``LandingWatch``, ``AutoResume`` and the
@@ -24,8 +29,8 @@ from sim_vehicle.world import default_scenario_path, prior_path_for
 from .errors import ConfigError, LaunchError
 from .gcs_link import GcsLinkConfig
 from .launch import (AutoResume, Every, FaultSchedule, LandingConfig, LandingWatch, MissionClock, MissionConfig,
-                     Supervisor, agent_argv, agent_name, apply_fault, fault_summary, progress_line, sample_state,
-                     seed_argv, sim_argv, wait_port)
+                     SimWatch, Supervisor, agent_argv, agent_name, apply_fault, fault_summary, outcome_lines,
+                     progress_line, sample_state, seed_argv, sim_argv, wait_port)
 from .monitor import Monitor, MonitorConfig
 from .web import WebConfig
 
@@ -35,6 +40,12 @@ log = logging.getLogger(__name__)
 
 TICK_S = 0.1
 """Wall seconds between two looks at the swarm."""
+FAULT_TICK_S = 0.01
+"""Lockstep: wall seconds between two looks while a fault is due within ``FAULT_NEAR_S`` of sim time."""
+FAULT_NEAR_S = 5.0
+"""Lockstep: sim seconds before a scheduled fault from which the launcher looks every ``FAULT_TICK_S``."""
+SIM_POLL_S = 0.5
+"""Wall seconds between two ``status`` requests to the simulator's control channel."""
 AGENT_STOP_S = 15.0
 """Wall seconds an agent gets after SIGTERM to save its run folder."""
 
@@ -60,6 +71,7 @@ def launch_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
     zen_sec, signing, mon_sec = _security_args(cfg)
     event = _EventLog(out)
     clock = MissionClock()
+    watch = SimWatch(grace_s=cfg.lockstep_grace_s)
     exits: dict[int, int] = {}
     mon = None
     t_wall0 = time.time()
@@ -73,14 +85,14 @@ def launch_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
             sup.spawn("sim_vehicle", sim_argv(sys.executable, cfg, field_path, signing))
             for i in range(1, cfg.n + 1):
                 sup.spawn(agent_name(i), agent_argv(sys.executable, cfg, i, prior_path, out_dir, signing, zen_sec))
-            _supervise(cfg, sup, mon, clock, exits, event, t_wall0, out)
+            _supervise(cfg, sup, mon, clock, watch, exits, event, t_wall0, out)
         finally:
             if mon is not None:
                 mon.state.frozen = True
             sup.terminate([agent_name(i) for i in range(1, cfg.n + 1)], AGENT_STOP_S)
             sup.terminate(["sim_vehicle"])
             sup.terminate(["zenoh_seed"])
-    return _finish(cfg, mon, event.events, out_dir, exits, clock, t_wall0, field_path, prior_path, out)
+    return _finish(cfg, mon, event.events, out_dir, exits, clock, watch, t_wall0, field_path, prior_path, out)
 
 
 def _inputs(cfg: MissionConfig) -> tuple[str, str]:
@@ -98,18 +110,20 @@ def _start_monitor(cfg: MissionConfig, out_dir: Path, field_path: str, prior_pat
     return Monitor(MonitorConfig(out_dir=out_dir, gcs=GcsLinkConfig(port=p.gcs_out, gcs_in_base=p.gcs_in),
                                  web=WebConfig(port=cfg.http_port), zenoh_connect=(cfg.zenoh_endpoint,),
                                  swarm=cfg.swarm, field_path=field_path, prior_path=prior_path,
-                                 title=f"D2OC mission · {cfg.n} agents · {cfg.speedup:g}x",
-                                 **mon_sec)).start()
+                                 title=f"D2OC mission · {cfg.n} agents · "
+                                       + ("lockstep" if cfg.lockstep else f"{cfg.speedup:g}x real time"),
+                                 lockstep=cfg.lockstep, **mon_sec)).start()
 
 
-def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: MissionClock, exits: dict[int, int],
-               event: _EventLog, t_wall0: float, out) -> None:
+def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: MissionClock, watch: SimWatch,
+               exits: dict[int, int], event: _EventLog, t_wall0: float, out) -> None:
     """The mission loop: every TICK_S, read the swarm and let each part act, until the landing watch,
     the wall-time bound or the operator ends it."""
     schedule = FaultSchedule(cfg.faults)
     landing = LandingWatch(LandingConfig.for_speedup(cfg.speedup))
     resume = AutoResume(cfg.resume_every_s)
     progress = Every(cfg.progress_every_s)
+    sim_poll = Every(SIM_POLL_S)
     bound_s = cfg.wall_bound_s
 
     def drop_link(sysid: int, duration_s: float) -> str | None:
@@ -120,8 +134,9 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
             return str(exc)
         return None if rep.get("ok") else str(rep.get("error"))
 
+    s = sample_state(mon.state)
     while not sup.stop.is_set():
-        time.sleep(TICK_S)
+        time.sleep(_tick_s(cfg, schedule, s))
         now = time.time()
         s = sample_state(mon.state)
         if clock.observe(now, s):
@@ -132,6 +147,8 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
             if text is not None:
                 event(text, s.sim_time_s)
         _reap_agents(cfg.n, sup, exits, event, s.sim_time_s)
+        if sim_poll.due(now):
+            _poll_sim(cfg, watch, event)
         if sup.poll("sim_vehicle") is not None:
             raise LaunchError(f"sim_vehicle exited with code {sup.poll('sim_vehicle')}: {sup.tail('sim_vehicle')}")
         if cfg.auto_resume:
@@ -159,6 +176,27 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
         event("interrupted by the operator (Ctrl-C): shutting down", mon.state.sim_time_s)
 
 
+def _tick_s(cfg: MissionConfig, schedule: FaultSchedule, s) -> float:
+    """How long to sleep before the next look: short in lockstep while a fault is near in sim time."""
+    if not cfg.lockstep or not schedule.pending or s.mission_time_s is None:
+        return TICK_S
+    return FAULT_TICK_S if schedule.pending[0].at_s - s.mission_time_s <= FAULT_NEAR_S else TICK_S
+
+
+def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog) -> None:
+    """Ask the simulator for its status; log what changed (lockstep detaches, mode changes)."""
+    try:
+        st = control_request(cfg.ports.control, {"op": "status"}, timeout_s=0.5)
+    except (TimeoutError, OSError) as exc:
+        log.debug("simulator status: %s", exc)
+        return
+    if not st.get("ok", True):
+        return
+    for e in watch.observe(st):
+        if e.kind != "mode":           # mode changes reach the report through the vehicles' STATUSTEXT
+            event(e.text, e.sim_time_s, e.level)
+
+
 def _reap_agents(n: int, sup: Supervisor, exits: dict[int, int], event: _EventLog, sim_t: float) -> None:
     """Record agents that exited since the last look; an exit the launcher did not cause is an event."""
     for i in range(1, n + 1):
@@ -183,7 +221,7 @@ def _count(v):
 
 
 def _finish(cfg: MissionConfig, mon: Monitor | None, events: list[dict], out_dir: Path, agent_exit: dict[int, int],
-            clock: MissionClock, t_wall0: float, field_path: str, prior_path: str, out) -> Path:
+            clock: MissionClock, watch: SimWatch, t_wall0: float, field_path: str, prior_path: str, out) -> Path:
     """Collect the agents' run folders, write the team run folder and the report, say where they are."""
     from runfolder import RunFolderError, read_run, read_summary
     agent_maps, mlp_loss, agents_info = {}, {}, {}
@@ -217,18 +255,23 @@ def _finish(cfg: MissionConfig, mon: Monitor | None, events: list[dict], out_dir
              "scenario": Path(field_path).stem, "n_agents": cfg.n,
              "parameters": {"mission": {"n": cfg.n, "speedup": cfg.speedup, "steps": cfg.steps, "dt_s": cfg.dt_s,
                                         "takeoff_alt_m": cfg.takeoff_alt_m, "ai": cfg.ai,
-                                        "comm_loss": cfg.comm_loss}},
+                                        "comm_loss": cfg.comm_loss, "lockstep": cfg.lockstep,
+                                        "lockstep_grace_s": cfg.lockstep_grace_s,
+                                        "exchange_grace_s": cfg.exchange_grace_s}},
              "faults": faults,
-             "timings": {"wall_s": wall_total, "mission_wall_s": clock.mission_wall_s,
-                         "speedup_requested": cfg.speedup, "speedup_held": held},
-             "extras": {"agents": agents_info, **({"mlp_loss": mlp_loss} if mlp_loss else {})},
+             "timings": {"wall_s": wall_total, "mission_wall_s": clock.mission_wall_s, "clock": cfg.clock_name,
+                         **({} if cfg.lockstep else {"speedup_requested": cfg.speedup}), "speedup_held": held},
+             "extras": {"agents": agents_info, **({"mlp_loss": mlp_loss} if mlp_loss else {}),
+                        "outcome": outcome_lines(watch, events, agents_info, cfg.steps, clock.start_sim_s),
+                        "lockstep": {"on": cfg.lockstep, "grace_s": cfg.lockstep_grace_s,
+                                     "detached": watch.detached_ever(), "clock": watch.lockstep_status}},
              "events": events, "mission_start_sim_s": clock.start_sim_s}
     if mon is None:
         raise LaunchError("the monitor never started")
     d = mon.finish(extra, agent_maps, write_report=cfg.report)
     s = read_summary(d)
     w2 = s.w2_map_final
-    print(f"[mission] done in {wall_total:.1f} s wall; speedup held "
+    print(f"[mission] done in {wall_total:.1f} s wall ({cfg.clock_name}); speedup held "
           f"{'-' if held is None else f'{held:.1f}x'}; final team W2 "
           f"{'-' if w2 is None else f'{w2:.2f} m'} (prior {s.w2_prior or float('nan'):.2f} m, "
           f"floor {s.w2_floor or float('nan'):.2f} m)", file=out, flush=True)

@@ -61,6 +61,9 @@ class MonitorConfig:
     """Prior .npz (report panel a and the prior W2 level)."""
     title: str = "D2OC swarm"
     """Shown in the page header."""
+    lockstep: bool | None = None
+    """The simulator's clock, for the dashboard: True lockstep, False real time, None not known
+    (a monitor attached to someone else's swarm)."""
     zenoh_enabled: bool = True
     """Open a Zenoh session (off for MAVLink-only monitoring)."""
     signing_key: bytes | None = field(default=None, repr=False)
@@ -94,6 +97,7 @@ class Monitor:
             from sim_vehicle.world import load_prior
             self.prior = load_prior(cfg.prior_path)
         self.state = SwarmState(cfg.state, cfg.extent_m)
+        self.state.lockstep = cfg.lockstep
         self.p = _Parts()
         self.started_wall_s = 0.0
 

@@ -47,6 +47,8 @@ class StateConfig:
     """Alert log length."""
     coverage_dt_s: float = 0.2
     """Sim-time spacing of the positions kept for the coverage measure (s)."""
+    speed_window_s: float = 5.0
+    """Wall seconds over which the held speedup (sim s / wall s) is measured."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,9 @@ class SwarmState:
         self.commands: list[dict] = []
         self.counters = {"mavlink_msgs": 0, "zenoh_msgs": 0, "zenoh_dropped": 0}
         self.frozen = False   # set when the mission is over: no more stale alerts while shutting down
+        self.lockstep: bool | None = None
+        """The simulator's clock: True lockstep, False real time, None unknown (set by whoever knows)."""
+        self._clock_log: deque[tuple[float, float]] = deque()   # (wall s, sim s) when sim time advanced
 
     # ------------------------------------------------------------------ alerts
     def alert(self, now_s: float, level: str, source: str, text: str) -> None:
@@ -159,6 +164,29 @@ class SwarmState:
                 v.time_boot_s = tb / 1000.0
                 if v.time_boot_s > self.sim_time_s:
                     self.sim_time_s = v.time_boot_s
+                    self._log_clock(now_s)
+
+    def _log_clock(self, now_s: float) -> None:
+        """Keep a (wall, sim) point at most every 0.1 wall s, over twice the speed window."""
+        log_ = self._clock_log
+        if not log_ or now_s - log_[-1][0] >= 0.1:
+            log_.append((now_s, self.sim_time_s))
+        while len(log_) > 2 and now_s - log_[1][0] > self.cfg.speed_window_s:
+            log_.popleft()
+
+    def speedup_held(self, now_s: float) -> float | None:
+        """Sim seconds per wall second over about the last ``speed_window_s`` of wall time: from
+        the last clock point at least that old (else the oldest) to now. A clock that stopped shows
+        its stop (the sim time stands, the wall time runs). None before 0.5 wall s of clock points."""
+        with self.lock:
+            if not self._clock_log:
+                return None
+            base = self._clock_log[0]
+            for p in self._clock_log:
+                if now_s - p[0] >= self.cfg.speed_window_s:
+                    base = p
+            wall = now_s - base[0]
+            return (self.sim_time_s - base[1]) / wall if wall >= 0.5 else None
 
     def _mav_HEARTBEAT(self, v: VehicleState, m, now_s: float) -> None:
         old_mode, old_armed = (v.mode, v.armed) if v.last_hb_wall_s > -math.inf else (None, None)
@@ -378,7 +406,9 @@ class SwarmState:
                       for al in list(self.alerts)[-60:]]
             cmds = [{k: rec[k] for k in ("action", "sysid", "sim_time_s", "ack")}
                     for rec in self.commands[-30:]]
+            held = self.speedup_held(now_s)
             return {"t_wall_s": now_s, "sim_time_s": round(self.sim_time_s, 2),
+                    "speedup_held": None if held is None else round(held, 2), "lockstep": self.lockstep,
                     "extent_m": self.extent_m, "r_c_m": self.cfg.r_c_m,
                     "vehicles": vehicles, "agents": agents, "links": self.links(),
                     "series": {k: list(v) for k, v in self.series.items()},

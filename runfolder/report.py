@@ -141,7 +141,7 @@ def write_report(run_dir, field=None, prior=None) -> Path:
     loss = fig_mlp_loss(figs / "mlp_loss.png", s.extras.get("mlp_loss") or {})
     if loss:
         out.append(loss)
-    lines = [f"# Mission report: {title}", ""] + _merit_lines(s) + _event_lines(s.events)
+    lines = [f"# Mission report: {title}", ""] + _merit_lines(s) + _outcome_lines(s) + _event_lines(s.events)
     lines += _recording_lines(run.path)
     lines += [""] + [f"![{p.stem}](figures/{p.name})" for p in out] + [""]
     rp = Path(run.path) / "report.md"
@@ -186,6 +186,16 @@ def _merit_lines(s: RunSummary) -> list[str]:
         lines += ["", "## Fault injection", ""]
         lines += [f"- {k}: {v}" for k, v in s.faults.items()]
     return lines
+
+
+def _outcome_lines(s: RunSummary) -> list[str]:
+    """The launcher's account of the faults (``extras.outcome``): who was killed when, which vehicle
+    the lockstep clock detached, the failsafe its autopilot took in sim time, who finished."""
+    outcome = s.extras.get("outcome")
+    if not outcome:
+        return []
+    clock = s.timings.get("clock")
+    return ["", "## Outcome" + (f" (clock: {clock})" if clock else ""), ""] + [f"- {line}" for line in outcome]
 
 
 def _event_lines(events: list, limit: int = 60) -> list[str]:

@@ -8,7 +8,8 @@ tested alone; ``groundstation.mission.launch_mission`` wires them.
 - ``faults``: the ``FaultSchedule`` on mission time and what doing a fault says (pure);
 - ``landing``: the ``LandingWatch`` state machine (pure);
 - ``resume``: ``AutoResume`` pacing (pure);
-- ``progress``: the progress line (pure).
+- ``progress``: the progress line (pure);
+- ``simwatch``: the simulator's status diffed into events: lockstep detaches, mode changes (pure).
 """
 from __future__ import annotations
 
@@ -18,10 +19,11 @@ from .faults import FaultSchedule, apply_fault, fault_summary
 from .landing import ON_GROUND, LandingConfig, LandingDecision, LandingPhase, LandingWatch
 from .progress import Every, progress_line
 from .resume import AutoResume
+from .simwatch import SimEvent, SimWatch, outcome_lines
 from .supervisor import Child, Supervisor, wait_port
 from .telemetry import MissionClock, Sample, sample_state
 
 __all__ = ["AutoResume", "Child", "Every", "Fault", "FaultSchedule", "LandingConfig", "LandingDecision",
            "LandingPhase", "LandingWatch", "MissionClock", "MissionConfig", "MissionPorts", "ON_GROUND", "Sample",
-           "Supervisor", "agent_argv", "agent_name", "apply_fault", "fault_summary", "parse_kill", "parse_outage",
-           "progress_line", "sample_state", "seed_argv", "sim_argv", "wait_port"]
+           "SimEvent", "SimWatch", "Supervisor", "agent_argv", "agent_name", "apply_fault", "fault_summary", "parse_kill", "parse_outage",
+           "outcome_lines", "progress_line", "sample_state", "seed_argv", "sim_argv", "wait_port"]

@@ -7,7 +7,7 @@ from sim_vehicle.world import SensorConfig
 
 from .config import MissionConfig
 
-__all__ = ["agent_argv", "agent_name", "seed_argv", "sim_argv"]
+__all__ = ["agent_argv", "agent_name", "seed_argv", "sim_argv", "sim_lockstep_argv"]
 
 
 def agent_name(sysid: int) -> str:
@@ -30,7 +30,16 @@ def sim_argv(py: str, cfg: MissionConfig, field_path: str, signing: list[str]) -
             "--sensor-noise-rel", str(sens.noise_rel), "--sensor-noise-mult", str(sens.noise_mult),
             "--api-out-base", str(p.api_out), "--api-in-base", str(p.api_in),
             "--gcs-out", str(p.gcs_out), "--gcs-in-base", str(p.gcs_in),
-            "--control-port", str(p.control), "--log-level", "WARNING", *signing]
+            "--control-port", str(p.control), "--log-level", "WARNING", *sim_lockstep_argv(cfg), *signing]
+
+
+def sim_lockstep_argv(cfg: MissionConfig) -> list[str]:
+    """The simulator's lockstep flags (docs/SIM_VEHICLE.md): one period per agent step, every
+    vehicle expected attached, the launcher's grace; [] in real time."""
+    if not cfg.lockstep:
+        return []
+    return ["--lockstep", "--lockstep-period-s", str(cfg.dt_s), "--lockstep-expect", str(cfg.n),
+            "--lockstep-grace-s", str(cfg.lockstep_grace_s)]
 
 
 def agent_argv(py: str, cfg: MissionConfig, sysid: int, prior_path: str, out_dir: Path,
@@ -47,4 +56,6 @@ def agent_argv(py: str, cfg: MissionConfig, sysid: int, prior_path: str, out_dir
         argv.append("--no-ai")
     if cfg.comm_loss > 0:
         argv += ["--comm-loss", str(cfg.comm_loss)]
+    if cfg.lockstep:
+        argv += ["--lockstep", "--exchange-grace-s", str(cfg.exchange_grace_s)]
     return argv

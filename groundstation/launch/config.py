@@ -15,6 +15,9 @@ from ..errors import ConfigError
 __all__ = ["Fault", "MissionConfig", "MissionPorts", "parse_kill", "parse_outage"]
 
 FAULT_KINDS = ("kill_agent", "link_outage")
+LOCKSTEP_MIN_SPEEDUP = 2.0
+"""The slowest held speedup the default wall-time bound allows a lockstep mission (a loaded
+2-core machine held well above it; see README)."""
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,16 @@ class MissionConfig:
     n: int = 5
     """Vehicles and agents."""
     speedup: float = 6.0
-    """Sim time runs this many times faster than wall time (the simulator's rule, ``check_speedup``)."""
+    """Real time: sim time runs this many times faster than wall time (the simulator's rule,
+    ``check_speedup``). Lockstep: only the pace of the clock while no agent is attached (before the
+    agents answer, after they all left); with agents attached the clock runs as fast as they answer."""
+    lockstep: bool = True
+    """Lockstep (``sim_vehicle --lockstep``, ``onboard --lockstep``): sim time advances one Δt at a
+    time once every attached agent has answered; False = real-time pacing on wall time x speedup."""
+    lockstep_grace_s: float = 2.0
+    """Lockstep: wall seconds the simulator waits for a vehicle's answer before it detaches it."""
+    exchange_grace_s: float = 1.0
+    """Lockstep: wall seconds an agent waits for its peers' sample sets at an exchange step."""
     seed: int = 0
     """Seed of the simulator's noise streams and of every agent."""
     field_path: str | None = None
@@ -130,6 +142,10 @@ class MissionConfig:
             check_speedup(self.speedup)      # the simulator's rule, so the launcher refuses what it refuses
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
+        for name in ("lockstep_grace_s", "exchange_grace_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"--{name[:-2].replace('_', '-')}-s must be a positive number of wall seconds, got {v}")
         if not 0.0 <= self.comm_loss < 1.0:
             raise ConfigError(f"--comm-loss must be in [0, 1), got {self.comm_loss}")
         for f in self.faults:
@@ -145,9 +161,23 @@ class MissionConfig:
         return f"tcp/127.0.0.1:{self.zenoh_port}"
 
     @property
+    def mission_sim_s(self) -> float:
+        """Nominal mission length in sim seconds (steps x dt)."""
+        return self.steps * self.dt_s
+
+    @property
     def wall_bound_s(self) -> float:
-        """Wall-time bound of the whole run: ``timeout_s``, or 3 x the nominal duration + 120 s."""
-        return self.timeout_s or 3.0 * self.steps * self.dt_s / self.speedup + 120.0
+        """Wall-time bound of the whole run: ``timeout_s``, or 3 x the nominal duration + 120 s
+        (lockstep: the nominal duration at ``LOCKSTEP_MIN_SPEEDUP``, + 120 s)."""
+        if self.timeout_s:
+            return self.timeout_s
+        if self.lockstep:
+            return self.mission_sim_s / LOCKSTEP_MIN_SPEEDUP + 120.0
+        return 3.0 * self.mission_sim_s / self.speedup + 120.0
+
+    @property
+    def clock_name(self) -> str:
+        return "lockstep" if self.lockstep else "real time"
 
 
 _NUM = r"(\d+(?:\.\d*)?)"

@@ -180,6 +180,9 @@
 
   function drawHeader(s) {
     $("simtime").textContent = fmt(s.sim_time_s, 1) + " s";
+    $("speedup").textContent = s.speedup_held === null || s.speedup_held === undefined ? "-" : fmt(s.speedup_held, 1) + "\u00d7";
+    $("clockmode").textContent = s.lockstep === true ? "lockstep" : s.lockstep === false ? "real time" : "clock ?";
+    $("clockmode").className = "pill " + (s.lockstep === true ? "ok" : "");
     $("nveh").textContent = String(s.vehicles.length);
     $("nagents").textContent = s.agents.filter((a) => a.alive).length + "/" + s.agents.length;
     const w = s.series.w2_map.filter((v) => v !== null);

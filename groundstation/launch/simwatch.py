@@ -1,0 +1,134 @@
+"""What the launcher learns from the simulator's control channel (``status``) while a mission flies:
+which vehicles the lockstep clock has attached and detached, and every vehicle mode change with its
+exact sim time (``mode_since_s``). ``SimWatch`` is pure: it is fed status replies and answers
+events; the launcher polls and logs.
+
+A detach is the lockstep clock giving up on a vehicle whose agent did not answer within the grace
+(docs/SIM_VEHICLE.md, "Lockstep"); from then on that vehicle's autopilot acts on sim time exactly
+as in real time (offboard loss after COM_OF_LOSS_T, its failsafe action), which is the mode change
+that follows.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+__all__ = ["SimEvent", "SimWatch", "attached_sysids"]
+
+
+@dataclass(frozen=True)
+class SimEvent:
+    """One thing the simulator's status says happened."""
+
+    kind: str
+    """``"detached"``, ``"reattached"``, ``"attached"`` or ``"mode"``."""
+    sysid: int
+    sim_time_s: float
+    """Vehicle time of the event (exact for a mode change, the poll's sim time for (de)tachment)."""
+    text: str
+    level: str = "info"
+    modes: tuple[str, str] | None = None
+    """(from, to) of a mode change."""
+
+
+def attached_sysids(status: dict) -> set[int] | None:
+    """Sysids the lockstep clock has attached, from a ``status`` reply; None when the simulator
+    does not run the lockstep clock. The clock counts vehicles by index (sysid = index + 1 in
+    the order of ``status["vehicles"]``)."""
+    ls = status.get("lockstep")
+    if not isinstance(ls, dict) or not ls.get("enabled", True):
+        return None
+    if isinstance(ls.get("attached_sysids"), list):
+        return {int(s) for s in ls["attached_sysids"]}
+    vehicles = status.get("vehicles") or []
+    sysids = [int(v.get("sysid", i + 1)) for i, v in enumerate(vehicles)]
+    out = set()
+    for i in ls.get("attached", []):
+        i = int(i)
+        out.add(sysids[i] if 0 <= i < len(sysids) else i + 1)
+    return out
+
+
+@dataclass
+class SimWatch:
+    """Diffs successive ``status`` replies into ``SimEvent``s."""
+
+    grace_s: float = 2.0
+    """The lockstep grace the simulator was started with (for the detach text)."""
+    attached: set[int] = field(default_factory=set)
+    modes: dict[int, tuple[str, float]] = field(default_factory=dict)
+    """sysid -> (mode name, sim time it was entered)."""
+    history: list[SimEvent] = field(default_factory=list)
+    lockstep_status: dict | None = None
+    """The last ``lockstep`` block of the status (counters for the summary)."""
+
+    def observe(self, status: dict) -> list[SimEvent]:
+        """Feed one ``status`` reply; returns the events it shows (also kept in ``history``)."""
+        t = float(status.get("sim_time_s", math.nan))
+        events: list[SimEvent] = []
+        att = attached_sysids(status)
+        if att is not None:
+            self.lockstep_status = dict(status.get("lockstep") or {})
+            for s in sorted(self.attached - att):
+                events.append(SimEvent("detached", s, t, f"vehicle {s} detached by the lockstep clock (no answer "
+                                                         f"from its agent within {self.grace_s:g} s of wall time)",
+                                       "warning"))
+            for s in sorted(att - self.attached):
+                ever = any(e.sysid == s and e.kind == "detached" for e in self.history + events)
+                kind = "reattached" if ever else "attached"
+                events.append(SimEvent(kind, s, t, f"vehicle {s} {kind} to the lockstep clock"))
+            self.attached = att
+        for v in status.get("vehicles") or []:
+            s, mode = int(v["sysid"]), str(v.get("mode"))
+            since = float(v.get("mode_since_s", t))
+            old = self.modes.get(s)
+            if old is not None and old[0] != mode:
+                events.append(SimEvent("mode", s, since, f"vehicle {s} mode {old[0]} -> {mode} at sim time {since:.1f} s",
+                                       modes=(old[0], mode)))
+            self.modes[s] = (mode, since)
+        self.history += events
+        return events
+
+    def detached_ever(self) -> list[int]:
+        return sorted({e.sysid for e in self.history if e.kind == "detached"})
+
+    def modes_after_detach(self, sysid: int) -> list[SimEvent]:
+        """Mode changes of ``sysid`` from its first detach on (what its autopilot did alone)."""
+        t0 = next((e.sim_time_s for e in self.history if e.sysid == sysid and e.kind == "detached"), None)
+        if t0 is None:
+            return []
+        first = next(i for i, e in enumerate(self.history) if e.sysid == sysid and e.kind == "detached")
+        return [e for e in self.history[first:] if e.sysid == sysid and e.kind == "mode"]
+
+
+def outcome_lines(watch: SimWatch, launcher_events: list[dict], agents: dict[str, dict], steps_total: int,
+                  t0_sim_s: float | None) -> list[str]:
+    """What happened to the swarm, one line per fact, times in mission time (sim seconds since the
+    first OFFBOARD): who was killed when, which vehicle the lockstep clock detached, what its
+    autopilot did next (the failsafe, in sim time), and which agents finished."""
+    def mt(t: float | None) -> str:
+        if t is None or not math.isfinite(t):
+            return "?"
+        return f"{t - (t0_sim_s or 0.0):.1f} s"
+
+    lines = [e["text"][len("fault: "):] for e in launcher_events
+             if str(e.get("text", "")).startswith("fault: ")]
+    for s in watch.detached_ever():
+        det = next(e for e in watch.history if e.sysid == s and e.kind == "detached")
+        lines.append(f"vehicle {s} detached by the lockstep clock (seen at mission time {mt(det.sim_time_s)}): "
+                     "the swarm went on without it")
+        for e in watch.modes_after_detach(s):
+            mode_from, mode_to = e.modes
+            what = "its offboard-loss failsafe" if mode_from == "OFFBOARD" else "then"
+            lines.append(f"vehicle {s}: {mode_from} -> {mode_to} at mission time {mt(e.sim_time_s)} ({what}, in sim time)")
+        re_att = [e for e in watch.history if e.sysid == s and e.kind == "reattached"]
+        if re_att:
+            lines.append(f"vehicle {s} re-attached at mission time {mt(re_att[0].sim_time_s)}")
+    done = sorted(k for k, a in agents.items() if a.get("steps_done") == steps_total and a.get("exit_code") == 0)
+    short = sorted(k for k in agents if k not in done)
+    if done:
+        lines.append(f"{', '.join(done)} finished all {steps_total} steps (exit code 0)")
+    for k in short:
+        a = agents[k]
+        lines.append(f"{k} did not finish: {a.get('steps_done', '?')}/{steps_total} steps, exit code {a.get('exit_code')}")
+    return lines
