@@ -108,7 +108,8 @@ def run(args) -> int:
     steps = int(round(args.sim_minutes * 60.0 / 0.2))
     nominal_s = steps * 0.2 / args.speedup
     bound_s = 4.0 * nominal_s + 300.0
-    argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.agents), "--speedup", str(args.speedup),
+    argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.agents),
+            "--realtime", "--speedup", str(args.speedup),     # a real-time soak (lockstep is the default)
             "--steps", str(steps), "--out", str(out), "--port-offset", str(args.port_offset),
             "--zenoh-port", str(args.zenoh_port), "--http-port", "0", "--timeout-s", str(bound_s)]
     if args.no_ai:

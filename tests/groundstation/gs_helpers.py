@@ -73,7 +73,7 @@ def live_mission(tmp_path):
         mon = Monitor(MonitorConfig(
             out_dir=tmp_path / "run", gcs=GcsLinkConfig(port=GCS_OUT, gcs_in_base=GCS_IN),
             web=WebConfig(port=18081), zenoh_connect=(f"tcp/127.0.0.1:{zport}",), field_path=fp,
-            prior_path=str(prior_path_for(fp)), scorer=ScorerConfig(eval_every_s=5.0))).start()
+            prior_path=str(prior_path_for(fp)), scorer=ScorerConfig(eval_every_s=5.0), lockstep=False)).start()
         net = ZenohTransport(ZenohConfig(connect_endpoints=(f"tcp/127.0.0.1:{zport}",)), name="fake")
         agents = [FakeAgent(i + 1, API_OUT + i, API_IN + i, net, net.config.keys, sc.prior, sc.field).start()
                   for i in range(n)]

@@ -43,6 +43,12 @@ def test_dashboard_live_mission(live_mission, tmp_path):
             page.wait_for_timeout(1500)
             m1 = page.evaluate("JSON.stringify(window.__gs.markers)")
             assert m0 != m1, "vehicle markers did not move"
+            # the header shows the clock and the held speedup (the sim paces at 4x real time here)
+            assert page.inner_text("#clockmode") == "real time"
+            page.wait_for_function("/^[0-9.]+\u00d7$/.test(document.querySelector('#speedup').textContent)",
+                                   timeout=10_000)
+            held = float(page.inner_text("#speedup").rstrip("\u00d7"))
+            assert 2.0 <= held <= 4.5, held
             # the W2 chart updates
             n0 = page.evaluate("window.__gs.w2Points")
             page.wait_for_function(f"window.__gs.w2Points > {n0}", timeout=20_000)
