@@ -11,6 +11,7 @@ that follows.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 __all__ = ["SimEvent", "SimWatch", "attached_sysids"]
@@ -92,43 +93,54 @@ class SimWatch:
     def detached_ever(self) -> list[int]:
         return sorted({e.sysid for e in self.history if e.kind == "detached"})
 
-    def modes_after_detach(self, sysid: int) -> list[SimEvent]:
-        """Mode changes of ``sysid`` from its first detach on (what its autopilot did alone)."""
-        t0 = next((e.sim_time_s for e in self.history if e.sysid == sysid and e.kind == "detached"), None)
-        if t0 is None:
-            return []
-        first = next(i for i, e in enumerate(self.history) if e.sysid == sysid and e.kind == "detached")
-        return [e for e in self.history[first:] if e.sysid == sysid and e.kind == "mode"]
+    def modes_since(self, sysid: int, sim_time_s: float) -> list[SimEvent]:
+        """Mode changes of ``sysid`` entered at or after ``sim_time_s`` (what its autopilot did)."""
+        return [e for e in self.history if e.sysid == sysid and e.kind == "mode" and e.sim_time_s >= sim_time_s - 1e-6]
+
+
+_KILLED = re.compile(r"^fault: agent (\d+) killed")
 
 
 def outcome_lines(watch: SimWatch, launcher_events: list[dict], agents: dict[str, dict], steps_total: int,
                   t0_sim_s: float | None) -> list[str]:
     """What happened to the swarm, one line per fact, times in mission time (sim seconds since the
-    first OFFBOARD): who was killed when, which vehicle the lockstep clock detached, what its
-    autopilot did next (the failsafe, in sim time), and which agents finished."""
+    first OFFBOARD): the faults done, which vehicle the lockstep clock detached, what the autopilot
+    of a killed or detached agent's vehicle did next (its failsafe, in sim time), who finished.
+    ``launcher_events`` carry vehicle times (not yet shifted to mission time)."""
     def mt(t: float | None) -> str:
         if t is None or not math.isfinite(t):
             return "?"
         return f"{t - (t0_sim_s or 0.0):.1f} s"
 
-    lines = [e["text"][len("fault: "):] for e in launcher_events
-             if str(e.get("text", "")).startswith("fault: ")]
+    lines: list[str] = []
+    lost: dict[int, float] = {}                    # sysid -> vehicle time its agent was lost
+    for e in launcher_events:
+        text = str(e.get("text", ""))
+        if text.startswith("fault: "):
+            lines.append(text[len("fault: "):])
+            m = _KILLED.match(text)
+            if m and e.get("sim_time_s") is not None:
+                lost.setdefault(int(m.group(1)), float(e["sim_time_s"]))
     for s in watch.detached_ever():
         det = next(e for e in watch.history if e.sysid == s and e.kind == "detached")
         lines.append(f"vehicle {s} detached by the lockstep clock (seen at mission time {mt(det.sim_time_s)}): "
                      "the swarm went on without it")
-        for e in watch.modes_after_detach(s):
-            mode_from, mode_to = e.modes
-            what = "its offboard-loss failsafe" if mode_from == "OFFBOARD" else "then"
-            lines.append(f"vehicle {s}: {mode_from} -> {mode_to} at mission time {mt(e.sim_time_s)} ({what}, in sim time)")
+        lost[s] = min(lost.get(s, math.inf), det.sim_time_s)
         re_att = [e for e in watch.history if e.sysid == s and e.kind == "reattached"]
         if re_att:
             lines.append(f"vehicle {s} re-attached at mission time {mt(re_att[0].sim_time_s)}")
+    for s, t_lost in sorted(lost.items()):
+        modes = watch.modes_since(s, t_lost)
+        if not modes:
+            lines.append(f"vehicle {s}: no mode change seen after its agent was lost")
+        for e in modes:
+            mode_from, mode_to = e.modes
+            what = "its offboard-loss failsafe" if mode_from == "OFFBOARD" else "then"
+            lines.append(f"vehicle {s}: {mode_from} -> {mode_to} at mission time {mt(e.sim_time_s)} ({what}, in sim time)")
     done = sorted(k for k, a in agents.items() if a.get("steps_done") == steps_total and a.get("exit_code") == 0)
-    short = sorted(k for k in agents if k not in done)
     if done:
         lines.append(f"{', '.join(done)} finished all {steps_total} steps (exit code 0)")
-    for k in short:
+    for k in sorted(k for k in agents if k not in done):
         a = agents[k]
         lines.append(f"{k} did not finish: {a.get('steps_done', '?')}/{steps_total} steps, exit code {a.get('exit_code')}")
     return lines

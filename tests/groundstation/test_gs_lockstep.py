@@ -83,7 +83,8 @@ def test_watch_reports_detach_failsafe_and_reattach_with_sim_times():
     assert [(e.kind, e.sysid, e.sim_time_s, e.modes) for e in ev] == [("mode", 2, 13.2, ("OFFBOARD", "HOLD"))]
     ev = w.observe(_status(16.0, ["OFFBOARD", "HOLD", "OFFBOARD"], [0, 1, 2]))
     assert [(e.kind, e.sysid) for e in ev] == [("reattached", 2)]
-    assert w.detached_ever() == [2] and [e.modes for e in w.modes_after_detach(2)] == [("OFFBOARD", "HOLD")]
+    assert w.detached_ever() == [2] and [e.modes for e in w.modes_since(2, 12.4)] == [("OFFBOARD", "HOLD")]
+    assert w.modes_since(2, 13.3) == []
 
 
 def test_watch_first_attach_is_not_a_reattach_and_realtime_has_no_clock():
@@ -110,6 +111,17 @@ def test_outcome_lines_tell_the_story_in_mission_time():
                         "(its offboard-loss failsafe, in sim time)")
     assert lines[3] == "agent1 finished all 300 steps (exit code 0)"
     assert lines[4].startswith("agent2 did not finish") and "exit code -9" in lines[4]
+
+
+def test_outcome_in_real_time_follows_the_killed_agents_vehicle():
+    w = SimWatch()
+    w.observe(_status(20.0, ["OFFBOARD"] * 2))
+    w.observe(_status(40.0, ["OFFBOARD", "LAND"], since={2: 33.0}))
+    events = [{"text": "fault: agent 2 killed (SIGKILL) at mission time 12.0 s", "sim_time_s": 32.0}]
+    lines = outcome_lines(w, events, {"agent1": {"exit_code": 0, "steps_done": 10}}, 10, t0_sim_s=20.0)
+    assert lines == ["agent 2 killed (SIGKILL) at mission time 12.0 s",
+                     "vehicle 2: OFFBOARD -> LAND at mission time 13.0 s (its offboard-loss failsafe, in sim time)",
+                     "agent1 finished all 10 steps (exit code 0)"]
 
 
 # ------------------------------------------------------------------ held speedup (dashboard)
