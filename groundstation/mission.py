@@ -148,7 +148,7 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
                 event(text, s.sim_time_s)
         _reap_agents(cfg.n, sup, exits, event, s.sim_time_s)
         if sim_poll.due(now):
-            _poll_sim(cfg, watch, event)
+            _poll_sim(cfg, watch, event, {i for i, rc in exits.items() if not sup.killed_by_us(agent_name(i))})
         if sup.poll("sim_vehicle") is not None:
             raise LaunchError(f"sim_vehicle exited with code {sup.poll('sim_vehicle')}: {sup.tail('sim_vehicle')}")
         if cfg.auto_resume:
@@ -183,8 +183,9 @@ def _tick_s(cfg: MissionConfig, schedule: FaultSchedule, s) -> float:
     return FAULT_TICK_S if schedule.pending[0].at_s - s.mission_time_s <= FAULT_NEAR_S else TICK_S
 
 
-def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog) -> None:
-    """Ask the simulator for its status; log what changed (lockstep detaches, mode changes)."""
+def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog, finished: set[int]) -> None:
+    """Ask the simulator for its status; log what changed (lockstep detaches, mode changes);
+    ``finished``: agents that exited on their own."""
     try:
         st = control_request(cfg.ports.control, {"op": "status"}, timeout_s=0.5)
     except (TimeoutError, OSError) as exc:
@@ -192,7 +193,7 @@ def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog) -> None:
         return
     if not st.get("ok", True):
         return
-    for e in watch.observe(st):
+    for e in watch.observe(st, finished):
         if e.kind != "mode":           # mode changes reach the report through the vehicles' STATUSTEXT
             event(e.text, e.sim_time_s, e.level)
 

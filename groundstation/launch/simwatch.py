@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 __all__ = ["SimEvent", "SimWatch", "attached_sysids"]
@@ -22,7 +23,7 @@ class SimEvent:
     """One thing the simulator's status says happened."""
 
     kind: str
-    """``"detached"``, ``"reattached"``, ``"attached"`` or ``"mode"``."""
+    """``"detached"``, ``"reattached"``, ``"attached"``, ``"released"`` or ``"mode"``."""
     sysid: int
     sim_time_s: float
     """Vehicle time of the event (exact for a mode change, the poll's sim time for (de)tachment)."""
@@ -33,21 +34,12 @@ class SimEvent:
 
 
 def attached_sysids(status: dict) -> set[int] | None:
-    """Sysids the lockstep clock has attached, from a ``status`` reply; None when the simulator
-    does not run the lockstep clock. The clock counts vehicles by index (sysid = index + 1 in
-    the order of ``status["vehicles"]``)."""
+    """Sysids the lockstep clock has attached, from a ``status`` reply (its ``lockstep`` block:
+    ``{"on": true, "attached": [sysid, ...], ...}``); None when the simulator runs in real time."""
     ls = status.get("lockstep")
-    if not isinstance(ls, dict) or not ls.get("enabled", True):
+    if not isinstance(ls, dict) or not ls.get("on"):
         return None
-    if isinstance(ls.get("attached_sysids"), list):
-        return {int(s) for s in ls["attached_sysids"]}
-    vehicles = status.get("vehicles") or []
-    sysids = [int(v.get("sysid", i + 1)) for i, v in enumerate(vehicles)]
-    out = set()
-    for i in ls.get("attached", []):
-        i = int(i)
-        out.add(sysids[i] if 0 <= i < len(sysids) else i + 1)
-    return out
+    return {int(s) for s in ls.get("attached", [])}
 
 
 @dataclass
@@ -63,14 +55,20 @@ class SimWatch:
     lockstep_status: dict | None = None
     """The last ``lockstep`` block of the status (counters for the summary)."""
 
-    def observe(self, status: dict) -> list[SimEvent]:
-        """Feed one ``status`` reply; returns the events it shows (also kept in ``history``)."""
+    def observe(self, status: dict, finished: Collection[int] = ()) -> list[SimEvent]:
+        """Feed one ``status`` reply; returns the events it shows (also kept in ``history``).
+        ``finished``: vehicles whose agent has ended its run on its own (their detach is the end of
+        the run, kind ``"released"``, not a fault)."""
         t = float(status.get("sim_time_s", math.nan))
         events: list[SimEvent] = []
         att = attached_sysids(status)
         if att is not None:
             self.lockstep_status = dict(status.get("lockstep") or {})
             for s in sorted(self.attached - att):
+                if s in finished:
+                    events.append(SimEvent("released", s, t, f"vehicle {s} left the lockstep clock (its agent "
+                                                             "finished)"))
+                    continue
                 events.append(SimEvent("detached", s, t, f"vehicle {s} detached by the lockstep clock (no answer "
                                                          f"from its agent within {self.grace_s:g} s of wall time)",
                                        "warning"))

@@ -68,8 +68,8 @@ def _status(t, modes, attached=None, since=None):
     st = {"ok": True, "sim_time_s": t,
           "vehicles": [{"sysid": i + 1, "mode": m, "mode_since_s": (since or {}).get(i + 1, 0.0)}
                        for i, m in enumerate(modes)]}
-    if attached is not None:
-        st["lockstep"] = {"started": True, "attached": attached, "missing": []}
+    st["lockstep"] = ({"on": False} if attached is None else     # sim_vehicle's status, lockstep block
+                      {"on": True, "started": True, "attached": [i + 1 for i in attached], "waiting_for": []})
     return st
 
 
@@ -92,6 +92,8 @@ def test_watch_first_attach_is_not_a_reattach_and_realtime_has_no_clock():
     w.observe(_status(0.0, ["STANDBY"] * 2, []))
     ev = w.observe(_status(0.0, ["STANDBY"] * 2, [0, 1]))
     assert [(e.kind, e.sysid) for e in ev] == [("attached", 1), ("attached", 2)]
+    ev = w.observe(_status(50.0, ["LAND"] * 2, [1]), finished={1})      # agent 1 ended its run
+    assert [(e.kind, e.sysid, e.level) for e in ev] == [("released", 1, "info")] and w.detached_ever() == []
     rt = SimWatch()
     assert rt.observe(_status(1.0, ["HOLD"])) == [] and rt.lockstep_status is None and rt.attached == set()
 
@@ -153,3 +155,129 @@ def test_held_speedup_over_the_recent_window_and_a_stopped_clock():
     assert snap["speedup_held"] == pytest.approx(5.0, rel=0.03) and snap["lockstep"] is None
     st.lockstep = True
     assert st.snapshot(120.0, with_samples=False)["lockstep"] is True
+
+
+# ------------------------------------------------------------------ the CI missions (real processes)
+def _prior_w2() -> float:
+    """The prior's exact W2 on the final 2 m grid (the report's baseline)."""
+    from sim_vehicle.world import load_scenario
+    from sim_vehicle.world.metrics import grid_measure, w2
+    sc = load_scenario()
+    return w2(sc.prior.points_m, sc.prior.weights, grid_measure(sc.field, 2.0))
+
+
+def _mission(out: Path, *extra: str, offset: int, zenoh: int, http: int, poll_dashboard: bool = False):
+    """One ``groundstation mission`` (lockstep, d2oc-ai); (returncode, stdout+stderr, wall s, dashboard
+    snapshots taken while it flew)."""
+    import urllib.request
+    argv = [sys.executable, "-m", "groundstation", "mission", "--lockstep", "--out", str(out),
+            "--port-offset", str(offset), "--zenoh-port", str(zenoh), "--http-port", str(http), *extra]
+    t0 = time.monotonic()
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    snaps = []
+    try:
+        while poll_dashboard and p.poll() is None and time.monotonic() - t0 < 150:
+            time.sleep(1.0)
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{http}/api/state", timeout=2) as r:
+                    snaps.append(json.loads(r.read()))
+            except OSError:
+                continue
+        text, _ = p.communicate(timeout=240)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+    return p.returncode, text, time.monotonic() - t0, snaps
+
+
+def _no_process_left(out: Path, zenoh: int) -> None:
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(out) not in ps and f"127.0.0.1:{zenoh}" not in ps, "a mission process outlived the launcher"
+
+
+# 2 agents x 300 steps (60 s of vehicle time) of d2oc-ai. Measured on the 2-core dev machine (with
+# other jobs running): final team W2 MEASURED_W2 m against the prior's 35.38 m; the bound below
+# asks for at least IMPROVE_MIN of improvement (a lost map, an MLP that never ran or a swarm that
+# never flew stays at or above the prior).
+STEPS, IMPROVE_MIN = 300, 0.10
+
+
+@pytest.mark.timeout(600)
+def test_lockstep_d2oc_ai_mission_improves_the_map_and_is_reproducible(tmp_path):
+    prior_w2 = _prior_w2()
+    hashes, w2s = [], []
+    for run in (1, 2):
+        out = tmp_path / f"run{run}"
+        rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(STEPS), "--seed", "3",
+                                           "--timeout-s", "200", offset=30000, zenoh=17860, http=18094,
+                                           poll_dashboard=run == 1)
+        assert rc == 0, text[-3000:]
+        assert wall_s < 240, wall_s
+        s = json.loads((out / "summary.json").read_text())
+        agents = s["extras"]["agents"]
+        assert all(agents[f"agent{i}"]["exit_code"] == 0 and agents[f"agent{i}"]["steps_done"] == STEPS
+                   for i in (1, 2)), agents
+        texts = [str(e["text"]) for e in s["events"]]
+        assert not any("Offboard lost" in t or "auto-resume" in t or "detached" in t for t in texts), texts
+        assert s["timings"]["clock"] == "lockstep" and s["method"] == "d2oc-ai"
+        assert s["extras"]["mlp_loss"], "the MLPs never trained over the network"
+        assert s["w2_prior"] == pytest.approx(prior_w2, rel=1e-6)
+        assert s["w2_map_final"] <= (1.0 - IMPROVE_MIN) * prior_w2, (s["w2_map_final"], prior_w2)
+        assert "## Outcome (clock: lockstep)" in (out / "report.md").read_text()
+        hashes.append(hashlib.sha256((out / "maps.npz").read_bytes()).hexdigest())
+        w2s.append(s["w2_map_final"])
+        if run == 1:     # the dashboard said lockstep and showed a held speedup while it flew
+            live = [x for x in snaps if x.get("speedup_held")]
+            assert live and all(x["lockstep"] is True for x in snaps), snaps[-1:] if snaps else "no snapshot"
+            assert max(x["speedup_held"] for x in live) > 2.0
+        _no_process_left(out, 17860)
+    assert hashes[0] == hashes[1], f"same seed, different maps.npz: W2 {w2s}"
+    assert w2s[0] == w2s[1]
+
+
+# The old real-time --no-ai fault mission (test_gs_mission.py) moved here: the same faults, a link
+# outage on vehicle 1 and agent 2 killed, now in lockstep flying d2oc-ai.
+@pytest.mark.timeout(300)
+def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_time(tmp_path):
+    out = tmp_path / "mission"
+    rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", "150", "--kill-agent", "2@12",
+                                   "--link-outage", "1@4+2", "--timeout-s", "150",
+                                   offset=30100, zenoh=17861, http=18095)
+    assert rc == 0, text[-3000:]
+    assert "[mission] report:" in text and "agents up" in text
+    # bounded: 30 s of mission, one 2 s grace for the dead agent and one for the outage, plus
+    # start-up and landing; measured ~MEASURED_KILL_WALL s on the dev machine
+    assert wall_s < 150, wall_s
+    s = json.loads((out / "summary.json").read_text())
+    texts = [e["text"] for e in s["events"]]
+    kill = next(e for e in s["events"] if "agent 2 killed" in e["text"])
+    assert 12.0 <= kill["sim_time_s"] <= 13.0, kill          # fired at its sim time (mission time)
+    assert any("vehicle 1 link outage" in t for t in texts), texts
+    assert any("vehicle 2 detached by the lockstep clock" in t for t in texts), texts
+    assert any("LAND sent by the ground station" in t for t in texts), texts   # agent 2's vehicle
+    assert any("every vehicle on the ground" in t for t in texts), texts
+    a1 = s["extras"]["agents"]["agent1"]
+    assert a1["exit_code"] == 0 and a1["steps_done"] == 150
+    assert s["extras"]["agents"]["agent2"]["exit_code"] == -9
+    assert set(s["extras"]["vehicles"]) == {"1", "2"}
+    from pymavlink import mavutil
+    assert all(v["landed"] == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND for v in s["extras"]["vehicles"].values())
+    # the dead agent's vehicle took its offboard-loss failsafe (COM_OF_LOSS_T = 1 s after its last
+    # setpoint, COM_OBL_RC_ACT = Hold) on sim time, not after the wall-clock grace
+    outcome = s["extras"]["outcome"]
+    fs = [line for line in outcome if line.startswith("vehicle 2: OFFBOARD -> HOLD")]
+    assert fs, outcome
+    t_fs = float(fs[0].split("at mission time ")[1].split(" s")[0])
+    assert kill["sim_time_s"] <= t_fs <= kill["sim_time_s"] + 1.5, (kill, fs)
+    assert "agent1 finished all 150 steps (exit code 0)" in outcome
+    # the team map stays near the prior in 30 s with one agent lost at 12 s (not emptied or collapsed)
+    prior_w2 = _prior_w2()
+    assert s["w2_map_final"] is not None and abs(s["w2_map_final"] - prior_w2) <= 0.25 * prior_w2
+    assert s["timings"]["speedup_held"] > 1.0
+    md = (out / "report.md").read_text()
+    assert "## Outcome (clock: lockstep)" in md and "vehicle 2 detached by the lockstep clock" in md
+    assert "agent 2: [launcher] fault: agent killed" in md and "Fault injection" in md
+    assert (out / "figures" / "w2.png").is_file() and (out / "mavlink.tlog").stat().st_size > 10_000
+    assert (out / "agents" / "agent1" / "summary.json").is_file()
+    _no_process_left(out, 17861)
