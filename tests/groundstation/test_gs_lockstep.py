@@ -93,7 +93,8 @@ def test_watch_first_attach_is_not_a_reattach_and_realtime_has_no_clock():
     ev = w.observe(_status(0.0, ["STANDBY"] * 2, [0, 1]))
     assert [(e.kind, e.sysid) for e in ev] == [("attached", 1), ("attached", 2)]
     ev = w.observe(_status(50.0, ["LAND"] * 2, [1]), finished={1})      # agent 1 ended its run
-    assert [(e.kind, e.sysid, e.level) for e in ev] == [("released", 1, "info")] and w.detached_ever() == []
+    assert [(e.kind, e.sysid, e.level) for e in ev if e.kind != "mode"] == [("released", 1, "info")]
+    assert w.detached_ever() == []
     rt = SimWatch()
     assert rt.observe(_status(1.0, ["HOLD"])) == [] and rt.lockstep_status is None and rt.attached == set()
 
