@@ -148,7 +148,7 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
                 event(text, s.sim_time_s)
         _reap_agents(cfg.n, sup, exits, event, s.sim_time_s)
         if sim_poll.due(now):
-            _poll_sim(cfg, watch, event, {i for i, rc in exits.items() if not sup.killed_by_us(agent_name(i))})
+            _poll_sim(cfg, watch, event, _finished(mon, exits, sup))
         if sup.poll("sim_vehicle") is not None:
             raise LaunchError(f"sim_vehicle exited with code {sup.poll('sim_vehicle')}: {sup.tail('sim_vehicle')}")
         if cfg.auto_resume:
@@ -181,6 +181,16 @@ def _tick_s(cfg: MissionConfig, schedule: FaultSchedule, s) -> float:
     if not cfg.lockstep or not schedule.pending or s.mission_time_s is None:
         return TICK_S
     return FAULT_TICK_S if schedule.pending[0].at_s - s.mission_time_s <= FAULT_NEAR_S else TICK_S
+
+
+def _finished(mon: Monitor, exits: dict[int, int], sup: Supervisor) -> set[int]:
+    """Agents done with their mission: exited on their own, or reported every step done (an agent
+    lands, saves its run folder and only then exits; its vehicle leaving the lockstep clock in
+    between is the end of its run, not a fault)."""
+    with mon.state.lock:
+        done = {s for s, a in mon.state.agents.items()
+                if a.status is not None and a.status.steps_total and a.status.mission_step >= a.status.steps_total}
+    return done | {i for i in exits if not sup.killed_by_us(agent_name(i))}
 
 
 def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog, finished: set[int]) -> None:

@@ -34,7 +34,8 @@ class StateConfig:
     """What the state model keeps and when it flags a vehicle."""
 
     stale_after_s: float = 3.0
-    """Wall seconds without a HEARTBEAT after which a vehicle is flagged stale."""
+    """Wall seconds without a HEARTBEAT after which a vehicle is flagged stale (lockstep: and as many
+    seconds of the swarm's sim time, so a clock held for the agents flags nobody)."""
     trail_len: int = 400
     """Positions kept per vehicle trail (decimated by ``trail_min_step_m``)."""
     trail_min_step_m: float = 1.0
@@ -65,6 +66,8 @@ class VehicleState:
     sysid: int
     first_seen_wall_s: float
     last_hb_wall_s: float = -math.inf
+    last_hb_sim_s: float = -math.inf
+    """The swarm's sim time at that HEARTBEAT (lockstep: stale needs sim time to have run on too)."""
     autopilot: int = 0
     base_mode: int = 0
     custom_mode: int = 0
@@ -196,6 +199,7 @@ class SwarmState:
             v.stale = False
             self.alert(now_s, "info", f"vehicle {v.sysid}", "heartbeat back")
         v.last_hb_wall_s = now_s
+        v.last_hb_sim_s = self.sim_time_s
         if old_mode is not None and old_mode != v.mode:
             self.alert(now_s, "info", f"vehicle {v.sysid}", f"mode {old_mode} -> {v.mode}")
         if old_armed is not None and old_armed != v.armed:
@@ -312,6 +316,8 @@ class SwarmState:
                 return
             for v in self.vehicles.values():
                 stale = now_s - v.last_hb_wall_s > self.cfg.stale_after_s
+                if self.lockstep and stale:    # a held lockstep clock stops every vehicle's telemetry:
+                    stale = self.sim_time_s - v.last_hb_sim_s > self.cfg.stale_after_s   # not a lost link
                 if stale and not v.stale:
                     v.stale = True
                     self.alert(now_s, "warning", f"vehicle {v.sysid}",

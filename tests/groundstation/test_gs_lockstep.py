@@ -282,3 +282,34 @@ def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_ti
     assert (out / "figures" / "w2.png").is_file() and (out / "mavlink.tlog").stat().st_size > 10_000
     assert (out / "agents" / "agent1" / "summary.json").is_file()
     _no_process_left(out, 17861)
+
+
+def test_a_held_lockstep_clock_flags_no_vehicle_stale_but_a_silent_one_still_is():
+    from comms.dialect import load_mavlink
+    mav = load_mavlink()
+
+    def msg(m, sysid):
+        return mav.MAVLink(None).parse_buffer(m.pack(mav.MAVLink(None, srcSystem=sysid, srcComponent=1)))[0]
+
+    def hb(sysid):
+        return msg(mav.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3), sysid)
+
+    def att(sysid, t_ms):
+        return msg(mav.MAVLink_attitude_message(t_ms, 0, 0, 0, 0, 0, 0), sysid)
+
+    for lockstep, held_stale in ((True, False), (False, True)):
+        st = SwarmState(StateConfig(stale_after_s=3.0))
+        st.lockstep = lockstep
+        for sysid in (1, 2):
+            st.on_mavlink(att(sysid, 10_000), 100.0)
+            st.on_mavlink(hb(sysid), 100.0)
+        st.tick(110.0)                       # the clock held 10 wall s: nothing heard, sim time stood
+        assert st.vehicles[1].stale is held_stale and st.vehicles[2].stale is held_stale
+        if not lockstep:
+            continue
+        for k in range(1, 51):               # the clock runs on; vehicle 2 alone goes silent
+            st.on_mavlink(att(1, 10_000 + 200 * k), 110.0 + 0.1 * k)
+            if k % 5 == 0:
+                st.on_mavlink(hb(1), 110.0 + 0.1 * k)
+        st.tick(115.0)
+        assert not st.vehicles[1].stale and st.vehicles[2].stale
