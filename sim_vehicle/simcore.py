@@ -1,7 +1,14 @@
 """The pure simulation core: N vehicle endpoints + the world's physics on one fixed-step clock.
 
 No sockets and no wall clock: ``step()`` advances sim time by one physics tick. The server
-drives it in real time (x speedup); tests drive it directly (virtual time).
+drives it in real time (x speedup); tests drive it directly (virtual time). For lockstep
+(docs/SIM_VEHICLE.md) ``step_period()`` runs one period of ticks and queues each vehicle's
+end-of-period marker, and ``handle_inbox()`` applies the messages that arrived meanwhile at the
+period end, in arrival order, so every driver (UDP server, in-memory harness) gives the same bytes.
+
+Random streams: vehicle index i draws its sensor noise from ``default_rng([seed, 1, i])`` and its
+position-estimate noise from ``default_rng([seed, 2, i])`` (the layout experiments/harness.py
+uses for the sensor).
 """
 
 from __future__ import annotations
@@ -18,9 +25,23 @@ from .ardupilot import ArduVehicle
 from .common import Out
 from .config import VehicleConfig
 from .endpoint import VehicleEndpoint
+from .lockstep import marker_ms, ticks_per_period
 from .px4 import Px4Vehicle
 
 log = logging.getLogger(__name__)
+
+MARKER_LINKS = ("api", "tcp")
+"""Links that carry the lockstep end-of-period marker (the agent's links; not the GCS link)."""
+
+
+def sensor_rng(seed: int, index: int) -> np.random.Generator:
+    """Sensor-noise stream of vehicle ``index`` (shared with experiments/harness.py)."""
+    return np.random.default_rng([seed, 1, index])
+
+
+def estimate_rng(seed: int, index: int) -> np.random.Generator:
+    """Position-estimate-noise stream of vehicle ``index``."""
+    return np.random.default_rng([seed, 2, index])
 
 
 @dataclass(frozen=True)
@@ -51,12 +72,10 @@ class SimCore:
         self.now_s = 0.0
         self.ticks = 0
         self.sensor = FootprintSensor(cfg.sensor)
-        seeds = np.random.SeedSequence(cfg.seed).spawn(2 * len(vehicle_cfgs))
         self.vehicles: list[VehicleEndpoint] = []
         for i, vc in enumerate(vehicle_cfgs):
-            sensor_rng = np.random.default_rng(seeds[2 * i])
-            self.vehicles.append(self._make_vehicle(vc, self._sensor_fn(sensor_rng),
-                                                    np.random.default_rng(seeds[2 * i + 1])))
+            self.vehicles.append(self._make_vehicle(vc, self._sensor_fn(sensor_rng(cfg.seed, i)),
+                                                    estimate_rng(cfg.seed, i)))
         starts = np.array([vc.start_pos_m for vc in vehicle_cfgs], dtype=float).reshape(-1, 2)
         self.state = initial_state(starts)
         self.wind = np.asarray(cfg.wind_m_s, dtype=float)
@@ -107,6 +126,55 @@ class SimCore:
         """Advance by ``duration_s`` (rounded to whole ticks) — for tests and offline use."""
         for _ in range(int(round(duration_s / self.dt_s))):
             self.step()
+
+    def period_ticks(self, period_s: float) -> int:
+        """``period_s`` in physics ticks (ConfigError unless a whole number >= 1)."""
+        return ticks_per_period(period_s, self.dt_s)
+
+    def step_period(self, period_s: float) -> int:
+        """Run one lockstep period (``period_s`` of sim time, whole ticks), then queue every
+        vehicle's end-of-period marker as its last outgoing message; return the marker's
+        time_boot_ms (T_k in ms).
+
+        A streamed SYSTEM_TIME of the period's last tick on the API/TCP link is dropped in favour
+        of the marker (same content, later place), so the marker is the only SYSTEM_TIME carrying
+        T_k there and nothing of the period follows it.
+        """
+        n = self.period_ticks(period_s)
+        for _ in range(n - 1):
+            self.step()
+        marks = [len(v.outbox) for v in self.vehicles]
+        self.step()
+        for v, m in zip(self.vehicles, marks):
+            tail = [o for o in v.outbox[m:] if not (o.link in MARKER_LINKS and o.msg.get_type() == "SYSTEM_TIME")]
+            v.outbox[m:] = tail
+        return self.queue_markers()
+
+    def queue_markers(self) -> int:
+        """Queue the end-of-period marker ``SYSTEM_TIME{time_unix_usec, time_boot_ms: now}`` on
+        every vehicle's API link (and TCP link if it has one); return its time_boot_ms. The
+        server also calls this for the T = 0 marker and for re-sends."""
+        ms = marker_ms(self.now_s)
+        for v in self.vehicles:
+            msg = v.enc.system_time_encode(int((v.cfg.epoch_unix_s + self.now_s) * 1e6), ms)
+            for link in MARKER_LINKS:
+                if link in v.link_names:
+                    v.send(msg, link)
+        return ms
+
+    def handle_inbox(self, index: int, items) -> int:
+        """Handle ``(link, msg)`` pairs that arrived for vehicle ``index``, in order, at the
+        current sim time (the lockstep rule: what arrived while the clock stood at T_k acts at
+        T_k, before period k+1). A failing message is logged and skipped. Returns the count."""
+        v = self.vehicles[index]
+        n = 0
+        for link, msg in items:
+            try:
+                v.handle(msg, link, self.now_s)
+            except Exception:  # a bug on one message must not kill the vehicle
+                log.exception("vehicle %d: error handling %s", index, msg.get_type())
+            n += 1
+        return n
 
     def take_outgoing(self) -> list[tuple[int, Out]]:
         out = []
