@@ -17,6 +17,7 @@ from sim_vehicle.world.errors import WorldError
 from .config import PortConfig, VehicleConfig, check_speedup
 from .errors import ConfigError
 from .geo import GeoOrigin
+from .lockstep import LockstepConfig
 from .simcore import SimConfig
 from .server import ServerConfig
 
@@ -69,6 +70,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gps-noise-m", type=float, default=0.0, help="std of the slowly varying position-estimate error in metres (default 0)")
     s.add_argument("--battery-mah", type=float, default=8000.0, help="battery capacity in mAh (default 8000: ~30 min of flight at 16 A)")
     s.add_argument("--ekf-wait-s", type=float, default=2.0, help="ArduPilot only: sim seconds until arming is allowed (default 2)")
+    ls = p.add_argument_group("lockstep (docs/SIM_VEHICLE.md, 'Lockstep'; off = real-time pacing)")
+    ls.add_argument("--lockstep", action="store_true",
+                    help="advance sim time one period at a time, each once every attached agent answered the "
+                         "period's end-of-period SYSTEM_TIME marker (vehicles without an agent never block)")
+    ls.add_argument("--lockstep-period-s", type=float, default=None, metavar="S",
+                    help=f"sim seconds per period, a whole number of physics ticks (default {LockstepConfig().period_s:g}, the agents' dt)")
+    ls.add_argument("--lockstep-grace-s", type=float, default=None, metavar="S",
+                    help=f"wall seconds an attached vehicle may take to answer before it is detached and its "
+                         f"failsafes act in sim time (default {LockstepConfig().grace_s:g})")
+    ls.add_argument("--lockstep-expect", type=int, default=None, metavar="N",
+                    help="hold at T=0 until N vehicles are attached (default: all vehicles)")
+    ls.add_argument("--lockstep-start-timeout-s", type=float, default=None, metavar="S",
+                    help=f"wall seconds to hold at T=0 for --lockstep-expect, then start with whoever is attached "
+                         f"(default {LockstepConfig().start_timeout_s:g})")
     k = p.add_argument_group("security (docs/SECURITY.md)")
     k.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="32-byte MAVLink 2 signing key (mode 600, from `python -m comms keys init`): vehicles sign "
@@ -184,8 +199,32 @@ def config_from_args(args: argparse.Namespace):
         _check(ports.tcp_base == 0, "--signing-key: signing is not supported on the ArduPilot TCP link; add --tcp-base 0")
     cfg = ServerConfig(sim=sim, vehicles=vehicles, ports=ports, speedup=args.speedup,
                        duration_s=args.duration_s, stats_period_s=args.stats_period_s,
-                       control_port=args.control_port, signing_key=signing_key)
+                       control_port=args.control_port, signing_key=signing_key,
+                       lockstep=lockstep_from_args(args))
     return cfg, field
+
+
+LOCKSTEP_FLAGS = (("--lockstep-period-s", "lockstep_period_s", "period_s"),
+                  ("--lockstep-grace-s", "lockstep_grace_s", "grace_s"),
+                  ("--lockstep-expect", "lockstep_expect", "expect"),
+                  ("--lockstep-start-timeout-s", "lockstep_start_timeout_s", "start_timeout_s"))
+
+
+def lockstep_from_args(args: argparse.Namespace) -> LockstepConfig | None:
+    """The LockstepConfig of ``--lockstep`` and its flags (None without ``--lockstep``; a lockstep
+    flag without it is an error). Raises ConfigError naming the flag."""
+    given = {field: getattr(args, attr) for flag, attr, field in LOCKSTEP_FLAGS
+             if getattr(args, attr, None) is not None}
+    if not getattr(args, "lockstep", False):
+        if given:
+            flag = next(f for f, a, fld in LOCKSTEP_FLAGS if fld in given)
+            raise ConfigError(f"{flag} needs --lockstep")
+        return None
+    cfg = LockstepConfig(**given)
+    cfg.period_ticks(1.0 / args.physics_rate_hz)
+    if cfg.expect is not None:
+        _check(cfg.expect <= args.n, f"--lockstep-expect must be in 0..--n ({args.n}), got {cfg.expect}")
+    return cfg
 
 
 def vehicle_uid(seed: int, sysid: int) -> int:

@@ -27,6 +27,8 @@ from .config import PortConfig, VehicleConfig, check_speedup
 from .control import start_control_channel
 from .endpoint import VehicleEndpoint, mavlink
 from .errors import ConfigError
+from .lockstep import LockstepConfig
+from .lockstep_task import LockstepTask
 from .modes import FlightMode
 from .simcore import SimConfig, SimCore
 
@@ -62,9 +64,15 @@ class ServerConfig:
     """Messages of one tick are packed into datagrams up to this size (PX4 batches likewise)."""
     min_sleep_s: float = 0.002
     """Shortest sleep of the clock task (wall s); ticks that fall due meanwhile run in one batch."""
+    lockstep: LockstepConfig | None = None
+    """Lockstep clock settings (docs/SIM_VEHICLE.md, "Lockstep"); None = the real-time clock."""
 
     def __post_init__(self) -> None:
         check_speedup(self.speedup)
+        if self.lockstep is not None:
+            if not isinstance(self.lockstep, LockstepConfig):
+                raise ConfigError(f"lockstep must be a LockstepConfig or None, got {self.lockstep!r}")
+            self.lockstep.period_ticks(1.0 / self.sim.physics_rate_hz)
 
 
 class Link(asyncio.DatagramProtocol):
@@ -239,6 +247,8 @@ class SimServer:
         self.started_cpu = 0.0
         self.ratio_log: list[tuple[float, float]] = []
         self._control = None
+        self.lockstep = LockstepTask(self, cfg.lockstep) if cfg.lockstep is not None else None
+        """The lockstep clock driver (None in real-time mode)."""
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -270,14 +280,20 @@ class SimServer:
             self._control = await start_control_channel(self, p.host, self.cfg.control_port)
         self.started_wall = time.monotonic()
         self.started_cpu = time.process_time()
-        self._tasks = [asyncio.create_task(self._clock(), name="sim-clock")]
-        self._tasks += [asyncio.create_task(self._vehicle_task(i), name=f"vehicle-{i}")
-                        for i in range(len(self.cfg.vehicles))]
+        if self.lockstep is None:
+            self._tasks = [asyncio.create_task(self._clock(), name="sim-clock")]
+            self._tasks += [asyncio.create_task(self._vehicle_task(i), name=f"vehicle-{i}")
+                            for i in range(len(self.cfg.vehicles))]
+        else:  # the lockstep task handles the inboxes itself, at the period ends
+            self._tasks = [asyncio.create_task(self.lockstep.run(), name="sim-lockstep-clock")]
         self._tasks.append(asyncio.create_task(self._stats_task(), name="sim-stats"))
         for t in self._tasks:
             t.add_done_callback(self._task_done)
-        log.info("sim_vehicle: %d %s vehicles, speedup %.1fx, physics %.0f Hz, API %s:%d+ / %d+, GCS %d / %d+",
-                 len(self.cfg.vehicles), self.cfg.sim.autopilot, self.cfg.speedup,
+        ls = self.cfg.lockstep
+        clock = (f"lockstep period {ls.period_s:g} s, grace {ls.grace_s:g} s" if ls is not None
+                 else f"speedup {self.cfg.speedup:.1f}x")
+        log.info("sim_vehicle: %d %s vehicles, %s, physics %.0f Hz, API %s:%d+ / %d+, GCS %d / %d+",
+                 len(self.cfg.vehicles), self.cfg.sim.autopilot, clock,
                  self.cfg.sim.physics_rate_hz, p.host, p.api_out_base, p.api_in_base, p.gcs_out, p.gcs_in_base)
 
     def _task_done(self, task: asyncio.Task) -> None:
@@ -329,9 +345,12 @@ class SimServer:
     def enqueue(self, index: int, link: str, msgs: list) -> None:
         box = self.inboxes[index]
         own = self.cfg.vehicles[index].sysid
+        ls = self.lockstep
         for m in msgs:
             if m.get_srcSystem() == own and m.get_srcComponent() == 1:
                 continue  # our own echo
+            if ls is not None:
+                ls.on_message(index, link, m)
             if len(box) == box.maxlen:
                 self.inbox_dropped[index] += 1
                 if self.inbox_dropped[index] % 100 == 1:
@@ -339,6 +358,8 @@ class SimServer:
                                 self.inbox_dropped[index])
             box.append((link, m))
         self.inbox_events[index].set()
+        if ls is not None:
+            ls.kick()
 
     async def _vehicle_task(self, index: int) -> None:
         box, ev = self.inboxes[index], self.inbox_events[index]
@@ -417,8 +438,14 @@ class SimServer:
             wall, sim = time.monotonic(), self.core.now_s
             ratio = (sim - last_sim) / max(1e-9, wall - last_wall)
             self.ratio_log.append((sim, ratio))
-            log.info("sim_vehicle: sim %.1f s, sim/wall %.2fx over the last %.1f s (target %.1fx)",
-                     sim, ratio, wall - last_wall, self.cfg.speedup)
+            if self.lockstep is None:
+                log.info("sim_vehicle: sim %.1f s, sim/wall %.2fx over the last %.1f s (target %.1fx)",
+                         sim, ratio, wall - last_wall, self.cfg.speedup)
+            else:
+                ls = self.lockstep.status()
+                log.info("sim_vehicle: sim %.1f s, sim/wall %.2fx over the last %.1f s (lockstep: "
+                         "attached %s, detaches %d, waits %d)", sim, ratio, wall - last_wall,
+                         ls["attached"], ls["detaches"], ls["waits"])
             last_wall, last_sim = wall, sim
 
     # ------------------------------------------------------------------ test hooks
@@ -492,4 +519,5 @@ class SimServer:
         wall = time.monotonic() - self.started_wall if self.started_wall else 0.0
         cpu = time.process_time() - self.started_cpu if self.started_wall else 0.0
         return {"sim_time_s": self.core.now_s, "wall_s": wall, "cpu_s": cpu,
-                "ratio": self.core.now_s / wall if wall > 0 else 0.0, "vehicles": vs}
+                "ratio": self.core.now_s / wall if wall > 0 else 0.0, "vehicles": vs,
+                "lockstep": self.lockstep.status() if self.lockstep is not None else {"on": False}}

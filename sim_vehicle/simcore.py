@@ -134,28 +134,25 @@ class SimCore:
     def step_period(self, period_s: float) -> int:
         """Run one lockstep period (``period_s`` of sim time, whole ticks), then queue every
         vehicle's end-of-period marker as its last outgoing message; return the marker's
-        time_boot_ms (T_k in ms).
-
-        A streamed SYSTEM_TIME of the period's last tick on the API/TCP link is dropped in favour
-        of the marker (same content, later place), so the marker is the only SYSTEM_TIME carrying
-        T_k there and nothing of the period follows it.
+        time_boot_ms (T_k in ms). Everything the period produced stays queued before the marker.
         """
-        n = self.period_ticks(period_s)
-        for _ in range(n - 1):
+        for _ in range(self.period_ticks(period_s)):
             self.step()
-        marks = [len(v.outbox) for v in self.vehicles]
-        self.step()
-        for v, m in zip(self.vehicles, marks):
-            tail = [o for o in v.outbox[m:] if not (o.link in MARKER_LINKS and o.msg.get_type() == "SYSTEM_TIME")]
-            v.outbox[m:] = tail
         return self.queue_markers()
 
     def queue_markers(self) -> int:
         """Queue the end-of-period marker ``SYSTEM_TIME{time_unix_usec, time_boot_ms: now}`` on
         every vehicle's API link (and TCP link if it has one); return its time_boot_ms. The
-        server also calls this for the T = 0 marker and for re-sends."""
+        server also calls this for the T = 0 marker and for re-sends.
+
+        A streamed SYSTEM_TIME of the same instant still queued for those links is dropped in
+        favour of the marker (same content, later place): on the agent's link the marker is the
+        only SYSTEM_TIME carrying T_k, and nothing of the period follows it.
+        """
         ms = marker_ms(self.now_s)
         for v in self.vehicles:
+            v.outbox[:] = [o for o in v.outbox if not (o.link in MARKER_LINKS and o.msg.get_type() == "SYSTEM_TIME"
+                                                       and o.msg.time_boot_ms in (ms, v.time_boot_ms()))]
             msg = v.enc.system_time_encode(int((v.cfg.epoch_unix_s + self.now_s) * 1e6), ms)
             for link in MARKER_LINKS:
                 if link in v.link_names:

@@ -284,3 +284,12 @@ def test_random_streams_follow_the_shared_layout():
         p = np.array([100.0, 100.0, 10.0])
         ref = core.sensor.read(p[:2], core.field, ref_rng)
         np.testing.assert_array_equal(v.sensor_fn(p).values, ref.values)
+
+
+def test_t0_marker_replaces_the_initial_streamed_system_time():
+    core = make_core(1)
+    assert core.queue_markers() == 0
+    api = [o.msg for _, o in core.take_outgoing() if o.link in ("api", None)]
+    assert [m.get_type() for m in api].count("SYSTEM_TIME") == 1
+    assert api[-1].get_type() == "SYSTEM_TIME" and api[-1].time_boot_ms == 0
+    assert any(m.get_type() == "GAS_FOOTPRINT" for m in api)  # the t = 0 frame precedes the marker
