@@ -2,7 +2,11 @@
 
 ``Agent.tick(now_s, msgs)`` is the whole loop body and does no I/O (the connection passes the
 received messages in and sends what it returns); ``Agent.run(conn, stop)`` drives it against a
-real connection. Paced on vehicle time: one D²OC step per Δt of the vehicle's clock, setpoints
+real connection. ``tick`` is ``begin_tick`` (feed, sequence, sense + share of a due D²OC step)
+then ``end_tick`` (act, setpoint, status, what to send), so an in-memory harness can let every
+agent share before any agent acts; in lockstep (``--lockstep``, ``onboard.lockstep``) ``run``
+ticks only at the simulator's end-of-period markers, on vehicle time, and ``end_tick`` first
+waits (bounded) for the peers' sets of an exchange step. Paced on vehicle time: one D²OC step per Δt of the vehicle's clock, setpoints
 at ``setpoint_rate_hz`` of vehicle time, status at ``status_rate_hz``. Nothing in the loop waits
 on the network: transports' ``put`` only queues, command/sample handlers only append to bounded
 queues, the run folder is written once at exit (every exit path).
@@ -30,6 +34,7 @@ from .config import AgentConfig
 from .core import D2ocConfig, Estimator
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of, stream_name
 from .link import LinkConfig, VehicleLink
+from .lockstep import MarkerGate, answer_message
 from .mission import Mission
 from .policy import D2ocPolicy
 from .sensors import SensorFeed, make_adapter
@@ -100,11 +105,14 @@ class Agent:
         limits = DecodeLimits(extent_m=cfg.domain_m, max_agents=max(64, cfg.n_agents))
         self._cmd_inbox = Inbox(limits, self.keys)
         if transport is not None:
-            ex_tr = transport
-            if cfg.comm_loss > 0:  # receive-side loss emulation, as in the in-process harness
+            ex_tr, lost_fn = transport, None
+            if cfg.comm_loss > 0 and cfg.lockstep:  # the same loss whatever the arrival order
+                lost_fn = _lockstep_loss(cfg)
+            elif cfg.comm_loss > 0:  # receive-side loss emulation, as in the in-process harness
                 ex_tr = LossyTransport(transport, cfg.comm_loss, np.random.default_rng([cfg.seed, 3, cfg.sysid]))
             self.exchange = PeerExchange(ex_tr, cfg.sysid, self.d2oc, self.keys,
-                                         lambda: self._pos_xy, limits)
+                                         lambda: self._pos_xy, limits, gate_on_arrival=not cfg.lockstep,
+                                         lost_fn=lost_fn)
             for target in (cfg.sysid, 0):
                 self._subs.append(transport.subscribe(self.keys.cmd(target), self._on_cmd))
             try:
@@ -128,6 +136,9 @@ class Agent:
         self.exit_reason = ""
         self.started_wall = time.monotonic()
         self._saved = False
+        self._tick: tuple[float, float, Phase, bool] | None = None  # (now, t, phase, stepping) until end_tick
+        self.lockstep_gate: MarkerGate | None = None
+        self._lockstep_silent = ""
 
     # ------------------------------------------------------------------ comms callbacks
     def _on_cmd(self, key: str, payload: bytes) -> None:  # a zenoh thread: keep it short
@@ -142,6 +153,14 @@ class Agent:
     # ------------------------------------------------------------------ the loop body
     def tick(self, now_s: float, msgs: list[Any]) -> list[Any]:
         """Feed ``msgs``, advance the sequence and the mission; return the messages to send."""
+        self.begin_tick(now_s, msgs)
+        return self.end_tick()
+
+    def begin_tick(self, now_s: float, msgs: list[Any]) -> None:
+        """First half of a tick: feed ``msgs``, advance the sequence; when a D²OC step is due,
+        sense and share (publish at an exchange step). ``end_tick`` must follow."""
+        if self._tick is not None:
+            raise RuntimeError("Agent.begin_tick twice without end_tick")
         w0 = time.perf_counter()
         link, st = self.link, self.link.state
         for m in msgs:
@@ -160,20 +179,38 @@ class Agent:
         sensor_ok = self._watch_sensor(st.vehicle_time_s)
         out = self.flight.update(now_s, self.mission.done, sensor_ok=sensor_ok)
         t = st.vehicle_time_s
+        stepping = False
         if out.run_mission:
             if self._next_step_t is None:
                 self._next_step_t = t
             if t >= self._next_step_t - 1e-9 and not self.mission.done:
-                self._mission_step(t)
+                self._mission_begin(t)
+                stepping = True
                 self._next_step_t = max(self._next_step_t + self.cfg.dt_s, t - self.cfg.dt_s)
         else:
             self._next_step_t = None
+        self._tick = (now_s, t, out, stepping)
+        self.tick_wall_s.append(time.perf_counter() - w0)
+
+    def end_tick(self, exchange_grace_s: float | None = None) -> list[Any]:
+        """Second half: act on a step begun (after waiting up to ``exchange_grace_s`` of wall time
+        for the peers' sets at an exchange step; None: no wait), setpoint, status; the messages to
+        send."""
+        if self._tick is None:
+            raise RuntimeError("Agent.end_tick without begin_tick")
+        w0 = time.perf_counter()
+        now_s, t, out, stepping = self._tick
+        self._tick = None
+        if stepping:
+            if exchange_grace_s is not None:
+                self.mission.wait_peers(exchange_grace_s)
+            self._mission_end()
         if out.stream_setpoints and t - self._last_sp_t >= 1.0 / self.cfg.setpoint_rate_hz - 1e-6:
             cmd = self.mission.last_cmd_m_s if out.phase == Phase.MISSION else np.zeros(2)
             self._send_setpoint(cmd, t)
         self._publish_status(now_s, t, out.phase)
-        self.tick_wall_s.append(time.perf_counter() - w0)
-        return link.poll(now_s)
+        self.tick_wall_s[-1] += time.perf_counter() - w0
+        return self.link.poll(now_s)
 
     def _watch_sensor(self, t: float) -> bool:
         """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = readings
@@ -201,10 +238,15 @@ class Agent:
             self.link.statustext(4, f"D2OC: NO GAS READINGS {silent:.0f} s")
         return False
 
-    def _mission_step(self, t: float) -> None:
+    def _mission_begin(self, t: float) -> None:
         st = self.link.state
         readings = self.sensor.take(st.pos_m)
-        cmd = self.mission.step(t, st.pos_m, st.vel_m_s, readings)
+        self.mission.sense(t, st.pos_m, st.vel_m_s, readings)
+        self.mission.share()
+
+    def _mission_end(self) -> None:
+        st = self.link.state
+        cmd = self.mission.act()
         if self.cfg.dry_run:
             self.setpoint_counters["dry_run"] += 1
             chk = safe_velocity(cmd, st.pos_m, self.flight.alt_target_m, self.limits)
@@ -269,13 +311,19 @@ class Agent:
         """Loop until the sequence finishes or ``stop`` is set; save the run folder; exit code."""
         code = 1
         try:
-            conn.send(self.tick(clock(), []))
-            while not stop.is_set():
-                msgs = conn.recv(poll_s)
-                conn.send(self.tick(clock(), msgs))
-                if self.flight.finished:
-                    break
-            if self.flight.phase == Phase.DONE:
+            if self.cfg.lockstep:
+                self._run_lockstep(conn, stop, clock, poll_s)
+            else:
+                conn.send(self.tick(clock(), []))
+                while not stop.is_set():
+                    msgs = conn.recv(poll_s)
+                    conn.send(self.tick(clock(), msgs))
+                    if self.flight.finished:
+                        break
+            if self._lockstep_silent:
+                code, self.exit_reason = EXIT_ABORTED, f"aborted: {self._lockstep_silent}"
+                self._stop_commanding(conn, self.link.state.vehicle_time_s)
+            elif self.flight.phase == Phase.DONE:
                 code, self.exit_reason = 0, f"done: {self.flight.reason}"
             elif self.flight.phase == Phase.FAILED:
                 code, self.exit_reason = 1, f"failed: {self.flight.reason}"
@@ -284,18 +332,51 @@ class Agent:
             else:
                 code = 128 + int(getattr(stop, "signum", 0) or signal.SIGTERM)
                 self.exit_reason = f"stopped ({getattr(stop, 'reason', 'signal')}) in {self.flight.phase.value}"
-                self._stop_commanding(conn, clock())
+                self._stop_commanding(conn, self._link_now(clock))
         except Exception as exc:
             self.exit_reason = f"error: {exc.__class__.__name__}: {exc}"
             log.exception("agent %d: loop failed", self.cfg.sysid)
             try:
-                self._stop_commanding(conn, clock())
+                self._stop_commanding(conn, self._link_now(clock))
             except Exception:
                 log.exception("agent %d: could not send hold on the way out", self.cfg.sysid)
             code = 1
         finally:
             self.save(code)
         return code
+
+    def _run_lockstep(self, conn: Connection, stop: threading.Event, clock, poll_s: float) -> None:
+        """The lockstep loop (``onboard.lockstep``): tick at each new end-of-period marker on its
+        vehicle time, send, answer; answer a repeated marker again; the wall-clock watchdog ends
+        the run when no marker comes for ``lockstep_watchdog_s``."""
+        cfg = self.cfg
+        gate = self.lockstep_gate = MarkerGate(cfg.sysid, cfg.lockstep_period_ms)
+        last_marker_wall = clock()
+        log.info("agent %d: lockstep: waiting for the simulator's end-of-period markers (%d ms)",
+                 cfg.sysid, cfg.lockstep_period_ms)
+        while not stop.is_set():
+            ticks, repeats = gate.push(conn.recv(poll_s))
+            if ticks or repeats:
+                last_marker_wall = clock()
+            for tk in ticks:
+                self.begin_tick(tk.t_s, tk.msgs)
+                conn.send(self.end_tick(cfg.exchange_grace_s) + [answer_message(tk.ms)])
+                if self.flight.finished:
+                    return
+            if repeats:
+                conn.send([answer_message(ms) for ms in repeats])
+            silent = clock() - last_marker_wall
+            if silent >= cfg.lockstep_watchdog_s:
+                t = self.link.state.vehicle_time_s
+                self._lockstep_silent = (f"lockstep: no end-of-period marker from the simulator for {silent:.0f} s "
+                                         f"of wall time (vehicle time {t:.1f} s, phase {self.flight.phase.value}): "
+                                         "is sim_vehicle running with --lockstep, and still alive?")
+                log.error("agent %d: %s; ending the run", cfg.sysid, self._lockstep_silent)
+                return
+
+    def _link_now(self, clock) -> float:
+        """The link's clock: vehicle time in lockstep, the wall clock otherwise."""
+        return self.link.state.vehicle_time_s if self.cfg.lockstep else clock()
 
     def _stop_commanding(self, conn: Connection, now_s: float) -> None:
         """Leaving mid-flight: no more setpoints; ask the vehicle to hold where it is."""
@@ -328,6 +409,7 @@ class Agent:
             "merges": m.merges,
             "trajectory_times_s": m.times_s,
             "counters": {"mission": dict(m.counters), "setpoints": dict(self.setpoint_counters),
+                         **self._lockstep_counters(),
                          "link": dict(self.link.counters),
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
                          "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
@@ -341,6 +423,13 @@ class Agent:
             "w2_map_final": None,
             "note": "the agent never sees the ground truth; W2 is computed by the ground station",
         })
+
+    def _lockstep_counters(self) -> dict:
+        if not self.cfg.lockstep:
+            return {}
+        gate, ex = self.lockstep_gate, self.exchange
+        return {"lockstep": dict(gate.counters if gate else {}),
+                "exchange_waits": dict(ex.waits, lost=ex.lost) if ex else {}}
 
     def save(self, code: int) -> Path | None:
         """Write the run folder (idempotent: once per process)."""
@@ -369,3 +458,13 @@ class Agent:
             self.exchange.close()
         if self._presence is not None:
             self._presence.close()
+
+
+def _lockstep_loss(cfg: AgentConfig):
+    """Emulated loss in lockstep: drawn per (receiver, sender, vehicle time), so the same sets are
+    lost whatever order they arrive in (the real-time agent draws in arrival order)."""
+    p, seed, own = cfg.comm_loss, cfg.seed, cfg.sysid
+
+    def lost(sender: int, t_s: float) -> bool:
+        return bool(np.random.default_rng([seed, 3, own, int(sender), int(round(t_s * 1000))]).random() < p)
+    return lost

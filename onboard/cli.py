@@ -66,6 +66,15 @@ def build_parser() -> argparse.ArgumentParser:
       help="with --require-sensor: wait this long (vehicle time) for the first readings before refusing to arm (default 30)")
     a("--pause-timeout-s", type=float, default=180.0,
       help="paused/held/link lost this long without an operator command: end the run, exit 3 (default 180)")
+    a("--lockstep", action="store_true",
+      help="lockstep with sim_vehicle --lockstep: tick at its end-of-period markers on vehicle time and answer "
+           "each; exchange steps wait for the peers' sets (docs/ONBOARD.md, Lockstep)")
+    a("--lockstep-period-s", type=float, default=None,
+      help="with --lockstep: the simulator's lockstep period in s (default: --dt)")
+    a("--exchange-grace-s", type=float, default=1.0,
+      help="with --lockstep: wall seconds an exchange step waits for the live peers' sets (default 1.0)")
+    a("--lockstep-watchdog-s", type=float, default=15.0,
+      help="with --lockstep: no end-of-period marker for this many wall seconds ends the run, exit 3 (default 15)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     a("--signing-key", type=Path, default=None, metavar="FILE",
       help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
@@ -100,7 +109,9 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
                             value_scale=args.sensor_scale, background=args.sensor_background,
                             no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor,
                             require_wait_s=args.require_sensor_wait_s),
-        pause_timeout_s=args.pause_timeout_s)
+        pause_timeout_s=args.pause_timeout_s, lockstep=args.lockstep,
+        lockstep_period_s=args.lockstep_period_s, exchange_grace_s=args.exchange_grace_s,
+        lockstep_watchdog_s=args.lockstep_watchdog_s)
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:
@@ -167,8 +178,9 @@ def main(argv: list[str] | None = None) -> int:
             agent.exit_reason = f"error: {exc}"
             agent.save(2)
             raise
-        log.info("agent %d: %s, %d steps of %.2f s, link %s, zenoh %s", cfg.sysid, method, cfg.steps,
-                 cfg.dt_s, cfg.connect_url, "off" if transport is None else ",".join(cfg.zenoh_connect))
+        log.info("agent %d: %s, %d steps of %.2f s, link %s, zenoh %s%s", cfg.sysid, method, cfg.steps,
+                 cfg.dt_s, cfg.connect_url, "off" if transport is None else ",".join(cfg.zenoh_connect),
+                 ", lockstep" if cfg.lockstep else "")
         return agent.run(conn, stop)
     except (AgentConfigError, LinkError) as exc:
         sys.stderr.write(f"onboard: error: {exc}\n")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,6 +85,17 @@ class AgentConfig:
     """Where the gas readings come from, their latency and the no-readings watchdog (onboard.sensors)."""
     pause_timeout_s: float = 180.0
     """Paused, held or link lost this long (wall s) without an operator command: end the run (exit 3)."""
+    lockstep: bool = False
+    """Lockstep with ``sim_vehicle --lockstep`` (docs/ONBOARD.md, "Lockstep"): tick only at the
+    simulator's end-of-period markers, on vehicle time (link and sequence timers too, so the pause
+    and link timeouts count vehicle seconds), answer each, wait for the peers' sets at exchanges."""
+    lockstep_period_s: float | None = None
+    """The simulator's lockstep period (s; None = ``dt_s``); ``dt_s`` must be a whole number of it."""
+    exchange_grace_s: float = 1.0
+    """Lockstep: wall seconds an exchange step waits for the live peers' sets of that step."""
+    lockstep_watchdog_s: float = 15.0
+    """Lockstep: no end-of-period marker for this long (wall s) = the simulator is gone: log and
+    end the run (exit 3). The simulator re-sends an unanswered marker every 0.25 s."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -113,3 +125,20 @@ class AgentConfig:
             raise AgentConfigError(f"--link-timeout-s must be > 0, got {self.link_timeout_s}")
         if not 1.0 <= self.pause_timeout_s <= 86400.0:
             raise AgentConfigError(f"--pause-timeout-s must be in 1..86400 s, got {self.pause_timeout_s}")
+        if not (math.isfinite(self.exchange_grace_s) and 0.0 <= self.exchange_grace_s <= 60.0):
+            raise AgentConfigError(f"--exchange-grace-s must be in 0..60 s, got {self.exchange_grace_s}")
+        if not (math.isfinite(self.lockstep_watchdog_s) and 1.0 <= self.lockstep_watchdog_s <= 3600.0):
+            raise AgentConfigError(f"--lockstep-watchdog-s must be in 1..3600 s, got {self.lockstep_watchdog_s}")
+        if self.lockstep_period_s is not None:
+            ps = self.lockstep_period_s
+            if not (math.isfinite(ps) and 0.001 <= ps <= self.dt_s + 1e-9):
+                raise AgentConfigError(f"--lockstep-period-s must be in 0.001..--dt ({self.dt_s:g}) s, got {ps}")
+        per_ms, dt_ms = self.lockstep_period_ms, round(self.dt_s * 1000.0)
+        if self.lockstep and (abs(self.dt_s * 1000.0 - dt_ms) > 1e-6 or dt_ms % per_ms):
+            raise AgentConfigError(f"--lockstep: --dt {self.dt_s:g} s must be a whole number of ms and of "
+                                   f"lockstep periods ({per_ms} ms)")
+
+    @property
+    def lockstep_period_ms(self) -> int:
+        """The lockstep period in whole milliseconds (markers are ``time_boot_ms`` multiples of it)."""
+        return max(1, round(1000.0 * (self.lockstep_period_s or self.dt_s)))

@@ -356,7 +356,7 @@ class VehicleLink:
         ve, vn, vu = (float(v) for v in vel_enu_m_s)
         if not all(math.isfinite(v) for v in (ve, vn, vu)):
             raise ValueError(f"refusing a non-finite setpoint {ve, vn, vu}")
-        t_ms = int(max(0.0, vehicle_time_s) * 1000) & 0xFFFFFFFF
+        t_ms = int(round(max(0.0, vehicle_time_s) * 1000)) & 0xFFFFFFFF
         self._out.append(mavlink.MAVLink_set_position_target_local_ned_message(
             t_ms, self.cfg.sysid, self.state.autopilot_compid, MAV_FRAME_LOCAL_NED, VELOCITY_MASK,
             0.0, 0.0, 0.0, vn, ve, -vu, 0.0, 0.0, 0.0, 0.0, 0.0))

@@ -4,7 +4,9 @@ The one place where an agent's step, exchange and records are wired, for every h
 networked agent (``onboard.agent``) calls :meth:`Mission.step` once per Δt of vehicle time; the
 in-process harness (``experiments.team``) runs N Missions in lockstep through the three phases
 of a step, :meth:`Mission.sense` → :meth:`Mission.share` → :meth:`Mission.act`, so that every
-agent shares before any agent merges, as radios in the same instant would.
+agent shares before any agent merges, as radios in the same instant would. A networked agent in
+lockstep gets the same between ``share`` and ``act`` from :meth:`Mission.wait_peers`: it waits
+(bounded) until every live peer's set of this exchange step is in.
 
 No I/O of its own: the exchange is an ``onboard.wire.PeerExchange`` over any transport (Zenoh or
 ``comms.MemoryBus``; ``put`` never blocks). Time is the vehicle's, passed in. What the agent does
@@ -105,6 +107,21 @@ class Mission:
             t_s, pos, _ = self._now
             self.exchange.publish(self.samples, t_s, pos)
             self.counters["published"] += 1
+
+    def wait_peers(self, grace_s: float, clock=time.monotonic) -> list[int]:
+        """Between share and act at an exchange step: wait up to ``grace_s`` of wall time for the
+        sets every live team peer (sysids 1..n_agents) stamped with this step's vehicle time;
+        returns the peers that missed it (``onboard.wire.PeerExchange.wait_round``)."""
+        if self._now is None or self.exchange is None or not self.merge_now:
+            return []
+        self.share()
+        period_s = self.cfg.merge_period_steps * self.cfg.dt_s
+        missed = self.exchange.wait_round(self._now[0], list(range(1, self.cfg.n_agents + 1)),
+                                          grace_s, period_s, clock)
+        for p in missed:
+            log.info("agent %d: no set from peer %d for t=%.2f s within %.2f s: not waiting for it "
+                     "again until it is heard", self.sysid, p, self._now[0], grace_s)
+        return missed
 
     def act(self) -> np.ndarray:
         """Phase 3: take the peers' sets that are still in range, run the policy, record."""

@@ -4,11 +4,20 @@ both harnesses use for Stage C: publish own set, receive gated peer sets, hand t
 The range gate itself is ``comms.RangeGate`` (the sender's tagged position vs. our own), so the
 in-process harness (over ``comms.MemoryBus``) and the networked agent (over Zenoh) run the same
 gate, decoder and replay checks.
+
+Lockstep (docs/ONBOARD.md, "Lockstep"): ``PeerExchange.wait_round`` waits, bounded by a wall-clock
+grace, until every live team peer's set stamped with the same vehicle time is in; the sets are
+then taken in sysid order, so a merge never depends on arrival order. There the range gate judges
+a set only when it is taken, against our position at that vehicle time (``gate_on_arrival=False``):
+a set that arrives before our own tick of that time would otherwise be judged against where we
+were one period earlier.
 """
 from __future__ import annotations
 
 import logging
+import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -72,12 +81,18 @@ class PeerExchange:
     """Publishes this agent's sample set and keeps the latest gated set of each peer.
 
     ``publish`` encodes and puts (the transport never blocks); ``take_fresh`` returns the sets
-    received since the last call, newest per peer, as core SampleSets (in ``PeerSet``). Bad payloads are dropped and
-    counted by the Inbox, never raised.
+    received since the last call, newest per peer, in sysid order, as core SampleSets (in
+    ``PeerSet``). Bad payloads are dropped and counted by the Inbox, never raised.
+
+    ``gate_on_arrival=False`` (lockstep): every set is kept on arrival and judged by the gate only
+    in ``take_fresh``. ``lost_fn(sender, t_s) -> bool`` (lockstep's emulated loss): a received set
+    for which it says True is dropped (counted in ``lost``) but still counts as heard for
+    ``wait_round``: the peer is alive, its set was lost on the way.
     """
 
     def __init__(self, transport: Transport, sysid: int, cfg: D2ocConfig, keys: Keys,
-                 own_pos_fn: Callable[[], np.ndarray | None], limits: DecodeLimits | None = None):
+                 own_pos_fn: Callable[[], np.ndarray | None], limits: DecodeLimits | None = None,
+                 gate_on_arrival: bool = True, lost_fn: Callable[[int, float], bool] | None = None):
         self.sysid = sysid
         self.cfg = cfg
         self.keys = keys
@@ -86,22 +101,40 @@ class PeerExchange:
         self.inbox = Inbox(self.limits, keys)
         self._transport = transport
         self._fresh: dict[int, SampleSetMsg] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
         self.seq = 0
         self.received = 0
         self.out_of_range = 0
         """Sets that passed the gate on arrival but were out of range when taken."""
+        self.lost = 0
+        """Sets dropped by ``lost_fn`` (emulated loss in lockstep)."""
+        self._lost_fn = lost_fn
         self._peer_pos: dict[int, tuple[float, np.ndarray]] = {}
-        self._sub = self.gate.subscribe(keys.all_samples(), self._on_payload)
+        self._heard_t: dict[int, float] = {}
+        """Stamp of the newest set heard from each peer (kept or lost)."""
+        self.waits = {"rounds": 0, "complete": 0, "timed_out": 0, "peers_missed": 0, "wall_s": 0.0}
+        """``wait_round`` counters: rounds waited, rounds every live peer made, rounds that ended
+        by the grace, peers that missed a round (then not waited for again), wall time waited."""
+        self.missed: dict[int, float] = {}
+        """Peers not waited for (sysid -> stamp of the round they missed)."""
+        sub_to = self.gate if gate_on_arrival else transport
+        self._sub = sub_to.subscribe(keys.all_samples(), self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         msg = self.inbox.receive(key, payload)
         if not isinstance(msg, SampleSetMsg) or msg.sender_sysid == self.sysid:
             return
+        sender, t_s = int(msg.sender_sysid), float(msg.sim_time_s)
+        lost = self._lost_fn is not None and self._lost_fn(sender, t_s)
         with self._lock:
-            self._fresh[msg.sender_sysid] = msg
-            self.received += 1
-            self._peer_pos[msg.sender_sysid] = (float(msg.sim_time_s), np.array(msg.sender_pos_m, float))
+            self._heard_t[sender] = max(t_s, self._heard_t.get(sender, -math.inf))
+            if lost:
+                self.lost += 1
+            else:
+                self._fresh[sender] = msg
+                self.received += 1
+                self._peer_pos[sender] = (t_s, np.array(msg.sender_pos_m, float))
+            self._lock.notify_all()
 
     def known_peer_positions(self) -> dict[int, np.ndarray]:
         """Last tagged position of every peer heard through the gate (all a decentralized agent
@@ -120,7 +153,7 @@ class PeerExchange:
         that was in range when it arrived may have gone stale since (counted in
         ``out_of_range``). The in-process harness and the networked agent both merge only these."""
         with self._lock:
-            msgs, self._fresh = list(self._fresh.values()), {}
+            msgs, self._fresh = [self._fresh[k] for k in sorted(self._fresh)], {}
         out = []
         for m in msgs:
             if own_pos_m is not None and not self.gate.in_range(m.sender_pos_m, own_pos_m):
@@ -136,5 +169,49 @@ class PeerExchange:
                                (float(m.sender_pos_m[0]), float(m.sender_pos_m[1])), d))
         return out
 
+    # ------------------------------------------------------------------ lockstep
+    def wait_round(self, t_s: float, peers: list[int], grace_s: float, period_s: float,
+                   clock: Callable[[], float] = time.monotonic) -> list[int]:
+        """Wait until every live peer of ``peers`` has a set stamped ``t_s`` heard, or ``grace_s``
+        of ``clock`` (wall) time has passed; returns the peers that missed the round.
+
+        A peer that misses a round is not waited for again until a set from it is heard stamped
+        on our exchange grid (``t_s`` + a whole number of ``period_s``), e.g. after a fault that
+        shifted its steps: a peer off our grid would cost a grace every round. ``grace_s`` 0
+        (the in-memory harness, where every set is in before anyone acts) never waits."""
+        with self._lock:
+            for p, t_missed in list(self.missed.items()):
+                heard = self._heard_t.get(p, -math.inf)
+                if heard > t_missed and _on_grid(heard, t_s, period_s):
+                    del self.missed[p]
+            live = [p for p in peers if p != self.sysid and p not in self.missed]
+            if not live:
+                return []
+            self.waits["rounds"] += 1
+            w0 = clock()
+            while True:
+                missing = [p for p in live if self._heard_t.get(p, -math.inf) < t_s - 1e-6]
+                left = grace_s - (clock() - w0)
+                if not missing or left <= 0:
+                    break
+                self._lock.wait(min(left, 0.05))
+            self.waits["wall_s"] += clock() - w0
+            if missing:
+                self.waits["timed_out"] += 1
+                self.waits["peers_missed"] += len(missing)
+                for p in missing:
+                    self.missed[p] = t_s
+            else:
+                self.waits["complete"] += 1
+            return missing
+
     def close(self) -> None:
         self._sub.close()
+
+
+def _on_grid(t_s: float, t0_s: float, period_s: float) -> bool:
+    """``t_s`` = ``t0_s`` + a whole number of ``period_s`` (within 1 ms)."""
+    if period_s <= 0:
+        return True
+    k = (t_s - t0_s) / period_s
+    return abs(k - round(k)) * period_s < 1e-3
