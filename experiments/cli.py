@@ -106,7 +106,7 @@ def cmd_paper(argv: list[str]) -> int:
 
 SUBCOMMANDS = {"run": cmd_run, "paper": cmd_paper}
 EXTERNAL = {"ablation": "experiments.ablation", "compare": "experiments.compare",
-            "diagnose": "experiments.diagnose"}
+            "diagnose": "experiments.diagnose", "vehicles": "experiments.vehicles"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> int:
               "  paper     the paper's figures (Fig. 2 panels, Fig. 3 W2 vs time)\n"
               "  ablation  static / d2oc / d2oc-ai over seeds and fields\n"
               "  compare   D2OC against baseline methods\n"
-              "  diagnose  one mission's motion / estimator breakdown")
+              "  diagnose  one mission's motion / estimator breakdown\n"
+              "  vehicles  the networked mission in one process, in lockstep (SimCore + onboard agents)")
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
     try:

@@ -323,12 +323,8 @@ class Agent:
             if self._lockstep_silent:
                 code, self.exit_reason = EXIT_ABORTED, f"aborted: {self._lockstep_silent}"
                 self._stop_commanding(conn, self.link.state.vehicle_time_s)
-            elif self.flight.phase == Phase.DONE:
-                code, self.exit_reason = 0, f"done: {self.flight.reason}"
-            elif self.flight.phase == Phase.FAILED:
-                code, self.exit_reason = 1, f"failed: {self.flight.reason}"
-            elif self.flight.phase == Phase.ABORTED:
-                code, self.exit_reason = EXIT_ABORTED, f"aborted: {self.flight.reason}"
+            elif self.outcome() is not None:
+                code, self.exit_reason = self.outcome()
             else:
                 code = 128 + int(getattr(stop, "signum", 0) or signal.SIGTERM)
                 self.exit_reason = f"stopped ({getattr(stop, 'reason', 'signal')}) in {self.flight.phase.value}"
@@ -344,6 +340,17 @@ class Agent:
         finally:
             self.save(code)
         return code
+
+    def outcome(self) -> tuple[int, str] | None:
+        """(exit code, reason) once the flight sequence has finished; None while it runs."""
+        phase, reason = self.flight.phase, self.flight.reason
+        if phase == Phase.DONE:
+            return 0, f"done: {reason}"
+        if phase == Phase.FAILED:
+            return 1, f"failed: {reason}"
+        if phase == Phase.ABORTED:
+            return EXIT_ABORTED, f"aborted: {reason}"
+        return None
 
     def _run_lockstep(self, conn: Connection, stop: threading.Event, clock, poll_s: float) -> None:
         """The lockstep loop (``onboard.lockstep``): tick at each new end-of-period marker on its
