@@ -365,13 +365,13 @@ class Agent:
             ticks, repeats = gate.push(conn.recv(poll_s))
             if ticks or repeats:
                 last_marker_wall = clock()
+            if repeats:  # the attaching marker and re-sent ones: answered again, no tick
+                conn.send([answer_message(ms) for ms in repeats])
             for tk in ticks:
                 self.begin_tick(tk.t_s, tk.msgs)
                 conn.send(self.end_tick(cfg.exchange_grace_s) + [answer_message(tk.ms)])
                 if self.flight.finished:
                     return
-            if repeats:
-                conn.send([answer_message(ms) for ms in repeats])
             silent = clock() - last_marker_wall
             if silent >= cfg.lockstep_watchdog_s:
                 t = self.link.state.vehicle_time_s

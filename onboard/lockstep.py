@@ -10,8 +10,12 @@ period's last message on the agent's link and waits for the answer. The agent
 - ticks on vehicle time T_k (its link and flight-sequence timers too), sends what the tick
   produced, then answers ``SYSTEM_TIME{time_unix_usec: 0, time_boot_ms: T_k}``;
 - answers a repeated marker (the simulator re-sends while it waits) again, without ticking;
-- discards what arrived before its first marker (whether a process saw the simulator's first
-  datagrams depends on start order; the first tick never does);
+- *attaches* at its first marker T_a (T = 0 when it was up before the clock started): it answers
+  it without ticking and discards what arrived before it or before any repeat of it, then ticks
+  from the next period on. Whether a process saw the simulator's first datagrams (the telemetry
+  of T = 0, with a streamed SYSTEM_TIME at 0 among it) depends on start order; what the first
+  tick sees does not: only what period T_a + 1 produced, and the vehicle's answers to nothing
+  (the agent sent nothing but answers before it);
 - takes a marker that is more than ``restart_back_s`` older than the last one as a restarted
   simulator and follows it.
 
@@ -64,7 +68,9 @@ class MarkerGate:
     period_ms: int
     restart_back_s: float = 10.0
     last_ms: int | None = None
-    """The newest marker ticked (None before the first)."""
+    """The newest marker answered (None before the first)."""
+    attached_ms: int | None = None
+    """The marker the agent attached at (answered without a tick)."""
     counters: dict = field(default_factory=lambda: {"ticks": 0, "repeats": 0, "old_markers": 0,
                                                     "discarded_before_first": 0, "restarts": 0})
     _buf: list = field(default_factory=list)
@@ -74,7 +80,8 @@ class MarkerGate:
             raise ValueError(f"lockstep period must be >= 1 ms, got {self.period_ms}")
 
     def push(self, msgs: list[Any]) -> tuple[list[Tick], list[int]]:
-        """Take received messages; return (new ticks in order, markers to answer again)."""
+        """Take received messages; return (new ticks in order, markers to answer without a tick:
+        the attaching one and repeats)."""
         ticks: list[Tick] = []
         repeats: list[int] = []
         for m in msgs:
@@ -82,10 +89,14 @@ class MarkerGate:
                 self._buf.append(m)
                 continue
             ms = int(m.time_boot_ms)
-            if self.last_ms is None:
+            if self.last_ms is None or (ms == self.attached_ms and self.counters["ticks"] == 0):
                 self.counters["discarded_before_first"] += len(self._buf)
                 self._buf = []
-            elif ms <= self.last_ms:
+                self.counters["repeats"] += self.last_ms is not None
+                self.last_ms = self.attached_ms = ms
+                repeats.append(ms)
+                continue
+            if ms <= self.last_ms:
                 if ms == self.last_ms:
                     self.counters["repeats"] += 1
                     repeats.append(ms)
