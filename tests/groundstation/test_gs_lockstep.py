@@ -197,20 +197,20 @@ def _no_process_left(out: Path, zenoh: int) -> None:
     assert str(out) not in ps and f"127.0.0.1:{zenoh}" not in ps, "a mission process outlived the launcher"
 
 
-# 2 agents x 300 steps (60 s of vehicle time) of d2oc-ai. Measured on the 2-core dev machine (with
-# other jobs running): final team W2 MEASURED_W2 m against the prior's 35.38 m; the bound below
-# asks for at least IMPROVE_MIN of improvement (a lost map, an MLP that never ran or a swarm that
-# never flew stays at or above the prior).
-STEPS, IMPROVE_MIN = 300, 0.10
+# 2 agents x 300 steps (60 s of vehicle time) of d2oc-ai, seed 3. Measured on the 2-core dev
+# machine: final team W2 23.30 m against the prior's 35.38 m (-34 %), the same to the bit as the
+# in-process reference (experiments.vehicles). The bound asks for at least IMPROVE_MIN of
+# improvement: a lost map, MLPs that never ran or a swarm that never flew stays near the prior.
+STEPS, SEED, IMPROVE_MIN = 300, 3, 0.25
 
 
 @pytest.mark.timeout(600)
-def test_lockstep_d2oc_ai_mission_improves_the_map_and_is_reproducible(tmp_path):
+def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_in_process(tmp_path):
     prior_w2 = _prior_w2()
     hashes, w2s = [], []
     for run in (1, 2):
         out = tmp_path / f"run{run}"
-        rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(STEPS), "--seed", "3",
+        rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(STEPS), "--seed", str(SEED),
                                            "--timeout-s", "200", offset=30000, zenoh=17860, http=18094,
                                            poll_dashboard=run == 1)
         assert rc == 0, text[-3000:]
@@ -235,6 +235,11 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_and_is_reproducible(tmp_path)
         _no_process_left(out, 17860)
     assert hashes[0] == hashes[1], f"same seed, different maps.npz: W2 {w2s}"
     assert w2s[0] == w2s[1]
+    # the in-process reference of the same flags (one process, no sockets) gives the same bytes
+    from experiments.vehicles import VehiclesConfig, run_vehicles
+    ref = run_vehicles(VehiclesConfig(n=2, steps=STEPS, seed=SEED), tmp_path / "inprocess")
+    assert ref.w2_map_final == w2s[0]
+    assert hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest() == hashes[0]
 
 
 # The old real-time --no-ai fault mission (test_gs_mission.py) moved here: the same faults, a link
