@@ -29,8 +29,8 @@ from sim_vehicle.world import default_scenario_path, prior_path_for
 from .errors import ConfigError, LaunchError
 from .gcs_link import GcsLinkConfig
 from .launch import (AutoResume, Every, FaultSchedule, LandingConfig, LandingWatch, MissionClock, MissionConfig,
-                     SimWatch, Supervisor, agent_argv, agent_name, apply_fault, fault_summary, outcome_lines,
-                     progress_line, sample_state, seed_argv, sim_argv, wait_port)
+                     SimWatch, Supervisor, agent_argv, agent_name, apply_fault, detach_times_from_log, fault_summary,
+                     outcome_lines, progress_line, sample_state, seed_argv, sim_argv, wait_port)
 from .monitor import Monitor, MonitorConfig
 from .web import WebConfig
 
@@ -41,9 +41,11 @@ log = logging.getLogger(__name__)
 TICK_S = 0.1
 """Wall seconds between two looks at the swarm."""
 FAULT_TICK_S = 0.01
-"""Lockstep: wall seconds between two looks while a fault is due within ``FAULT_NEAR_S`` of sim time."""
-FAULT_NEAR_S = 5.0
-"""Lockstep: sim seconds before a scheduled fault from which the launcher looks every ``FAULT_TICK_S``."""
+"""Lockstep: wall seconds between two looks while a fault is due within ``FAULT_NEAR_S`` of sim time;
+each of those looks reads the simulator's own clock (its ``status``), not the telemetry heard."""
+FAULT_NEAR_S = 10.0
+"""Lockstep: sim seconds before a scheduled fault from which the launcher looks every ``FAULT_TICK_S``
+(more than the ground station's telemetry may lag behind the simulator on a loaded machine)."""
 SIM_POLL_S = 0.5
 """Wall seconds between two ``status`` requests to the simulator's control channel."""
 AGENT_STOP_S = 15.0
@@ -142,10 +144,11 @@ def _supervise(cfg: MissionConfig, sup: Supervisor, mon: Monitor, clock: Mission
         if clock.observe(now, s):
             event(f"mission started (first vehicle in OFFBOARD) at vehicle time {s.first_offboard_s:.1f} s",
                   s.sim_time_s, "info")
-        for f in schedule.due(s.mission_time_s):
-            text = apply_fault(f, s.mission_time_s, lambda i: sup.kill(agent_name(i)), drop_link)
+        t_fault = _fault_time_s(cfg, schedule, s)
+        for f in schedule.due(t_fault):
+            text = apply_fault(f, t_fault, lambda i: sup.kill(agent_name(i)), drop_link)
             if text is not None:
-                event(text, s.sim_time_s)
+                event(text, t_fault + s.first_offboard_s)
         _reap_agents(cfg.n, sup, exits, event, s.sim_time_s)
         if sim_poll.due(now):
             _poll_sim(cfg, watch, event, _finished(mon, exits, sup))
@@ -193,6 +196,21 @@ def _finished(mon: Monitor, exits: dict[int, int], sup: Supervisor) -> set[int]:
     return done | {i for i in exits if not sup.killed_by_us(agent_name(i))}
 
 
+def _fault_time_s(cfg: MissionConfig, schedule: FaultSchedule, s) -> float | None:
+    """Mission time the faults fall due on: the telemetry's; in lockstep, while a fault is near,
+    the simulator's own clock (``status``), since the telemetry the ground station has decoded can
+    lag it by seconds of sim time when the CPU is busy."""
+    t = s.mission_time_s
+    if (not cfg.lockstep or t is None or not schedule.pending
+            or schedule.pending[0].at_s - t > FAULT_NEAR_S):
+        return t
+    try:
+        st = control_request(cfg.ports.control, {"op": "status"}, timeout_s=0.2)
+    except (TimeoutError, OSError):
+        return t
+    return max(t, float(st.get("sim_time_s", 0.0)) - s.first_offboard_s)
+
+
 def _poll_sim(cfg: MissionConfig, watch: SimWatch, event: _EventLog, finished: set[int]) -> None:
     """Ask the simulator for its status; log what changed (lockstep detaches, mode changes);
     ``finished``: agents that exited on their own."""
@@ -225,6 +243,14 @@ def _command(mon: Monitor, action: str, sysid: int, event: _EventLog, sim_t: flo
         mon.command(action, sysid)
     except ValueError as exc:
         event(f"{failed}: {exc}", sim_t)
+
+
+def _sim_log_detaches(out_dir: Path) -> dict[int, list[float]]:
+    """The lockstep detaches the simulator logged (exact period ends), from logs/sim_vehicle.log."""
+    try:
+        return detach_times_from_log((out_dir / "logs" / "sim_vehicle.log").read_text(errors="replace"))
+    except OSError:
+        return {}
 
 
 def _count(v):
@@ -273,7 +299,8 @@ def _finish(cfg: MissionConfig, mon: Monitor | None, events: list[dict], out_dir
              "timings": {"wall_s": wall_total, "mission_wall_s": clock.mission_wall_s, "clock": cfg.clock_name,
                          **({} if cfg.lockstep else {"speedup_requested": cfg.speedup}), "speedup_held": held},
              "extras": {"agents": agents_info, **({"mlp_loss": mlp_loss} if mlp_loss else {}),
-                        "outcome": outcome_lines(watch, events, agents_info, cfg.steps, clock.start_sim_s),
+                        "outcome": outcome_lines(watch, events, agents_info, cfg.steps, clock.start_sim_s,
+                                                _sim_log_detaches(out_dir)),
                         "lockstep": {"on": cfg.lockstep, "grace_s": cfg.lockstep_grace_s,
                                      "detached": watch.detached_ever(), "clock": watch.lockstep_status}},
              "events": events, "mission_start_sim_s": clock.start_sim_s}

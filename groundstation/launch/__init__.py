@@ -19,11 +19,12 @@ from .faults import FaultSchedule, apply_fault, fault_summary
 from .landing import ON_GROUND, LandingConfig, LandingDecision, LandingPhase, LandingWatch
 from .progress import Every, progress_line
 from .resume import AutoResume
-from .simwatch import SimEvent, SimWatch, outcome_lines
+from .simwatch import SimEvent, SimWatch, detach_times_from_log, outcome_lines
 from .supervisor import Child, Supervisor, wait_port
 from .telemetry import MissionClock, Sample, sample_state
 
 __all__ = ["AutoResume", "Child", "Every", "Fault", "FaultSchedule", "LandingConfig", "LandingDecision",
            "LandingPhase", "LandingWatch", "MissionClock", "MissionConfig", "MissionPorts", "ON_GROUND", "Sample",
-           "SimEvent", "SimWatch", "Supervisor", "agent_argv", "agent_name", "apply_fault", "fault_summary", "parse_kill", "parse_outage",
-           "outcome_lines", "progress_line", "sample_state", "seed_argv", "sim_argv", "wait_port"]
+           "SimEvent", "SimWatch", "Supervisor", "agent_argv", "agent_name", "apply_fault", "detach_times_from_log",
+           "fault_summary", "outcome_lines", "parse_kill", "parse_outage", "progress_line", "sample_state",
+           "seed_argv", "sim_argv", "wait_port"]

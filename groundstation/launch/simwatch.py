@@ -97,44 +97,67 @@ class SimWatch:
 
 
 _KILLED = re.compile(r"^fault: agent (\d+) killed")
+_DETACH_LOG = re.compile(r"lockstep: vehicle sysid (\d+) detached: no answer for T=([0-9.]+) s")
+"""The simulator's WARNING line of a detach (docs/SIM_VEHICLE.md): the period end it waited on."""
+
+
+def detach_times_from_log(text: str) -> dict[int, list[float]]:
+    """sysid -> vehicle times (s) of the period ends at which the lockstep clock detached it, from
+    the simulator's log; the exact times the status poll only sees afterwards."""
+    out: dict[int, list[float]] = {}
+    for m in _DETACH_LOG.finditer(text):
+        out.setdefault(int(m.group(1)), []).append(float(m.group(2)))
+    return out
 
 
 def outcome_lines(watch: SimWatch, launcher_events: list[dict], agents: dict[str, dict], steps_total: int,
-                  t0_sim_s: float | None) -> list[str]:
-    """What happened to the swarm, one line per fact, times in mission time (sim seconds since the
-    first OFFBOARD): the faults done, which vehicle the lockstep clock detached, what the autopilot
-    of a killed or detached agent's vehicle did next (its failsafe, in sim time), who finished.
+                  t0_sim_s: float | None, detach_log: dict[int, list[float]] | None = None) -> list[str]:
+    """What happened to the swarm, one line per fact in sim-time order, times in mission time (sim
+    seconds since the first OFFBOARD): the faults done, which vehicle the lockstep clock detached
+    (at the period end it waited on, from ``detach_log`` when the simulator's log names it, else
+    when the status poll saw it), what the autopilot of a killed or detached agent's vehicle did
+    until its agent answered again (its failsafe, in sim time), then who finished.
     ``launcher_events`` carry vehicle times (not yet shifted to mission time)."""
-    def mt(t: float | None) -> str:
-        if t is None or not math.isfinite(t):
-            return "?"
-        return f"{t - (t0_sim_s or 0.0):.1f} s"
+    t0 = t0_sim_s or 0.0
 
-    lines: list[str] = []
+    def mt(t: float | None) -> str:
+        return "?" if t is None or not math.isfinite(t) else f"{t - t0:.1f} s"
+
+    items: list[tuple[float, int, str]] = []
     lost: dict[int, float] = {}                    # sysid -> vehicle time its agent was lost
     for e in launcher_events:
         text = str(e.get("text", ""))
+        t = e.get("sim_time_s")
         if text.startswith("fault: "):
-            lines.append(text[len("fault: "):])
+            items.append((math.inf if t is None else float(t), 0, text[len("fault: "):]))
             m = _KILLED.match(text)
-            if m and e.get("sim_time_s") is not None:
-                lost.setdefault(int(m.group(1)), float(e["sim_time_s"]))
+            if m and t is not None:
+                lost.setdefault(int(m.group(1)), float(t))
+    logged = {s: list(ts) for s, ts in (detach_log or {}).items()}
+    back: dict[int, float] = {}
     for s in watch.detached_ever():
-        det = next(e for e in watch.history if e.sysid == s and e.kind == "detached")
-        lines.append(f"vehicle {s} detached by the lockstep clock (seen at mission time {mt(det.sim_time_s)}): "
-                     "the swarm went on without it")
-        lost[s] = min(lost.get(s, math.inf), det.sim_time_s)
-        re_att = [e for e in watch.history if e.sysid == s and e.kind == "reattached"]
+        seen = [e for e in watch.history if e.sysid == s and e.kind == "detached"]
+        exact = logged.get(s, [])
+        t_det = exact[0] if exact else seen[0].sim_time_s
+        how = "at the period end it waited on" if exact else "seen by the status poll"
+        items.append((t_det, 1, f"vehicle {s} detached by the lockstep clock at mission time {mt(t_det)} ({how}; "
+                                f"no answer within {watch.grace_s:g} s of wall time): the swarm went on without it"))
+        lost[s] = min(lost.get(s, math.inf), t_det)
+        re_att = [e for e in watch.history if e.sysid == s and e.kind == "reattached" and e.sim_time_s >= t_det]
         if re_att:
-            lines.append(f"vehicle {s} re-attached at mission time {mt(re_att[0].sim_time_s)}")
+            back[s] = re_att[0].sim_time_s
+            items.append((back[s], 3, f"vehicle {s} re-attached (its agent answered again), seen at mission time "
+                                      f"{mt(back[s])}"))
     for s, t_lost in sorted(lost.items()):
-        modes = watch.modes_since(s, t_lost)
+        modes = [e for e in watch.modes_since(s, t_lost) if e.sim_time_s <= back.get(s, math.inf)]
         if not modes:
-            lines.append(f"vehicle {s}: no mode change seen after its agent was lost")
-        for e in modes:
+            items.append((t_lost, 2, f"vehicle {s}: no mode change seen after its agent was lost"))
+        for k, e in enumerate(modes):
             mode_from, mode_to = e.modes
-            what = "its offboard-loss failsafe" if mode_from == "OFFBOARD" else "then"
-            lines.append(f"vehicle {s}: {mode_from} -> {mode_to} at mission time {mt(e.sim_time_s)} ({what}, in sim time)")
+            what = "its offboard-loss failsafe" if k == 0 and mode_from == "OFFBOARD" else "then"
+            items.append((e.sim_time_s, 2, f"vehicle {s}: {mode_from} -> {mode_to} at mission time "
+                                           f"{mt(e.sim_time_s)} ({what}, in sim time)"))
+    lines = [text for _, _, text in sorted(items, key=lambda x: (x[0], x[1]))]
     done = sorted(k for k, a in agents.items() if a.get("steps_done") == steps_total and a.get("exit_code") == 0)
     if done:
         lines.append(f"{', '.join(done)} finished all {steps_total} steps (exit code 0)")

@@ -17,7 +17,8 @@ import pytest
 
 from groundstation.cli import mission_config
 from groundstation.errors import ConfigError
-from groundstation.launch import MissionConfig, SimWatch, agent_argv, outcome_lines, sim_argv
+from groundstation.launch import (MissionConfig, SimWatch, agent_argv, detach_times_from_log, outcome_lines,
+                                 sim_argv)
 from groundstation.state import StateConfig, SwarmState
 
 
@@ -102,18 +103,39 @@ def test_watch_first_attach_is_not_a_reattach_and_realtime_has_no_clock():
 def test_outcome_lines_tell_the_story_in_mission_time():
     w = SimWatch(grace_s=2.0)
     w.observe(_status(20.0, ["OFFBOARD"] * 2, [0, 1]))
-    w.observe(_status(32.0, ["OFFBOARD"] * 2, [0]))
+    w.observe(_status(34.0, ["OFFBOARD"] * 2, [0]))                      # the poll sees the detach late
     w.observe(_status(35.0, ["OFFBOARD", "HOLD"], [0], since={2: 33.4}))
+    w.observe(_status(60.0, ["OFFBOARD", "LAND"], [0], since={2: 59.0}))   # the launcher's LAND
     events = [{"text": "fault: agent 2 killed (SIGKILL) at mission time 12.0 s", "sim_time_s": 32.0},
               {"text": "mission started", "sim_time_s": 20.0}]
     agents = {"agent1": {"exit_code": 0, "steps_done": 300}, "agent2": {"exit_code": -9}}
-    lines = outcome_lines(w, events, agents, 300, t0_sim_s=20.0)
-    assert lines[0] == "agent 2 killed (SIGKILL) at mission time 12.0 s"
-    assert "vehicle 2 detached by the lockstep clock (seen at mission time 12.0 s)" in lines[1]
-    assert lines[2] == ("vehicle 2: OFFBOARD -> HOLD at mission time 13.4 s "
-                        "(its offboard-loss failsafe, in sim time)")
-    assert lines[3] == "agent1 finished all 300 steps (exit code 0)"
-    assert lines[4].startswith("agent2 did not finish") and "exit code -9" in lines[4]
+    log = ("... WARNING sim_vehicle.lockstep_task: lockstep: vehicle sysid 2 detached: no answer for "
+           "T=32.400 s within 2.0 s of wall time; the clock goes on without it\n")
+    lines = outcome_lines(w, events, agents, 300, 20.0, detach_times_from_log(log))
+    assert lines == [
+        "agent 2 killed (SIGKILL) at mission time 12.0 s",
+        "vehicle 2 detached by the lockstep clock at mission time 12.4 s (at the period end it waited on; "
+        "no answer within 2 s of wall time): the swarm went on without it",
+        "vehicle 2: OFFBOARD -> HOLD at mission time 13.4 s (its offboard-loss failsafe, in sim time)",
+        "vehicle 2: HOLD -> LAND at mission time 39.0 s (then, in sim time)",
+        "agent1 finished all 300 steps (exit code 0)",
+        "agent2 did not finish: ?/300 steps, exit code -9"]
+    no_log = outcome_lines(w, events, agents, 300, 20.0)
+    assert "at mission time 14.0 s (seen by the status poll" in no_log[1]
+
+
+def test_outcome_stops_following_a_vehicle_once_its_agent_answers_again():
+    w = SimWatch(grace_s=2.0)
+    w.observe(_status(20.0, ["OFFBOARD"] * 2, [0, 1]))
+    w.observe(_status(26.0, ["HOLD", "OFFBOARD"], [1], since={1: 25.5}))
+    w.observe(_status(30.0, ["HOLD", "OFFBOARD"], [0, 1]))
+    w.observe(_status(40.0, ["OFFBOARD", "OFFBOARD"], [0, 1], since={1: 39.0}))   # RESUMEd later
+    lines = outcome_lines(w, [], {}, 10, 20.0, {1: [24.6]})
+    assert lines == [
+        "vehicle 1 detached by the lockstep clock at mission time 4.6 s (at the period end it waited on; "
+        "no answer within 2 s of wall time): the swarm went on without it",
+        "vehicle 1: OFFBOARD -> HOLD at mission time 5.5 s (its offboard-loss failsafe, in sim time)",
+        "vehicle 1 re-attached (its agent answered again), seen at mission time 10.0 s"]
 
 
 def test_outcome_in_real_time_follows_the_killed_agents_vehicle():
@@ -272,17 +294,21 @@ def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_ti
     # the dead agent's vehicle took its offboard-loss failsafe (COM_OF_LOSS_T = 1 s after its last
     # setpoint, COM_OBL_RC_ACT = Hold) on sim time, not after the wall-clock grace
     outcome = s["extras"]["outcome"]
-    fs = [line for line in outcome if line.startswith("vehicle 2: OFFBOARD -> HOLD")]
-    assert fs, outcome
-    t_fs = float(fs[0].split("at mission time ")[1].split(" s")[0])
-    assert kill["sim_time_s"] <= t_fs <= kill["sim_time_s"] + 1.5, (kill, fs)
+    def at(prefix):
+        line = next((x for x in outcome if x.startswith(prefix)), None)
+        assert line is not None, (prefix, outcome)
+        return float(line.split("at mission time ")[1].split(" s")[0])
+    t_det = at("vehicle 2 detached by the lockstep clock")       # the period end it waited on
+    assert kill["sim_time_s"] <= t_det <= kill["sim_time_s"] + 0.5, (kill, outcome)
+    t_fs = at("vehicle 2: OFFBOARD -> HOLD")
+    assert t_det <= t_fs <= kill["sim_time_s"] + 1.5, (kill, outcome)
     assert "agent1 finished all 150 steps (exit code 0)" in outcome
     # the team map stays near the prior in 30 s with one agent lost at 12 s (not emptied or collapsed)
     prior_w2 = _prior_w2()
     assert s["w2_map_final"] is not None and abs(s["w2_map_final"] - prior_w2) <= 0.25 * prior_w2
     assert s["timings"]["speedup_held"] > 1.0
     md = (out / "report.md").read_text()
-    assert "## Outcome (clock: lockstep)" in md and "vehicle 2 detached by the lockstep clock" in md
+    assert "## Outcome (clock: lockstep)" in md and "vehicle 2 detached by the lockstep clock at" in md
     assert "agent 2: [launcher] fault: agent killed" in md and "Fault injection" in md
     assert (out / "figures" / "w2.png").is_file() and (out / "mavlink.tlog").stat().st_size > 10_000
     assert (out / "agents" / "agent1" / "summary.json").is_file()
