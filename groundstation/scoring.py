@@ -64,6 +64,8 @@ class Scorer:
         return self
 
     def _loop(self) -> None:
+        import ot  # noqa: F401  POT (and the torch it loads, seconds): now, while the vehicles take
+        #            off, not at the first score, in the middle of a fast (lockstep) mission
         while not self.stop_evt.wait(self.cfg.poll_s):
             self.step()
 

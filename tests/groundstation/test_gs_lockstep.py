@@ -270,13 +270,14 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
 def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_time(tmp_path):
     out = tmp_path / "mission"
     rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", "150", "--kill-agent", "2@12",
-                                   "--link-outage", "1@4+2", "--timeout-s", "150",
+                                   "--link-outage", "1@4+2", "--timeout-s", "180",
                                    offset=30100, zenoh=17861, http=18095)
     assert rc == 0, text[-3000:]
     assert "[mission] report:" in text and "agents up" in text
-    # bounded: 30 s of mission, one 2 s grace for the dead agent and one for the outage, plus
-    # start-up and landing; measured ~MEASURED_KILL_WALL s on the dev machine
-    assert wall_s < 150, wall_s
+    # bounded: 30 s of mission, one 2 s wall grace for the dead agent and one for the outage, plus
+    # start-up, landing and the report; measured 115 s of wall time for the whole command on the
+    # 2-core dev machine with a load average of 11 from other jobs (63 s of it in the launcher)
+    assert wall_s < 200, wall_s
     s = json.loads((out / "summary.json").read_text())
     texts = [e["text"] for e in s["events"]]
     kill = next(e for e in s["events"] if "agent 2 killed" in e["text"])
