@@ -5,8 +5,8 @@
                                  [--out runs/bench_mission] [--repeats 1]
 
 Each run is ``python -m groundstation mission`` (seed, sim_vehicle, N onboard processes, the
-monitor) on its own ports, with ``--lockstep`` or ``--realtime --speedup K``. Printed per run:
-wall time of the whole command, mission wall time (first OFFBOARD to the last agent's exit), the
+monitor, the report) on its own ports, with ``--lockstep`` or ``--realtime --speedup K``. Printed
+per run: wall time of the whole command (what ``time`` says of it), mission wall time (first OFFBOARD to the last agent's exit), the
 speedup held over the mission (sim seconds / wall seconds), D2OC steps done (fewest of the
 agents), the offboard-loss failsafes and the launcher's auto-RESUMEs (each is an agent that fell
 behind its vehicle), the final team W2, and the 1-minute load average just before the run.
@@ -59,7 +59,7 @@ def run_one(clock: str, k: float, load: str, args, rep: int) -> dict:
     argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.n),
             "--steps", str(args.steps), "--seed", str(args.seed), "--out", str(out),
             "--port-offset", str(args.port_offset), "--zenoh-port", str(args.zenoh_port),
-            "--http-port", str(args.http_port), "--no-report"]
+            "--http-port", str(args.http_port)]
     argv += ["--lockstep"] if clock == "lockstep" else ["--realtime", "--speedup", str(k)]
     if args.no_ai:
         argv.append("--no-ai")
