@@ -6,10 +6,12 @@ lockstep) and the monitor (in this process, with its dashboard),
 runs the mission, lands everyone, writes the team run folder and the report, and shuts every
 process down (also on Ctrl-C: agents get SIGTERM and save their run folders; a second Ctrl-C
 kills). Faults: ``--kill-agent K@T``, ``--comm-loss P``, ``--link-outage I@T+D`` (sim seconds).
-The faults fall due on sim time read from telemetry (never wall time), in both clocks; in lockstep
-the launcher looks more often while a fault is near, since sim time then runs as fast as the CPU
-allows. The simulator's status is polled for the lockstep clock's detaches and the vehicles' mode
-changes (exact sim times), which the summary's ``extras.outcome`` and the report tell.
+The faults fall due on sim time (never wall time) in both clocks: the telemetry's, and in lockstep,
+while a fault is near, the simulator's own clock (its control-channel ``status``) looked at every
+10 ms, since sim time then runs as fast as the CPU allows. The simulator's status is also polled
+for the lockstep clock's detaches and the vehicles' mode changes (exact sim times); with the
+simulator's log (the period end of each detach) they make the summary's ``extras.outcome``, the
+report's "Outcome" section.
 
 This module only wires the parts in ``groundstation.launch``: the config (``MissionConfig``), the
 process ``Supervisor``, the ``FaultSchedule``, the ``LandingWatch``, ``AutoResume`` and the
