@@ -29,6 +29,7 @@ from runfolder import RunSummary, write_run
 from .config import AgentConfig
 from .core import D2ocConfig, Estimator
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of, stream_name
+from .framing import Framing
 from .link import LinkConfig, VehicleLink
 from .mission import Mission
 from .policy import D2ocPolicy
@@ -81,6 +82,9 @@ class Agent:
         self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s,
                                t_op_s=cfg.steps * cfg.dt_s, max_speed_m_s=cfg.max_speed_m_s)
         self.link = VehicleLink(LinkConfig(sysid=cfg.sysid, link_timeout_s=cfg.link_timeout_s))
+        self.framing = Framing(cfg.mission_frame, cfg.sysid, cfg.domain_m, self.link)
+        self._pos_m = np.full(3, np.nan)  # mission frame x, y; the vehicle's own z (onboard.framing)
+        self._vel_m_s = np.zeros(3)
         self.sensor = SensorFeed(make_adapter(cfg.sensor, self.link, cfg.dt_s, cfg.sysid), cfg.sensor, cfg.sysid)
         self.flight = FlightSequence(FlightConfig(
             takeoff_alt_m=cfg.takeoff_alt_m, end_action=cfg.end_action, dry_run=cfg.dry_run,
@@ -146,11 +150,15 @@ class Agent:
         link, st = self.link, self.link.state
         for m in msgs:
             link.feed(m, now_s)
+        self.framing.poll(now_s)
         if st.position_time_s > self._last_pos_t:
             self._last_pos_t = st.position_time_s
-            self.sensor.observe_position(st.position_time_s, st.pos_m)
-            if st.position_seen:
-                self._pos_xy = st.pos_m[:2].copy()
+            self._pos_m = self.framing.position(st.pos_m)
+            self._vel_m_s = self.framing.velocity(st.vel_m_s, st.pos_m)
+            if np.all(np.isfinite(self._pos_m)):
+                self.sensor.observe_position(st.position_time_s, self._pos_m)
+                if st.position_seen:
+                    self._pos_xy = self._pos_m[:2].copy()
         while self._cmd_queue:
             c = self._cmd_queue.popleft()
             self.operator_log.append({"t_s": st.vehicle_time_s, "command": c.command.name,
@@ -158,9 +166,10 @@ class Agent:
             log.info("agent %d: operator %s from %r", self.cfg.sysid, c.command.name, c.issuer)
             self.flight.operator(c.command)
         sensor_ok = self._watch_sensor(st.vehicle_time_s)
-        out = self.flight.update(now_s, self.mission.done, sensor_ok=sensor_ok)
+        out = self.flight.update(now_s, self.mission.done, sensor_ok=sensor_ok,
+                                 arm_block=self.framing.arm_block())
         t = st.vehicle_time_s
-        if out.run_mission:
+        if out.run_mission and np.all(np.isfinite(self._pos_m)):
             if self._next_step_t is None:
                 self._next_step_t = t
             if t >= self._next_step_t - 1e-9 and not self.mission.done:
@@ -202,26 +211,27 @@ class Agent:
         return False
 
     def _mission_step(self, t: float) -> None:
-        st = self.link.state
-        readings = self.sensor.take(st.pos_m)
-        cmd = self.mission.step(t, st.pos_m, st.vel_m_s, readings)
+        pos = self._pos_m  # mission frame (x, y), the vehicle's own z
+        readings = self.sensor.take(pos)
+        cmd = self.mission.step(t, pos, self._vel_m_s, readings)
         if self.cfg.dry_run:
             self.setpoint_counters["dry_run"] += 1
-            chk = safe_velocity(cmd, st.pos_m, self.flight.alt_target_m, self.limits)
+            chk = safe_velocity(cmd, pos, self.flight.alt_target_m, self.limits)
             if self.mission.k % self.d2oc.merge_period_steps == 1:
                 log.info("agent %d: dry run step %d: setpoint east %.2f north %.2f up %.2f m/s",
                          self.cfg.sysid, self.mission.k, *chk.vel_m_s)
 
     def _send_setpoint(self, cmd_xy: np.ndarray, t: float) -> None:
         st = self.link.state
-        chk = safe_velocity(cmd_xy, st.pos_m, self.flight.alt_target_m, self.limits)
+        pos = self._pos_m if np.all(np.isfinite(self._pos_m)) else st.pos_m  # hover before the frame
+        chk = safe_velocity(cmd_xy, pos, self.flight.alt_target_m, self.limits)
         sc = self.setpoint_counters
         sc["fenced"] += chk.fenced
         sc["speed_limited"] += chk.speed_limited
         if chk.non_finite:
             sc["non_finite"] += 1
             log.warning("agent %d: non-finite command replaced by zero", self.cfg.sysid)
-        self.link.setpoint(chk.vel_m_s, t)
+        self.link.setpoint(self.framing.setpoint(chk.vel_m_s, st.pos_m), t)
         sc["sent"] += 1
         self._last_sp_t = t
 
@@ -237,7 +247,7 @@ class Agent:
         st = self.link.state
         self._status_seq += 1
         loss = self.mission.mlp_loss[-1][1] if self.mission.mlp_loss else math.nan
-        pos = st.pos_m if np.all(np.isfinite(st.pos_m)) else np.zeros(3)
+        pos = self._pos_m if np.all(np.isfinite(self._pos_m)) else np.zeros(3)
         x0, x1, y0, y1 = self.cfg.domain_m
         m = 45.0  # DecodeLimits margin is 50 m: a status from outside still decodes
         px, py = min(max(pos[0], x0 - m), x1 + m), min(max(pos[1], y0 - m), y1 + m)
@@ -245,13 +255,14 @@ class Agent:
         msg = AgentStatusMsg(
             sender_sysid=self.cfg.sysid, seq=self._status_seq, sim_time_s=max(0.0, t),
             sender_pos_m=(float(px), float(py)), z_m=float(pos[2] - self.flight.home_up_m),
-            vel_m_s=(float(st.vel_m_s[0]), float(st.vel_m_s[1])),
+            vel_m_s=(float(self._vel_m_s[0]), float(self._vel_m_s[1])),
             flight_state=flight_state_of(phase, st.on_ground), mission_step=self.mission.k,
             steps_total=self.cfg.steps, map_size=self.mission.samples.n,
             peers_in_range=self.mission.peers_in_range(), dropped_msgs=drops,
             merges=self.mission.counters["merged_sets"], mlp_loss=loss,
             estimates=(("phase_code", float(list(Phase).index(phase))),
-                       ("step_errors", float(self.mission.step_errors))) + self._sensor_estimates(t))
+                       ("step_errors", float(self.mission.step_errors))) + self._sensor_estimates(t)
+                      + self.framing.status_estimates())
         try:
             self.transport.put(self.keys.status(self.cfg.sysid), encode_status(msg))
         except Exception as exc:  # comms trouble never stalls or kills the flight loop
@@ -332,6 +343,7 @@ class Agent:
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
                          "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
                          "command_drops": self._cmd_inbox.drops.as_dict()},
+            "extras": {"mission_frame": self.framing.summary()},
             "sensor": dict(self.sensor.summary(), refused_streams={str(k): v for k, v in
                                                                    self.flight.refused_streams.items()}),
             "timings": {"step_ms": stats(steps_ms), "tick_ms": stats(ticks_ms),

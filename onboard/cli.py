@@ -35,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     a("--scenario", type=Path, default=None, help="scenario .npz: use its <name>_prior.npz as the prior (the field itself is never read)")
     a("--domain", type=float, nargs=4, metavar=("X0", "X1", "Y0", "Y1"), default=(0.0, 200.0, 0.0, 200.0),
       help="mission area and geofence in metres (default 0 200 0 200)")
+    a("--mission-origin", default=None, metavar="LAT,LON,ALT",
+      help="origin of the mission frame (degrees, degrees, m AMSL): the agent asks its vehicle for "
+           "GPS_GLOBAL_ORIGIN, maps its local frame into the mission frame and does not arm while that "
+           "frame is missing or implausible (docs/ONBOARD.md \"Mission frame\"); default: the "
+           "vehicle's local frame is the mission frame")
     a("--agents", type=int, default=5, help="team size N_a (default 5)")
     a("--steps", type=int, default=3000, help="mission length M in steps (default 3000)")
     a("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
@@ -76,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> AgentConfig:
+    from .framing import frame_settings
     if args.prior is not None and args.scenario is not None:
         raise AgentConfigError("give --prior or --scenario, not both")
     if args.prior is not None:
@@ -100,7 +106,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
                             value_scale=args.sensor_scale, background=args.sensor_background,
                             no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor,
                             require_wait_s=args.require_sensor_wait_s),
-        pause_timeout_s=args.pause_timeout_s)
+        pause_timeout_s=args.pause_timeout_s,
+        mission_frame=frame_settings(None, args.mission_origin))
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import AgentConfigError
+from .framing import FrameSettings
 from .sensors.config import SensorConfig
 
 __all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
@@ -84,6 +85,9 @@ class AgentConfig:
     """Where the gas readings come from, their latency and the no-readings watchdog (onboard.sensors)."""
     pause_timeout_s: float = 180.0
     """Paused, held or link lost this long (wall s) without an operator command: end the run (exit 3)."""
+    mission_frame: FrameSettings | None = None
+    """The mission frame (origin, area, checks; onboard.framing). None: the vehicle's local frame
+    is the mission frame (a WARNING says the maps need one EKF origin for all vehicles)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:

@@ -129,6 +129,9 @@ class FlightConfig:
     """With require_sensor: wait this long before arming for the first readings, then fail."""
     pause_timeout_s: float = 180.0
     """Paused / held / link lost this long (wall) without any operator command: end the run."""
+    arm_block_wait_s: float = 30.0
+    """While the agent's arming gate names a problem (the mission frame, onboard.framing), wait
+    this long (vehicle time) in ``arming``, then fail with that problem."""
 
     def __post_init__(self) -> None:
         if self.end_action not in ("land", "rtl", "hold"):
@@ -213,6 +216,8 @@ class FlightSequence:
         self._home_warned = False
         self._sensor_wait_logged = False
         self._armed_while_waiting = False
+        self._arm_block: str | None = None
+        self._arm_block_logged = False
 
     # ------------------------------------------------------------------ inputs
     def operator(self, code: CommandCode) -> None:
@@ -337,13 +342,16 @@ class FlightSequence:
                         self.link.cfg.sysid, self.link.cfg.sysid, stream_name(msg_id), msg_id, name)
 
     # ------------------------------------------------------------------ the machine
-    def update(self, wall_s: float, mission_done: bool = False, sensor_ok: bool = True) -> FlightOutput:
+    def update(self, wall_s: float, mission_done: bool = False, sensor_ok: bool = True,
+               arm_block: str | None = None) -> FlightOutput:
         """Advance the sequence; returns what the agent may do until the next call.
 
         ``sensor_ok``: gas readings arrived recently (the agent's watchdog); only used with
-        ``require_sensor``."""
+        ``require_sensor``. ``arm_block``: why the vehicle must not arm now (one line, e.g. its
+        mission frame is missing or implausible), None when it may."""
         st = self.link.state
         self._sensor_ok = sensor_ok
+        self._arm_block = arm_block
         if self._stream_cmds:
             self._check_stream_acks()
         if self.finished:
@@ -510,6 +518,15 @@ class FlightSequence:
                 self._sensor_wait_logged = True
                 log.warning("sysid %d: no gas readings yet: waiting up to %.0f s before arming (--require-sensor)",
                             self.link.cfg.sysid, self.cfg.sensor_wait_s)
+            return
+        if self._arm_block and not st.armed:
+            if self._elapsed() > self.cfg.arm_block_wait_s:
+                self._go(Phase.FAILED, f"not arming: {self._arm_block}", wall_s, warn=True)
+            elif not self._arm_block_logged:
+                self._arm_block_logged = True
+                log.warning("sysid %d: not arming yet (waiting up to %.0f s): %s", self.link.cfg.sysid,
+                            self.cfg.arm_block_wait_s, self._arm_block)
+                self.link.statustext(SEV_WARNING, f"D2OC not arming: {self._arm_block}")
             return
         if st.armed:
             self._takeoff_attempts = 0

@@ -161,6 +161,8 @@ class VehicleLink:
         self.counters = {"rx": 0, "foreign": 0, "frames": 0, "frames_dropped": 0, "setpoints": 0,
                          "bad_time": 0, "acks": 0, "statustexts_out": 0, "unsigned_ignored": 0}
         self._boot_time_offset_s = 0.0
+        self.listeners: list = []
+        """Callables given every message of this vehicle that passed the checks (onboard.framing)."""
 
     def require_signed_state(self) -> None:
         """From now on take only signed messages (the link's datagrams are gated by our verifier)."""
@@ -176,6 +178,8 @@ class VehicleLink:
         if msg.get_srcSystem() != self.cfg.sysid:
             self.counters["foreign"] += 1
             return
+        for listener in self.listeners:
+            listener(msg)
         kind = msg.get_type()
         handler = getattr(self, "_on_" + kind.lower(), None)
         if handler is None:

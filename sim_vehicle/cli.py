@@ -59,6 +59,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--home-lat-deg", type=float, default=47.397742, help="latitude of the field origin (x=0, y=0) in degrees (default 47.397742)")
     w.add_argument("--home-lon-deg", type=float, default=8.545594, help="longitude of the field origin in degrees (default 8.545594)")
     w.add_argument("--home-alt-m", type=float, default=488.0, help="ground altitude of the field in metres AMSL (default 488)")
+    w.add_argument("--ekf-origin", choices=("shared", "spawn"), default="shared",
+                   help="each vehicle's EKF origin (what LOCAL_POSITION_NED is about): 'spawn' = its own start "
+                        "point, as PX4 multi-vehicle SITL and real drones; 'shared' = the field origin for all, "
+                        "local = field frame (default shared; see docs/SIM_VEHICLE.md \"EKF origins\")")
     s = p.add_argument_group("sensors and battery")
     s.add_argument("--sense-dt-s", type=float, default=0.2, help="gas-sensor frame period in seconds of sim time (default 0.2)")
     s.add_argument("--sensor-radius-m", type=float, default=10.0, help="footprint radius r_s in metres (default 10)")
@@ -173,7 +177,8 @@ def config_from_args(args: argparse.Namespace):
                       sense_dt_s=args.sense_dt_s, sensor_radius_m=args.sensor_radius_m,
                       gps_noise_m=args.gps_noise_m, max_speed_m_s=args.max_speed_m_s,
                       sensor_on_gcs=args.sensor_on_gcs, ekf_wait_s=args.ekf_wait_s,
-                      tcp_link=ports.tcp_base > 0)
+                      tcp_link=ports.tcp_base > 0,
+                      ekf_origin_m=(float(pts[i, 0]), float(pts[i, 1])) if args.ekf_origin == "spawn" else None)
         for i in range(args.n))
     signing_key = None
     if getattr(args, "signing_key", None) is not None:

@@ -105,3 +105,13 @@ class VehicleConfig:
     """ArduPilot only: sim time before the EKF uses GPS and arming is allowed (s)."""
     epoch_unix_s: float = 1.7e9
     """Unix time corresponding to sim time 0 (SYSTEM_TIME.time_unix_usec)."""
+    ekf_origin_m: tuple[float, float] | None = None
+    """Where this vehicle's EKF origin lies on the ground, x east / y north in the field frame (m):
+    its LOCAL_POSITION_NED is about it (sim_vehicle.geo.EkfFrame). None: the field origin, shared
+    by every vehicle, and the local frame is the field frame (``--ekf-origin shared``)."""
+
+    def __post_init__(self) -> None:
+        o = self.ekf_origin_m
+        if o is not None and not (len(o) == 2 and all(isinstance(v, numbers.Real) and math.isfinite(v)
+                                                      and abs(v) <= 100_000.0 for v in o)):
+            raise ConfigError(f"ekf_origin_m must be two finite numbers within 100 km, got {o!r}")

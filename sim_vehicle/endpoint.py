@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,7 @@ from comms.mavlink.enums import (MAV_AUTOPILOT_PX4, MAV_COMP_ID_AUTOPILOT1, MAV_
 from .common import GROUND_Z_M, LINKS, Out, SensorFn, mavlink
 from .config import VehicleConfig
 from .flight import Battery, clip_velocity, track
+from .geo import EkfFrame, projection_for
 from .modes import FlightMode
 from .params import ParamTable
 from .protocol import MessageHandler
@@ -92,6 +94,9 @@ class VehicleEndpoint:
             "rx": 0, "wrong_target": 0, "rejected_setpoint": 0, "unknown_command": 0,
             "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0, "faults": 0,
         }
+        self.ekf = EkfFrame(cfg.origin, cfg.ekf_origin_m, projection_for(self.autopilot_type))
+        """Local frame about the EKF origin: LOCAL_POSITION_NED out, LOCAL_NED setpoints in."""
+        self._origin_announced = False
         self.protocol = self.handler_class(self)
 
     # ------------------------------------------------------------------ messages in
@@ -99,6 +104,21 @@ class VehicleEndpoint:
         """Process one decoded message that arrived on ``link`` at sim time ``now_s``."""
         self.now_s = max(self.now_s, now_s)
         self.protocol.handle(msg, link)
+
+    def local_est_pos(self) -> np.ndarray:
+        """The position estimate in the vehicle's local frame (about its EKF origin)."""
+        return self.ekf.local_pos(self.est_pos)
+
+    def setpoint_from_local(self, sp: Setpoint) -> Setpoint:
+        """A setpoint parsed in the local frame (about the EKF origin) in the field frame."""
+        if self.ekf.shared:
+            return sp
+        return replace(sp, pos_m=self.ekf.field_pos(sp.pos_m),
+                       vel_m_s=self.ekf.field_vel(sp.vel_m_s, self.est_pos))
+
+    def origin_ready(self) -> bool:
+        """The EKF has its origin (ArduPilot: once it uses GPS; PX4 SITL: from boot)."""
+        return bool(getattr(self, "ekf_ok", True))
 
     def accept_setpoint(self, sp: Setpoint) -> None:
         """A valid offboard setpoint arrived (it is fresh from now on)."""
@@ -450,6 +470,9 @@ class VehicleEndpoint:
         if now + 1e-9 >= self.next_heartbeat_s:
             self.send(BUILDERS["HEARTBEAT"](self))
             self.next_heartbeat_s = max(self.next_heartbeat_s + 1.0, now - 1.0)
+        if not self._origin_announced and self.origin_ready():
+            self._origin_announced = True  # as PX4 and ArduPilot do when the EKF origin is set
+            self.send(BUILDERS["GPS_GLOBAL_ORIGIN"](self))
         built: dict[str, Any] = {}
         for link in self.link_names:
             for name in self.streams[link].due(now):
@@ -458,7 +481,8 @@ class VehicleEndpoint:
                 msg = built.get(name)
                 if msg is None:
                     msg = built[name] = BUILDERS[name](self)
-                self.send(msg, link)
+                if msg is not None:  # None: not available yet (GPS_GLOBAL_ORIGIN before the EKF has one)
+                    self.send(msg, link)
         self._sense()
 
     def _sense(self) -> None:

@@ -8,6 +8,8 @@ import logging
 import math
 from typing import Any, Protocol
 
+import numpy as np
+
 from comms.mavlink.enums import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
                                  MAV_RESULT_UNSUPPORTED, MAV_SEVERITY_WARNING)
 
@@ -40,6 +42,8 @@ class ProtocolTarget(TelemetrySource, Protocol):
     def arm(self, force: bool = False) -> int: ...
     def disarm(self, reason: str = "", force: bool = False) -> int: ...
     def accept_setpoint(self, sp: Setpoint) -> None: ...
+    def local_est_pos(self) -> np.ndarray: ...
+    def setpoint_from_local(self, sp: Setpoint) -> Setpoint: ...
     def handle_command(self, cmd: int, p: list[float], frame: int | None, link: str,
                        src: tuple[int, int]) -> int | None: ...
     def request_custom_mode(self, main_or_number: int, sub: float, link: str) -> int: ...
@@ -186,7 +190,7 @@ class MessageHandler:
             return
         v = self.vehicle
         try:
-            sp = parse_local_ned(msg, v.est_pos, v.yaw_rad)
+            sp = v.setpoint_from_local(parse_local_ned(msg, v.local_est_pos(), v.yaw_rad))
         except RejectedMessage:
             v.counters["rejected_setpoint"] += 1
             raise

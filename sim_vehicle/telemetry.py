@@ -18,6 +18,7 @@ from comms.mavlink.enums import (MAV_LANDED_STATE_IN_AIR, MAV_LANDED_STATE_LANDI
 from .common import mavlink
 from .config import VehicleConfig
 from .flight import Battery
+from .geo import EkfFrame
 
 # MAV_SYS_STATUS_SENSOR bits the simulated autopilot reports present, enabled and healthy
 SENSOR_BITS = functools.reduce(operator.or_, (getattr(mavlink, f"MAV_SYS_STATUS_{name}") for name in (
@@ -46,6 +47,8 @@ class TelemetrySource(Protocol):
     yaw_rate_rad_s: float
     truth_tilt: np.ndarray
     home_m: tuple[float, float]
+    ekf: EkfFrame
+    """The vehicle's local frame about its EKF origin (what LOCAL_POSITION_NED is about)."""
 
     @property
     def est_pos(self) -> np.ndarray: ...
@@ -56,6 +59,7 @@ class TelemetrySource(Protocol):
     def geodetic(self) -> tuple[float, float, float]: ...
     def time_boot_ms(self) -> int: ...
     def landed_state(self) -> int: ...
+    def origin_ready(self) -> bool: ...
 
 
 def _wrap_2pi(a: float) -> float:
@@ -99,7 +103,7 @@ def build_gps_raw_int(ep: TelemetrySource):
     gs = math.hypot(vel[0], vel[1])
     cog = int(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if gs > 0.2 else 65535
     return ep.enc.gps_raw_int_encode(
-        int(ep.now_s * 1e6), 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 80, 120,
+        int(ep.now_s * 1e6), 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 80, 120,
         int(gs * 100), cog, 12, int(alt * 1000), 500, 800, 300, 0, 0)
 
 
@@ -108,12 +112,12 @@ def build_global_position_int(ep: TelemetrySource):
     v = ep.est_vel
     hdg = int(math.degrees(_wrap_2pi(ep.yaw_rad)) * 100) % 36000
     return ep.enc.global_position_int_encode(
-        ep.time_boot_ms(), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+        ep.time_boot_ms(), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
         int(ep.est_pos[2] * 1000), int(v[1] * 100), int(v[0] * 100), int(-v[2] * 100), hdg)
 
 
 def build_local_position_ned(ep: TelemetrySource):
-    p, v = ep.est_pos, ep.est_vel
+    p, v = ep.ekf.local_pos(ep.est_pos), ep.ekf.local_vel(ep.est_vel, ep.est_pos)
     return ep.enc.local_position_ned_encode(
         ep.time_boot_ms(), float(p[1]), float(p[0]), float(-p[2]), float(v[1]), float(v[0]), float(-v[2]))
 
@@ -151,9 +155,19 @@ def build_extended_sys_state(ep: TelemetrySource):
 def build_home_position(ep: TelemetrySource):
     hx, hy = ep.home_m
     lat, lon, alt = ep.cfg.origin.to_geodetic(hx, hy, 0.0)
+    le, ln, lu = (float(v) for v in ep.ekf.local_pos([hx, hy, 0.0]))  # x, y, z about the EKF origin
     return ep.enc.home_position_encode(
-        int(lat * 1e7), int(lon * 1e7), int(alt * 1000), float(hy), float(hx), 0.0,
+        round(lat * 1e7), round(lon * 1e7), round(alt * 1000), ln, le, -lu,
         [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(ep.now_s * 1e6))
+
+
+def build_gps_global_origin(ep: TelemetrySource):
+    """The EKF origin (None until the vehicle's EKF has one: ArduPilot sets it once it uses GPS)."""
+    if not ep.origin_ready():
+        return None
+    o = ep.ekf.origin  # already quantized: exactly what the local frame is about
+    return ep.enc.gps_global_origin_encode(round(o.lat_deg * 1e7), round(o.lon_deg * 1e7),
+                                           round(o.alt_m * 1000), int(ep.now_s * 1e6))
 
 
 def build_system_time(ep: TelemetrySource):
@@ -179,6 +193,7 @@ BUILDERS: dict[str, Callable] = {
     "ATTITUDE_QUATERNION": build_attitude_quaternion,
     "EXTENDED_SYS_STATE": build_extended_sys_state,
     "HOME_POSITION": build_home_position,
+    "GPS_GLOBAL_ORIGIN": build_gps_global_origin,
     "SYSTEM_TIME": build_system_time,
     "VFR_HUD": build_vfr_hud,
 }
