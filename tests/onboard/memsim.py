@@ -2,6 +2,7 @@
 (``sim_vehicle.simcore.SimCore``) in virtual time, every message packed and parsed as on the wire."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from comms import MemoryBus, MemoryTransport
@@ -20,10 +21,14 @@ class MemWorld:
     """N vehicles of one SimCore and N agents, stepped together in virtual time."""
 
     def __init__(self, n: int = 1, autopilot: str = "px4", agent_kw: dict | None = None,
-                 sim_args: tuple[str, ...] = (), transport: bool = True):
+                 sim_args: tuple[str, ...] = (), transport: bool = True,
+                 vehicle_kw: list[dict] | None = None, agent_kws: list[dict] | None = None):
+        """``vehicle_kw[i]`` / ``agent_kws[i]``: fields replaced in vehicle i's VehicleConfig /
+        added to agent i's AgentConfig (e.g. its EKF origin, its mission frame)."""
         args = build_parser().parse_args(["--n", str(n), "--autopilot", autopilot, *sim_args])
         scfg, field = config_from_args(args)
-        self.core = SimCore(scfg.sim, field, list(scfg.vehicles))
+        vcfgs = [replace(vc, **(vehicle_kw[i] if vehicle_kw else {})) for i, vc in enumerate(scfg.vehicles)]
+        self.core = SimCore(scfg.sim, field, vcfgs)
         self.field = field
         self.bus = MemoryBus()
         self.agents: list[Agent] = []
@@ -31,7 +36,8 @@ class MemWorld:
         kw = dict(n_agents=max(n, 2), steps=50, prior_path=PRIOR)
         kw.update(agent_kw or {})
         for i in range(n):
-            cfg = AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", **kw)
+            cfg = AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", **kw,
+                              **(agent_kws[i] if agent_kws else {}))
             tr = MemoryTransport(self.bus) if transport else None
             self.agents.append(Agent(cfg, EmpiricalEstimator(), "d2oc", tr))
         self._venc = [mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]

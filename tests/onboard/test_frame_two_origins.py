@@ -1,0 +1,120 @@
+"""Issue 16, "what it must show": two vehicles whose EKF origins are 40 m apart map one plume.
+
+In process (tests/onboard/memsim.py: the simulator's pure core and two Agents with the sample
+exchange on, every MAVLink message packed and parsed as on the wire, virtual time):
+
+- with the mission frame (each agent maps its vehicle's local frame through GPS_GLOBAL_ORIGIN),
+  the merged team map scores the same W2 as with one shared EKF origin, within the run-to-run
+  spread;
+- with the old behaviour forced (no mission origin: the vehicle's local frame is the mission
+  frame), the same flight gives a measurably wrong map, so this test fails on the code before
+  the mission frame was wired.
+
+Plus one real-UDP check: ``python -m onboard --mission-origin`` against ``python -m sim_vehicle
+--ekf-origin spawn`` asks for GPS_GLOBAL_ORIGIN and flies and records in the mission frame.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from comms.geodesy import Geodetic
+from onboard.framing import FrameSettings
+from runfolder.teammap import team_map
+from sim_vehicle.geo import GeoOrigin
+from sim_vehicle.world.metrics import grid_measure, w2
+
+from memsim import MemWorld
+from onboard_helpers import agent_args, read_summary, sim_args, vehicle_status, wait_for
+
+FIELD = GeoOrigin(47.397742, 8.545594, 488.0)  # sim_vehicle's default field origin
+MISSION_ORIGIN = FIELD.geodetic  # the mission frame about the field origin: comparable to the truth
+STEPS = 100
+# Vehicles spawn at (15, 15) and (27, 15) (--start line, 12 m apart: in exchange range from the
+# start). EKF origins: vehicle 1 at its spawn, vehicle 2 32 m east and 24 m north of that: 40 m.
+APART = [dict(ekf_origin_m=(15.0, 15.0)), dict(ekf_origin_m=(47.0, 39.0))]
+SHARED = [dict(ekf_origin_m=(15.0, 15.0)), dict(ekf_origin_m=(15.0, 15.0))]
+
+W2_SPREAD_M = 0.25
+"""Run-to-run spread of the team map's W2 with one shared EKF origin, this flight, 100 steps:
+measured over sim/agent seeds 0..3 (W2 36.83 .. 37.05 m; max − min 0.22 m); the mission frame
+must land within it. (With the mission frame the two runs fly the same trajectories up to the
+float32 LOCAL_POSITION_NED, so in practice they agree to ~1e-5 m.)"""
+WRONG_BY_M = 2.0
+"""The local-frame map is worse by more than this (measured: ~+12 m) — far outside the spread."""
+
+
+def fly(vehicle_kw, mission_frame: bool, seed: int = 0) -> tuple[float, MemWorld]:
+    fs = FrameSettings(origin=MISSION_ORIGIN) if mission_frame else None
+    w = MemWorld(n=2, sim_args=("--start", "line", "--seed", str(seed)), vehicle_kw=vehicle_kw,
+                 agent_kw=dict(steps=STEPS, n_agents=2, seed=seed, mission_frame=fs))
+    assert w.run_until(lambda: all(a.mission.done for a in w.agents), 200.0), \
+        [a.flight.phase.value for a in w.agents]
+    merged = [a.mission.counters["merged_sets"] for a in w.agents]
+    assert min(merged) >= 5, merged  # the exchange was on and in range
+    pts, wt = team_map([a.mission.map() for a in w.agents])
+    return w2(pts, wt, grid_measure(w.field)), w
+
+
+def test_two_ekf_origins_40_m_apart_map_like_one_shared_origin():
+    w2_shared, ws = fly(SHARED, mission_frame=True)
+    w2_apart, wa = fly(APART, mission_frame=True)
+    # every agent knows where it is in the mission frame (= the field frame here), to the mm
+    for a, v in zip(wa.agents, wa.core.vehicles):
+        np.testing.assert_allclose(a._pos_m[:2], v.est_pos[:2], atol=0.01)
+    origins = [a.framing.frame.check().ekf_origin_mission_m for a in wa.agents]
+    assert math.dist(origins[0][:2], origins[1][:2]) == pytest.approx(40.0, abs=0.05)
+    assert abs(w2_apart - w2_shared) <= W2_SPREAD_M, (w2_apart, w2_shared)
+    # the old behaviour, forced: each vehicle's local frame taken as the mission frame
+    w2_local, wl = fly(APART, mission_frame=False)
+    assert w2_local - w2_shared > WRONG_BY_M, (w2_local, w2_shared)
+
+
+def test_no_mission_origin_keeps_the_local_frame_and_warns(caplog):
+    caplog.set_level("WARNING")
+    w = MemWorld(n=1, transport=False, sim_args=("--start", "line"), vehicle_kw=[dict(ekf_origin_m=(15.0, 15.0))],
+                 agent_kw=dict(steps=5, n_agents=1))
+    assert "only consistent if every vehicle shares one EKF origin" in caplog.text
+    assert w.run_until(lambda: w.agents[0].flight.phase.value == "mission", 60.0)
+    a = w.agents[0]
+    np.testing.assert_allclose(a._pos_m, a.link.state.pos_m)  # unconverted, as before
+    assert not [m for _, m in w.sent_by_agent[0] if m.get_type() == "COMMAND_LONG" and m.command == 512
+                and m.param1 == 49]
+
+
+def test_far_vehicle_is_refused_before_arming_with_one_line():
+    far = FrameSettings(origin=Geodetic(47.42, 8.545594, 488.0))  # the area is ~2.5 km north
+    w = MemWorld(n=1, transport=False, sim_args=("--start", "line"), vehicle_kw=[dict(ekf_origin_m=(15.0, 15.0))],
+                 agent_kw=dict(steps=5, n_agents=1, mission_frame=far))
+    a = w.agents[0]
+    assert w.run_until(lambda: a.flight.finished, 120.0)
+    assert a.flight.phase.value == "failed" and not w.vehicle(0).armed
+    assert "not arming" in a.flight.reason and "from the survey area" in a.flight.reason, a.flight.reason
+    assert not [m for _, m in w.sent_by_agent[0] if m.get_type() == "COMMAND_LONG" and m.command == 400]
+
+
+def test_real_udp_agent_gets_gps_global_origin_and_flies_in_the_mission_frame(procs, tmp_path):
+    procs.start("sim", sim_args(1, 10, "--start", "line", "--ekf-origin", "spawn"))
+    wait_for(lambda: vehicle_status(1), 20, what="sim_vehicle up")
+    out = tmp_path / "agent1"
+    o = MISSION_ORIGIN
+    agent = procs.start("agent1", agent_args(1, None, out, "--steps", "60", "--mission-origin",
+                                             f"{o.lat_deg},{o.lon_deg},{o.alt_m}", agents=1))
+    assert agent.wait(150) == 0, procs.log("agent1")[-3000:]
+    log = procs.log("agent1")
+    assert "mission frame ok: EKF origin at x " in log and "GPS_GLOBAL_ORIGIN" in log, log[-3000:]
+    s = read_summary(out)
+    mf = s["extras"]["mission_frame"]
+    assert mf["mode"] == "mission" and mf["last_check"]["ok"], mf
+    np.testing.assert_allclose(mf["ekf_origin_mission_m"][:2], [15.0, 15.0], atol=0.02)
+    lat, lon, _ = FIELD.to_geodetic(15.0, 15.0, 0.0)
+    np.testing.assert_allclose(mf["ekf_origin"][:2], [lat, lon], atol=2e-7)
+    from runfolder import read_run
+    traj = read_run(out).trajectories[1]
+    # the trajectory is in the mission frame: it starts at the spawn (15, 15), not at the
+    # vehicle's local (0, 0), and ends where the simulator has the landed vehicle
+    np.testing.assert_allclose(traj[0], [15.0, 15.0], atol=2.0)
+    v = vehicle_status(1)
+    np.testing.assert_allclose(traj[-1], v["pos_m"][:2], atol=4.0)
