@@ -157,6 +157,9 @@ class Framing:
         if self.frame is None:
             return None
         c = self.frame.check()
+        if (not c.ok and self._last_check is not None and self._last_check.ok and self.frame.has_origin
+                and set(c.waiting_for) <= {"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} and c.waiting_for):
+            return None  # only the two position messages out of step for now: the last verdict holds
         self._last_check = c
         if c.ok and not self._ok_logged:
             self._ok_logged = True
@@ -175,7 +178,7 @@ class Framing:
         """Mission-frame x, y and the vehicle's own z of a local position (x east, y north, z up).
         Before the frame is known: NaN x, y (nothing is placed or merged in a wrong frame)."""
         if self.frame is None:
-            return np.asarray(pos_local_m, dtype=float)
+            return np.array(pos_local_m, dtype=float)
         if not self._ready():
             return np.array([math.nan, math.nan, float(pos_local_m[2])])
         try:
@@ -188,7 +191,7 @@ class Framing:
     def velocity(self, vel_local_m_s: np.ndarray, pos_local_m: np.ndarray) -> np.ndarray:
         """Mission-frame horizontal velocity and the vehicle's own vertical rate."""
         if self.frame is None or not self._ready():
-            return np.asarray(vel_local_m_s, dtype=float)
+            return np.array(vel_local_m_s, dtype=float)
         v = self.frame.to_mission_velocity(vel_local_m_s, pos_local_m)
         return np.array([v[0], v[1], float(vel_local_m_s[2])])
 

@@ -100,6 +100,9 @@ CASES = [
      "99999"),
     ("onboard-signing-key-short", OB + ["--signing-key", "{short_key}"], "short.key"),
     ("onboard-signing-key-missing", OB + ["--signing-key", "{missing}"], "missing.npz"),
+    ("onboard-mission-origin-parts", OB + ["--mission-origin", "47.4,8.5"], "47.4,8.5"),
+    ("onboard-mission-origin-lat", OB + ["--mission-origin", "95,8.5,488"], "95"),
+    ("onboard-mission-origin-type", OB + ["--mission-origin", "north,8.5,488"], "north"),
     # --- python -m sim_vehicle
     ("sim-n-type", ["sim_vehicle", "--n", "abc"], "'abc'"),
     ("sim-n-zero", ["sim_vehicle", "--n", "0"], "0"),
@@ -115,6 +118,7 @@ CASES = [
     ("sim-field-wrong-arrays", ["sim_vehicle", "--n", "1", "--field", "{wrong_arrays}"], "wrong_arrays.npz"),
     ("sim-field-nan", ["sim_vehicle", "--n", "1", "--field", "{nan_field}"], "nan_field.npz"),
     ("sim-signing-key-short", ["sim_vehicle", "--n", "1", "--signing-key", "{short_key}"], "short.key"),
+    ("sim-ekf-origin-choice", ["sim_vehicle", "--n", "1", "--ekf-origin", "home"], "home"),
     # --- python -m comms
     ("comms-listen-port", ["comms", "listen", "--connect", "tcp/127.0.0.1:99999"], "99999"),
     ("comms-listen-port-type", ["comms", "listen", "--connect", "tcp/127.0.0.1:abc"], "abc"),

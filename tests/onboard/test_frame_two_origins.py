@@ -32,32 +32,38 @@ from onboard_helpers import agent_args, read_summary, sim_args, vehicle_status, 
 FIELD = GeoOrigin(47.397742, 8.545594, 488.0)  # sim_vehicle's default field origin
 MISSION_ORIGIN = FIELD.geodetic  # the mission frame about the field origin: comparable to the truth
 STEPS = 100
-# Vehicles spawn at (15, 15) and (27, 15) (--start line, 12 m apart: in exchange range from the
-# start). EKF origins: vehicle 1 at its spawn, vehicle 2 32 m east and 24 m north of that: 40 m.
-APART = [dict(ekf_origin_m=(15.0, 15.0)), dict(ekf_origin_m=(47.0, 39.0))]
-SHARED = [dict(ekf_origin_m=(15.0, 15.0)), dict(ekf_origin_m=(15.0, 15.0))]
+# Both vehicles start 12 m apart (in exchange range) on the plume's western edge, where a short
+# mission already measures a lot; the team map is scored against the field's truth. EKF origins:
+# vehicle 1 at its start point (PX4 SITL's rule), vehicle 2 32 m east and 24 m north of that:
+# 40 m apart. SHARED is the same flight with one EKF origin for both.
+S1, S2 = (55.0, 110.0), (67.0, 110.0)
+APART = [dict(start_pos_m=S1, ekf_origin_m=S1), dict(start_pos_m=S2, ekf_origin_m=(S1[0] + 32.0, S1[1] + 24.0))]
+SHARED = [dict(start_pos_m=S1, ekf_origin_m=S1), dict(start_pos_m=S2, ekf_origin_m=S1)]
 
-W2_SPREAD_M = 0.25
-"""Run-to-run spread of the team map's W2 with one shared EKF origin, this flight, 100 steps:
-measured over sim/agent seeds 0..3 (W2 36.83 .. 37.05 m; max − min 0.22 m); the mission frame
-must land within it. (With the mission frame the two runs fly the same trajectories up to the
-float32 LOCAL_POSITION_NED, so in practice they agree to ~1e-5 m.)"""
-WRONG_BY_M = 2.0
-"""The local-frame map is worse by more than this (measured: ~+12 m) — far outside the spread."""
+W2_SPREAD_M = 0.8
+"""Run-to-run spread of the team map's W2 for this flight with one shared EKF origin, measured over
+seeds 0..3 (the simulator's sensor noise and the agent seed): W2 = 33.92, 33.16, 33.31, 33.24 m,
+max − min = 0.76 m. The mission frame with origins 40 m apart must land within it of the shared run. (Same seed, the two runs fly the same trajectories up to the float32 LOCAL_POSITION_NED:
+measured equal to ~1e-5 m.)"""
+WRONG_BY_M = 10.0
+"""The old local-frame behaviour is worse by more than this: measured +29.4 m (63.33 against
+33.92 m, seed 0), far outside the spread."""
 
 
 def fly(vehicle_kw, mission_frame: bool, seed: int = 0) -> tuple[float, MemWorld]:
     fs = FrameSettings(origin=MISSION_ORIGIN) if mission_frame else None
-    w = MemWorld(n=2, sim_args=("--start", "line", "--seed", str(seed)), vehicle_kw=vehicle_kw,
+    w = MemWorld(n=2, sim_args=("--seed", str(seed)), vehicle_kw=vehicle_kw,
                  agent_kw=dict(steps=STEPS, n_agents=2, seed=seed, mission_frame=fs))
     assert w.run_until(lambda: all(a.mission.done for a in w.agents), 200.0), \
         [a.flight.phase.value for a in w.agents]
     merged = [a.mission.counters["merged_sets"] for a in w.agents]
-    assert min(merged) >= 5, merged  # the exchange was on and in range
+    assert min(merged) >= 5, merged  # the exchange was on and merged sets
     pts, wt = team_map([a.mission.map() for a in w.agents])
     return w2(pts, wt, grid_measure(w.field)), w
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(1200)  # three 2-vehicle flights in virtual time: ~1 min each on a loaded 2-core box
 def test_two_ekf_origins_40_m_apart_map_like_one_shared_origin():
     w2_shared, ws = fly(SHARED, mission_frame=True)
     w2_apart, wa = fly(APART, mission_frame=True)
@@ -95,6 +101,7 @@ def test_far_vehicle_is_refused_before_arming_with_one_line():
     assert not [m for _, m in w.sent_by_agent[0] if m.get_type() == "COMMAND_LONG" and m.command == 400]
 
 
+@pytest.mark.timeout(400)
 def test_real_udp_agent_gets_gps_global_origin_and_flies_in_the_mission_frame(procs, tmp_path):
     procs.start("sim", sim_args(1, 10, "--start", "line", "--ekf-origin", "spawn"))
     wait_for(lambda: vehicle_status(1), 20, what="sim_vehicle up")
