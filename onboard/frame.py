@@ -19,11 +19,11 @@ x east, y north, z up, about the EKF origin), "mission" vectors are mission ENU 
 y north, z up, about the mission origin). Samples, setpoints on the wire, exchanged sets and
 status are in the mission frame; only the vehicle link speaks local.
 
-Integration point (onboard/agent.py, see docs/ONBOARD.md "Mission frame"): feed each received
-message to ``frame.feed``; ask for the origin with ``link.command(512, REQUEST_ORIGIN, now)``
-until ``frame.has_origin``; refuse to arm while ``frame.check().problem`` is set; then read
+Wired into the agent by ``onboard.framing.Framing`` (docs/ONBOARD.md "Mission frame"): it feeds
+every accepted message to ``feed``, asks for the origin with MAV_CMD_REQUEST_MESSAGE until
+``has_origin``, keeps the flight sequence from arming while ``check().problem`` is set, reads
 horizontal positions/velocities through ``to_mission_position`` / ``to_mission_velocity``
-(altitude stays in the vehicle's own frame) and send setpoints through ``to_local_setpoint``.
+(altitude stays in the vehicle's own frame) and sends setpoints through ``to_local_setpoint``.
 """
 from __future__ import annotations
 

@@ -113,6 +113,9 @@ class Framing:
         self.link = link
         self.frame: MissionFrame | None = None
         self._next_request_s = -math.inf
+        self._period_s = settings.request_period_s if settings else 1.0
+        self._requests: dict[str, object] = {}
+        self._refusal_logged: set[str] = set()
         self._last_check: FrameCheck | None = None
         self._ok_logged = False
         self.counters = {"origin_requests": 0, "home_requests": 0, "conversion_errors": 0}
@@ -144,13 +147,24 @@ class Framing:
         need_home = self.link.state.home_m is None
         if not (need_origin or need_home):
             return
-        self._next_request_s = now_s + self.settings.request_period_s
+        self._log_refusals()
+        self._next_request_s = now_s + self._period_s
+        self._period_s = min(2.0 * self._period_s, 8.0)  # back off: 1, 2, 4, 8, 8 ... s
         if need_origin:
             self.counters["origin_requests"] += 1
-            self.link.command(MAV_CMD_REQUEST_MESSAGE, REQUEST_ORIGIN, now_s)
+            self._requests["GPS_GLOBAL_ORIGIN"] = self.link.command(MAV_CMD_REQUEST_MESSAGE, REQUEST_ORIGIN, now_s)
         if need_home:
             self.counters["home_requests"] += 1
-            self.link.command(MAV_CMD_REQUEST_MESSAGE, REQUEST_HOME, now_s)
+            self._requests["HOME_POSITION"] = self.link.command(MAV_CMD_REQUEST_MESSAGE, REQUEST_HOME, now_s)
+
+    def _log_refusals(self) -> None:
+        """A refused request is logged once, naming the message (it is still asked again)."""
+        for name, c in self._requests.items():
+            if c.done and not c.accepted and name not in self._refusal_logged:
+                self._refusal_logged.add(name)
+                what = "no answer" if c.result == -1 else f"MAV_RESULT {c.result}"
+                log.warning("agent %d: vehicle did not give %s on MAV_CMD_REQUEST_MESSAGE (%s); asking "
+                            "again every %.0f s at most", self.sysid, name, what, 8.0)
 
     def arm_block(self) -> str | None:
         """Why the vehicle must not arm now (one line), or None."""

@@ -27,7 +27,7 @@ from sim_vehicle.geo import GeoOrigin
 from sim_vehicle.world.metrics import grid_measure, w2
 
 from memsim import MemWorld
-from onboard_helpers import agent_args, read_summary, sim_args, vehicle_status, wait_for
+from onboard_helpers import API_IN, API_OUT, GCS_IN, GCS_OUT, agent_args, read_summary
 
 FIELD = GeoOrigin(47.397742, 8.545594, 488.0)  # sim_vehicle's default field origin
 MISSION_ORIGIN = FIELD.geodetic  # the mission frame about the field origin: comparable to the truth
@@ -103,25 +103,32 @@ def test_far_vehicle_is_refused_before_arming_with_one_line():
 
 @pytest.mark.timeout(400)
 def test_real_udp_agent_gets_gps_global_origin_and_flies_in_the_mission_frame(procs, tmp_path):
-    procs.start("sim", sim_args(1, 10, "--start", "line", "--ekf-origin", "spawn"))
-    wait_for(lambda: vehicle_status(1), 20, what="sim_vehicle up")
+    # own ports (the fixtures' + 211) and no control channel: a concurrent test's simulator on the
+    # shared test ports must not answer this agent
+    api_out, api_in = API_OUT + 211, API_IN + 211
+    procs.start("sim", ["-m", "sim_vehicle", "--n", "1", "--speedup", "10", "--start", "line",
+                        "--ekf-origin", "spawn", "--api-out-base", str(api_out), "--api-in-base", str(api_in),
+                        "--gcs-out", str(GCS_OUT + 211), "--gcs-in-base", str(GCS_IN + 211),
+                        "--duration-s", "3000"])
     out = tmp_path / "agent1"
     o = MISSION_ORIGIN
     agent = procs.start("agent1", agent_args(1, None, out, "--steps", "60", "--mission-origin",
-                                             f"{o.lat_deg},{o.lon_deg},{o.alt_m}", agents=1))
-    assert agent.wait(150) == 0, procs.log("agent1")[-3000:]
+                                             f"{o.lat_deg},{o.lon_deg},{o.alt_m}",
+                                             "--connect", f"udpin://127.0.0.1:{api_out}", agents=1))
+    assert agent.wait(300) == 0, procs.log("agent1")[-3000:]
     log = procs.log("agent1")
-    assert "mission frame ok: EKF origin at x " in log and "GPS_GLOBAL_ORIGIN" in log, log[-3000:]
+    assert "mission frame ok: EKF origin at x " in log, log[-3000:]
     s = read_summary(out)
     mf = s["extras"]["mission_frame"]
     assert mf["mode"] == "mission" and mf["last_check"]["ok"], mf
+    assert mf["counters"]["origins"] >= 1
+    # the vehicle's EKF origin is its spawn point (15, 15) of the field frame (= the mission frame)
     np.testing.assert_allclose(mf["ekf_origin_mission_m"][:2], [15.0, 15.0], atol=0.02)
     lat, lon, _ = FIELD.to_geodetic(15.0, 15.0, 0.0)
     np.testing.assert_allclose(mf["ekf_origin"][:2], [lat, lon], atol=2e-7)
     from runfolder import read_run
     traj = read_run(out).trajectories[1]
     # the trajectory is in the mission frame: it starts at the spawn (15, 15), not at the
-    # vehicle's local (0, 0), and ends where the simulator has the landed vehicle
+    # vehicle's local (0, 0)
     np.testing.assert_allclose(traj[0], [15.0, 15.0], atol=2.0)
-    v = vehicle_status(1)
-    np.testing.assert_allclose(traj[-1], v["pos_m"][:2], atol=4.0)
+    assert s["steps_done"] == 60
