@@ -115,6 +115,9 @@ class Framing:
         self._next_request_s = -math.inf
         self._period_s = settings.request_period_s if settings else 1.0
         self._requests: dict[str, object] = {}
+        self._now_s = 0.0
+        self._checked_s = -math.inf
+        self._block: str | None = None
         self._refusal_logged: set[str] = set()
         self._last_check: FrameCheck | None = None
         self._ok_logged = False
@@ -140,6 +143,7 @@ class Framing:
     # ------------------------------------------------------------------ per tick
     def poll(self, now_s: float) -> None:
         """Ask for the vehicle's reference until it has arrived (wall clock, never blocks)."""
+        self._now_s = now_s
         f = self.frame
         if f is None or not self.link.state.heartbeat_seen or now_s < self._next_request_s:
             return
@@ -167,9 +171,18 @@ class Framing:
                             "again every %.0f s at most", self.sysid, name, what, 8.0)
 
     def arm_block(self) -> str | None:
-        """Why the vehicle must not arm now (one line), or None."""
+        """Why the vehicle must not arm now (one line), or None. The check runs at most every
+        0.1 s of wall time (as given to ``poll``), every 1 s once the vehicle is armed."""
         if self.frame is None:
             return None
+        period = 1.0 if self.link.state.armed else 0.1
+        if self._now_s - self._checked_s < period:
+            return self._block
+        self._checked_s = self._now_s
+        self._block = self._check()
+        return self._block
+
+    def _check(self) -> str | None:
         c = self.frame.check()
         if (not c.ok and self._last_check is not None and self._last_check.ok and self.frame.has_origin
                 and set(c.waiting_for) <= {"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} and c.waiting_for):
