@@ -85,6 +85,7 @@ class Agent:
         self.framing = Framing(cfg.mission_frame, cfg.sysid, cfg.domain_m, self.link)
         self._pos_m = np.full(3, np.nan)  # mission frame x, y; the vehicle's own z (onboard.framing)
         self._vel_m_s = np.zeros(3)
+        self._last_pos_wall = -math.inf
         self.sensor = SensorFeed(make_adapter(cfg.sensor, self.link, cfg.dt_s, cfg.sysid), cfg.sensor, cfg.sysid)
         self.flight = FlightSequence(FlightConfig(
             takeoff_alt_m=cfg.takeoff_alt_m, end_action=cfg.end_action, dry_run=cfg.dry_run,
@@ -151,10 +152,12 @@ class Agent:
         for m in msgs:
             link.feed(m, now_s)
         self.framing.poll(now_s)
-        if st.position_time_s > self._last_pos_t:
-            self._last_pos_t = st.position_time_s
+        if st.last_position_s != self._last_pos_wall:  # every new LOCAL_POSITION_NED (a rebooted
+            self._last_pos_wall = st.last_position_s   # vehicle's clock restarts: not by its time)
             self._pos_m = self.framing.position(st.pos_m)
             self._vel_m_s = self.framing.velocity(st.vel_m_s, st.pos_m)
+        if st.position_time_s > self._last_pos_t:
+            self._last_pos_t = st.position_time_s
             if np.all(np.isfinite(self._pos_m)):
                 self.sensor.observe_position(st.position_time_s, self._pos_m)
                 if st.position_seen:
