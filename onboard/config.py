@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import AgentConfigError
+from .framing import FrameSettings
 from .sensors.config import SensorConfig
 
 __all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
@@ -96,6 +97,9 @@ class AgentConfig:
     lockstep_watchdog_s: float = 15.0
     """Lockstep: no end-of-period marker for this long (wall s) = the simulator is gone: log and
     end the run (exit 3). The simulator re-sends an unanswered marker every 0.25 s."""
+    mission_frame: FrameSettings | None = None
+    """The mission frame (origin, area, checks; onboard.framing). None: the vehicle's local frame
+    is the mission frame (a WARNING says the maps need one EKF origin for all vehicles)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
