@@ -18,6 +18,7 @@ from comms.mavlink.enums import (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_RESULT_ACCEPTE
 from .common import SensorFn, mavlink
 from .config import VehicleConfig
 from .endpoint import VehicleEndpoint
+from .fence import avoid_velocity
 from .modes import FlightMode, ardu_custom_mode, ardu_mode_from_number
 from .params import ParamTable, ardupilot_param_specs
 from .protocol import MessageHandler
@@ -138,6 +139,19 @@ class ArduVehicle(VehicleEndpoint):
         if not int(self.params["FENCE_ENABLE"]):
             return "none"
         return _FENCE_ACTIONS.get(int(self.params["FENCE_ACTION"]), "hold")
+
+    def polygon_fence_enabled(self) -> bool:
+        return bool(int(self.params["FENCE_ENABLE"])) and bool(int(self.params["FENCE_TYPE"]) & 4)
+
+    def fence_limit_velocity(self, cmd: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """AC_Avoid: in GUIDED (AVOID_ENABLE bit 1) the velocity towards the polygon is capped so
+        the vehicle stops FENCE_MARGIN inside it, silently (no breach, no mode change)."""
+        poly = self.fence_polygon_m()
+        if poly is None or self.mode != FlightMode.OFFBOARD or not int(self.params["AVOID_ENABLE"]) & 1:
+            return cmd
+        out = np.array(cmd, dtype=float)
+        out[:2] = avoid_velocity(poly, pos[:2], out[:2], self.params["FENCE_MARGIN"])
+        return out
 
     def battery_level(self) -> int:
         left_mah = self.battery.capacity_mah - self.battery.used_mah

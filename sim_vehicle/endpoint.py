@@ -24,6 +24,7 @@ from comms.mavlink.enums import (MAV_AUTOPILOT_PX4, MAV_COMP_ID_AUTOPILOT1, MAV_
 
 from .common import GROUND_Z_M, LINKS, Out, SensorFn, mavlink
 from .config import VehicleConfig
+from .fence import FenceProtocol, polygon_field_m, signed_distance_m, stopping_distance_m
 from .flight import Battery, clip_velocity, track
 from .modes import FlightMode
 from .params import ParamTable
@@ -92,6 +93,11 @@ class VehicleEndpoint:
             "rx": 0, "wrong_target": 0, "rejected_setpoint": 0, "unknown_command": 0,
             "rejected_command": 0, "bad_param": 0, "accepted_setpoint": 0, "faults": 0,
         }
+        self.geofence = FenceProtocol(cfg.sysid, self.enc)
+        """Uploaded fence (MISSION_TYPE_FENCE, sim_vehicle/fence.py), enforced on top of the field extent."""
+        self._fence_poly: tuple[int, np.ndarray | None] = (-1, None)
+        self.last_inside_m = self.truth_pos.copy()
+        """Latest estimated position at least 1 m inside the uploaded polygon (breach hold target)."""
         self.protocol = self.handler_class(self)
 
     # ------------------------------------------------------------------ messages in
@@ -300,7 +306,7 @@ class VehicleEndpoint:
                     self.hold_target[:2] = pos[:2]
             else:
                 cmd = track(self.hold_target, np.full(3, np.nan), pos)
-        cmd = clip_velocity(cmd, max_xy, max_up, max_dn)
+        cmd = clip_velocity(self.fence_limit_velocity(cmd, pos), max_xy, max_up, max_dn)
         if self.landed and cmd[2] <= 0:
             cmd = np.zeros(3)
         return cmd, (not self.landed) or cmd[2] > 0
@@ -333,6 +339,8 @@ class VehicleEndpoint:
         self._update_landed()
         self._update_battery(dt_s)
         self._update_fence()
+        for out in self.geofence.poll(now_s):
+            self.send(out.msg, out.link)
         if self.mode == FlightMode.OFFBOARD and not self.setpoint_fresh():
             self.on_offboard_timeout()
         if self.mode == FlightMode.TAKEOFF and not self.landed and self.truth_pos[2] >= self.takeoff_z_m - 0.15:
@@ -401,7 +409,41 @@ class VehicleEndpoint:
 
     def inside_fence(self, p: np.ndarray) -> bool:
         x0, x1, y0, y1 = self.cfg.fence_extent_m
-        return x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and p[2] <= self.max_alt_m()
+        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and p[2] <= self.max_alt_m()):
+            return False
+        poly = self.fence_polygon_m()
+        return poly is None or signed_distance_m(poly, p) <= 0.0
+
+    # --- the uploaded polygon fence (sim_vehicle/fence.py)
+    def polygon_fence_enabled(self) -> bool:
+        """The personality enforces an uploaded polygon (PX4: GF_ACTION; ArduPilot: FENCE_ENABLE
+        and FENCE_TYPE bit 4)."""
+        return self.fence_action() != "none"
+
+    def fence_predicts(self) -> bool:
+        """Trigger the fence action when the predicted stopping point is outside (PX4 GF_PREDICT)."""
+        return False
+
+    def fence_polygon_m(self) -> np.ndarray | None:
+        """The enforced polygon in the field frame (m), or None (no fence stored, or disabled)."""
+        if not self.polygon_fence_enabled():
+            return None
+        version, poly = self._fence_poly
+        if version != self.geofence.version:
+            poly = polygon_field_m(self.geofence.vertices, self.cfg.origin)
+            self._fence_poly = (self.geofence.version, poly)
+        return poly
+
+    def fence_limit_velocity(self, cmd: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Hook: the personality's fence avoidance on the velocity command (none by default)."""
+        return cmd
+
+    def fence_sensor_bits(self) -> tuple[int, int, int]:
+        """MAV_SYS_STATUS_GEOFENCE (present, enabled, healthy) bits of SYS_STATUS: present (the
+        field-extent fence is always there), enabled when it acts, healthy unless breached (set
+        even when disabled, as ArduPilot does; MAVProxy says "fence breach" on a missing bit)."""
+        bit = mavlink.MAV_SYS_STATUS_GEOFENCE
+        return bit, bit if self.fence_action() != "none" else 0, 0 if self.fence_breached else bit
 
     def max_alt_m(self) -> float:
         return math.inf
@@ -411,8 +453,17 @@ class VehicleEndpoint:
         if self.landed or not self.armed:
             self.fence_breached = False
             return
+        poly = self.fence_polygon_m()
+        predicted_out = False
+        if poly is not None:
+            if signed_distance_m(poly, p) <= -1.0:
+                self.last_inside_m = self.est_pos.copy()
+            speed = math.hypot(self.truth_vel[0], self.truth_vel[1])
+            if self.fence_predicts() and speed > 0.3:
+                stop = p[:2] + self.truth_vel[:2] / speed * stopping_distance_m(speed)
+                predicted_out = signed_distance_m(poly, stop) > 0.0
         inside = self.inside_fence(p)
-        if inside:
+        if inside and not predicted_out:
             x0, x1, y0, y1 = self.cfg.fence_extent_m
             margin = 1.0
             if x0 + margin <= p[0] <= x1 - margin and y0 + margin <= p[1] <= y1 - margin:
@@ -424,17 +475,31 @@ class VehicleEndpoint:
         action = self.fence_action()
         if action == "none":
             return
-        self.statustext(MAV_SEVERITY_CRITICAL, "Geofence breached (field extent)")
+        if predicted_out or self._inside_extent(p):  # the uploaded polygon, not the field extent
+            what = "predicted, stopping" if predicted_out else "polygon"
+            self.statustext(MAV_SEVERITY_CRITICAL, f"Geofence breached ({what})")
+        else:
+            self.statustext(MAV_SEVERITY_CRITICAL, "Geofence breached (field extent)")
         if action == "hold":
             self.set_mode(FlightMode.HOLD if self.autopilot_type == MAV_AUTOPILOT_PX4 else FlightMode.BRAKE, "Geofence")
-            self.hold_target = self.clamp_to_fence(self.est_pos)
-            self.hold_brake = False
+            if predicted_out:
+                self.hold_brake = True  # brake now, then hold where it stopped: inside the fence
+            elif self._inside_extent(p):  # outside the polygon: back to where it last was inside
+                self.hold_target = self.last_inside_m.copy()
+                self.hold_brake = False
+            else:
+                self.hold_target = self.clamp_to_fence(self.est_pos)
+                self.hold_brake = False
         elif action == "rtl":
             self.set_mode(FlightMode.RTL, "Geofence")
         elif action == "land":
             self.set_mode(FlightMode.LAND, "Geofence")
         elif action == "terminate":
             self.disarm("geofence termination", force=True)
+
+    def _inside_extent(self, p: np.ndarray) -> bool:
+        x0, x1, y0, y1 = self.cfg.fence_extent_m
+        return x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and p[2] <= self.max_alt_m()
 
     def clamp_to_fence(self, p: np.ndarray, margin_m: float = 2.0) -> np.ndarray:
         x0, x1, y0, y1 = self.cfg.fence_extent_m

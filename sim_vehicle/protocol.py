@@ -14,6 +14,7 @@ from comms.mavlink.enums import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RES
 from .common import FORCE_MAGIC, Out, mavlink
 from .config import VehicleConfig
 from .errors import ParamError, RejectedMessage
+from .fence import FENCE, FenceProtocol
 from .params import ParamTable
 from .setpoints import Setpoint, parse_global_int, parse_local_ned
 from .telemetry import BUILDERS, STREAM_IDS, StreamSchedule, TelemetrySource
@@ -32,6 +33,8 @@ class ProtocolTarget(TelemetrySource, Protocol):
     now_s: float
     yaw_rad: float
     bytewise_params: bool
+    geofence: FenceProtocol
+    """The MISSION_TYPE_FENCE transfers and the stored fence (sim_vehicle/fence.py)."""
     """PX4 sends integer parameters bytewise, ArduPilot as C casts (AUTOPILOT_VERSION caps)."""
     flight_sw_version: int
 
@@ -261,27 +264,67 @@ class MessageHandler:
             raise RejectedMessage(str(exc)) from exc
         v.send(self._param_value(name))  # PX4 broadcasts a changed value on every link
 
-    # --- missions (empty lists)
+    # --- missions: MISSION_TYPE_FENCE goes to the vehicle's FenceProtocol; mission and rally
+    # lists stay empty
+    def _fence(self, msg) -> bool:
+        return int(getattr(msg, "mission_type", 0)) == FENCE
+
+    def _send_all(self, outs) -> None:
+        for out in outs:
+            self.vehicle.send(out.msg, out.link)
+
     def _on_mission_request_list(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        self.vehicle.send(self.vehicle.enc.mission_count_encode(
+        v = self.vehicle
+        if self._fence(msg):
+            self._send_all(v.geofence.on_request_list(msg, link, v.now_s))
+            return
+        v.send(v.enc.mission_count_encode(
             msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)), link)
 
     def _on_mission_clear_all(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
-        self.vehicle.send(self.vehicle.enc.mission_ack_encode(
+        v = self.vehicle
+        if self._fence(msg) or int(getattr(msg, "mission_type", 0)) == mavlink.MAV_MISSION_TYPE_ALL:
+            self._send_all(v.geofence.on_clear_all(msg, link, v.now_s))
+            return
+        v.send(v.enc.mission_ack_encode(
             msg.get_srcSystem(), msg.get_srcComponent(), mavlink.MAV_MISSION_ACCEPTED,
             getattr(msg, "mission_type", 0)), link)
 
     def _on_mission_count(self, msg, link: str) -> None:
         if not self._target_ok(msg):
             return
+        v = self.vehicle
+        if self._fence(msg):
+            self._send_all(v.geofence.on_count(msg, link, v.now_s))
+            return
         # ACCEPTED for an empty upload, else UNSUPPORTED
         result = mavlink.MAV_MISSION_ACCEPTED if msg.count == 0 else mavlink.MAV_MISSION_UNSUPPORTED
-        self.vehicle.send(self.vehicle.enc.mission_ack_encode(
+        v.send(v.enc.mission_ack_encode(
             msg.get_srcSystem(), msg.get_srcComponent(), result, getattr(msg, "mission_type", 0)), link)
+
+    def _on_mission_item_int(self, msg, link: str) -> None:
+        if self._target_ok(msg, allow_broadcast=False) and self._fence(msg):
+            self._send_all(self.vehicle.geofence.on_item(msg, link, self.vehicle.now_s, is_int=True))
+
+    def _on_mission_item(self, msg, link: str) -> None:
+        if self._target_ok(msg, allow_broadcast=False) and self._fence(msg):
+            self._send_all(self.vehicle.geofence.on_item(msg, link, self.vehicle.now_s, is_int=False))
+
+    def _on_mission_request_int(self, msg, link: str) -> None:
+        if self._target_ok(msg, allow_broadcast=False) and self._fence(msg):
+            self._send_all(self.vehicle.geofence.on_request(msg, link, self.vehicle.now_s, is_int=True))
+
+    def _on_mission_request(self, msg, link: str) -> None:
+        if self._target_ok(msg, allow_broadcast=False) and self._fence(msg):
+            self._send_all(self.vehicle.geofence.on_request(msg, link, self.vehicle.now_s, is_int=False))
+
+    def _on_mission_ack(self, msg, link: str) -> None:
+        if self._target_ok(msg, allow_broadcast=False) and self._fence(msg):
+            self._send_all(self.vehicle.geofence.on_ack(msg, link, self.vehicle.now_s))
 
     def _on_request_data_stream(self, msg, link: str) -> None:
         """PX4 ignores the deprecated REQUEST_DATA_STREAM (ArduPilot overrides this)."""
@@ -309,6 +352,11 @@ _HANDLERS: dict[str, str] = {
     "MISSION_REQUEST_LIST": "_on_mission_request_list",
     "MISSION_CLEAR_ALL": "_on_mission_clear_all",
     "MISSION_COUNT": "_on_mission_count",
+    "MISSION_ITEM_INT": "_on_mission_item_int",
+    "MISSION_ITEM": "_on_mission_item",
+    "MISSION_REQUEST_INT": "_on_mission_request_int",
+    "MISSION_REQUEST": "_on_mission_request",
+    "MISSION_ACK": "_on_mission_ack",
     "TIMESYNC": "_on_timesync",
     "PING": "_on_ping",
     "REQUEST_DATA_STREAM": "_on_request_data_stream",

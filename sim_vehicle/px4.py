@@ -81,6 +81,9 @@ class Px4Vehicle(VehicleEndpoint):
     def fence_action(self) -> str:
         return _GF_ACTIONS.get(int(self.params["GF_ACTION"]), "hold")
 
+    def fence_predicts(self) -> bool:
+        return bool(int(self.params["GF_PREDICT"]))
+
     def max_alt_m(self) -> float:
         v = self.params["GF_MAX_VER_DIST"]
         return v if v > 0 else math.inf
