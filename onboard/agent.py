@@ -28,6 +28,7 @@ from runfolder import RunSummary, write_run
 
 from .config import AgentConfig
 from .core import D2ocConfig, Estimator
+from .fence import fence_polygons
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of, stream_name
 from .link import LinkConfig, VehicleLink
 from .mission import Mission
@@ -86,7 +87,8 @@ class Agent:
             takeoff_alt_m=cfg.takeoff_alt_m, end_action=cfg.end_action, dry_run=cfg.dry_run,
             dt_s=cfg.dt_s, sensor_streams_hz=tuple(self.sensor.adapter.stream_requests().items()),
             require_sensor=cfg.sensor.require, sensor_wait_s=cfg.sensor.require_wait_s,
-            pause_timeout_s=cfg.pause_timeout_s), self.link)
+            pause_timeout_s=cfg.pause_timeout_s, fence_action=cfg.fence_action,
+            **fence_polygons(cfg)), self.link)
         self._sensor_warned_t: float | None = None
         self.limits = SetpointLimits(domain_m=cfg.domain_m, margin_m=cfg.geofence_margin_m,
                                      max_speed_m_s=cfg.max_speed_m_s)
@@ -146,6 +148,7 @@ class Agent:
         link, st = self.link, self.link.state
         for m in msgs:
             link.feed(m, now_s)
+            self.flight.feed(m, now_s)
         if st.position_time_s > self._last_pos_t:
             self._last_pos_t = st.position_time_s
             self.sensor.observe_position(st.position_time_s, st.pos_m)
@@ -173,7 +176,7 @@ class Agent:
             self._send_setpoint(cmd, t)
         self._publish_status(now_s, t, out.phase)
         self.tick_wall_s.append(time.perf_counter() - w0)
-        return link.poll(now_s)
+        return link.poll(now_s) + self.flight.poll(now_s)
 
     def _watch_sensor(self, t: float) -> bool:
         """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = readings
@@ -222,6 +225,7 @@ class Agent:
             sc["non_finite"] += 1
             log.warning("agent %d: non-finite command replaced by zero", self.cfg.sysid)
         self.link.setpoint(chk.vel_m_s, t)
+        self.flight.fence_watch.observe(t, st.pos_m, st.vel_m_s, chk.vel_m_s[:2])
         sc["sent"] += 1
         self._last_sp_t = t
 
@@ -251,7 +255,8 @@ class Agent:
             peers_in_range=self.mission.peers_in_range(), dropped_msgs=drops,
             merges=self.mission.counters["merged_sets"], mlp_loss=loss,
             estimates=(("phase_code", float(list(Phase).index(phase))),
-                       ("step_errors", float(self.mission.step_errors))) + self._sensor_estimates(t))
+                       ("step_errors", float(self.mission.step_errors))) + self._sensor_estimates(t)
+            + self.flight.fence_estimates())
         try:
             self.transport.put(self.keys.status(self.cfg.sysid), encode_status(msg))
         except Exception as exc:  # comms trouble never stalls or kills the flight loop
@@ -332,6 +337,7 @@ class Agent:
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
                          "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
                          "command_drops": self._cmd_inbox.drops.as_dict()},
+            "fence": {"verified": self.flight.fence_verified, "events": list(self.flight.fence_watch.events)},
             "sensor": dict(self.sensor.summary(), refused_streams={str(k): v for k, v in
                                                                    self.flight.refused_streams.items()}),
             "timings": {"step_ms": stats(steps_ms), "tick_ms": stats(ticks_ms),

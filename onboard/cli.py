@@ -66,6 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
       help="with --require-sensor: wait this long (vehicle time) for the first readings before refusing to arm (default 30)")
     a("--pause-timeout-s", type=float, default=180.0,
       help="paused/held/link lost this long without an operator command: end the run, exit 3 (default 180)")
+    a("--no-fence", action="store_true",
+      help="do not upload and enable the autopilot geofence before arming (benches only)")
+    a("--fence-margin-m", type=float, default=10.0,
+      help="the autopilot geofence lies this far outside the survey area in m (default 10)")
+    a("--fence-action", choices=("hold", "rtl", "land"), default="hold",
+      help="what the autopilot does at its geofence (default hold)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     a("--signing-key", type=Path, default=None, metavar="FILE",
       help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
@@ -100,7 +106,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
                             value_scale=args.sensor_scale, background=args.sensor_background,
                             no_readings_warn_s=args.no_readings_warn_s, require=args.require_sensor,
                             require_wait_s=args.require_sensor_wait_s),
-        pause_timeout_s=args.pause_timeout_s)
+        pause_timeout_s=args.pause_timeout_s, fence=not args.no_fence,
+        autopilot_fence_margin_m=args.fence_margin_m, fence_action=args.fence_action)
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:

@@ -84,6 +84,19 @@ class AgentConfig:
     """Where the gas readings come from, their latency and the no-readings watchdog (onboard.sensors)."""
     pause_timeout_s: float = 180.0
     """Paused, held or link lost this long (wall s) without an operator command: end the run (exit 3)."""
+    fence: bool = True
+    """Upload the survey area plus ``autopilot_fence_margin_m`` as the autopilot's geofence before
+    arming, read it back and enable it (``--no-fence``: benches only)."""
+    autopilot_fence_margin_m: float = 10.0
+    """The autopilot's fence lies this far outside the survey area (m). Setpoints already keep
+    the vehicle ``geofence_margin_m`` (5 m) inside; 10 m more covers the braking distance from
+    5 m/s (~8 m at the 10-degree tilt limit) and GPS error, so the fence never cuts into a normal
+    mission and still stops a runaway within 10 m of the area."""
+    fence_action: str = "hold"
+    """What the autopilot does at its fence: hold (PX4 Hold, ArduPilot Brake), rtl or land."""
+    fence_polygon_deg: tuple[tuple[float, float], ...] = ()
+    """The survey polygon as (lat, lon) WGS84 degrees (the mission file's [area]); empty: the
+    rectangle ``domain_m`` in the vehicle's local frame, placed through its HOME_POSITION."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.sysid <= 255:
@@ -111,5 +124,11 @@ class AgentConfig:
         parse_url(self.connect_url)  # AgentConfigError naming --connect when malformed
         if not self.link_timeout_s > 0:
             raise AgentConfigError(f"--link-timeout-s must be > 0, got {self.link_timeout_s}")
+        if not 0.0 <= self.autopilot_fence_margin_m <= 1000.0:
+            raise AgentConfigError(f"--fence-margin-m must be in 0..1000 m, got {self.autopilot_fence_margin_m}")
+        if self.fence_action not in ("hold", "rtl", "land"):
+            raise AgentConfigError(f"--fence-action must be hold, rtl or land, got {self.fence_action!r}")
+        if self.fence_polygon_deg and len(self.fence_polygon_deg) < 3:
+            raise AgentConfigError(f"fence polygon needs >= 3 vertices, got {len(self.fence_polygon_deg)}")
         if not 1.0 <= self.pause_timeout_s <= 86400.0:
             raise AgentConfigError(f"--pause-timeout-s must be in 1..86400 s, got {self.pause_timeout_s}")

@@ -1,7 +1,8 @@
 """The flight sequence as an explicit, pure state machine over a ``VehicleLink``.
 
-wait vehicle (heartbeat + healthy position) -> setup (streams, parameters) -> [ArduPilot: GUIDED]
--> arm -> take off -> pre-stream setpoints -> OFFBOARD / GUIDED -> mission (D²OC loop) -> end
+wait vehicle (heartbeat + healthy position) -> setup (streams, parameters) -> fence (upload the
+survey polygon plus a margin as the autopilot's geofence, read it back, verify, enable it; see
+onboard/fence.py; skipped with --no-fence) -> [ArduPilot: GUIDED] -> arm -> take off -> pre-stream setpoints -> OFFBOARD / GUIDED -> mission (D²OC loop) -> end
 action (land / rtl / hold) -> landing -> disarm -> done.
 
 Safety phases: ``paused`` (the vehicle left OFFBOARD/GUIDED by failsafe or pilot: no setpoints
@@ -24,8 +25,11 @@ from enum import Enum
 
 from comms import CommandCode, FlightState
 from comms.dialect import GAS_FOOTPRINT_ID, load_mavlink
+from comms.geodesy import Geodetic
 from comms.mavlink.enums import MAV_SEVERITY_INFO, MAV_SEVERITY_NOTICE, MAV_SEVERITY_WARNING
 
+from .fence import (FENCE_ACTIONS, FenceUpload, FenceUploadConfig, FenceWatch, e7_to_local_polygon,
+                    fence_params, local_polygon_to_e7)
 from .link import VehicleLink
 
 __all__ = ["Phase", "FlightConfig", "FlightOutput", "Transition", "FlightSequence",
@@ -64,6 +68,7 @@ def _result_name(result: int) -> str:
 class Phase(str, Enum):
     WAIT_VEHICLE = "wait_vehicle"
     SETUP = "setup"
+    FENCE = "fence"
     SET_GUIDED = "set_guided"
     ARMING = "arming"
     TAKEOFF = "takeoff"
@@ -129,8 +134,28 @@ class FlightConfig:
     """With require_sensor: wait this long before arming for the first readings, then fail."""
     pause_timeout_s: float = 180.0
     """Paused / held / link lost this long (wall) without any operator command: end the run."""
+    fence_vertices_e7: tuple[tuple[int, int], ...] = ()
+    """The geofence polygon as (lat, lon) degE7 (from the mission file, margin included)."""
+    fence_local_m: tuple[tuple[float, float], ...] = ()
+    """Without ``fence_vertices_e7``: the geofence polygon in the vehicle's local frame (x east,
+    y north, m), placed on the globe through the vehicle's HOME_POSITION. Both empty: no fence."""
+    fence_action: str = "hold"
+    """What the autopilot does at the fence: hold (PX4 Hold / ArduPilot Brake), rtl or land."""
+    fence_attempts: int = 3
+    """Whole upload attempts before the sequence fails (a refused fence type fails at once)."""
+    fence_upload: FenceUploadConfig = FenceUploadConfig()
+    """Retry timing of one fence transfer (wall time)."""
+    home_wait_s: float = 10.0
+    """Vehicle time to wait for a HOME_POSITION with lat/lon before the fence phase fails."""
 
     def __post_init__(self) -> None:
+        if self.fence_action not in FENCE_ACTIONS:
+            raise ValueError(f"fence_action must be one of {', '.join(FENCE_ACTIONS)}, got {self.fence_action!r}")
+        if self.fence_attempts < 1:
+            raise ValueError(f"fence_attempts must be >= 1, got {self.fence_attempts}")
+        for poly in (self.fence_vertices_e7, self.fence_local_m):
+            if poly and len(poly) < 3:
+                raise ValueError(f"a fence polygon needs >= 3 vertices, got {len(poly)}")
         if self.end_action not in ("land", "rtl", "hold"):
             raise ValueError(f"end_action must be land, rtl or hold, got {self.end_action!r}")
         if not (0.5 <= self.takeoff_alt_m <= 120.0):
@@ -166,6 +191,7 @@ def flight_state_of(phase: Phase, on_ground: bool) -> FlightState:
     """The coarse FlightState an agent reports on the wire."""
     return {
         Phase.WAIT_VEHICLE: FlightState.ON_GROUND, Phase.SETUP: FlightState.ON_GROUND,
+        Phase.FENCE: FlightState.ON_GROUND,
         Phase.SET_GUIDED: FlightState.ON_GROUND, Phase.ARMING: FlightState.ON_GROUND,
         Phase.TAKEOFF: FlightState.TAKING_OFF, Phase.PRESTREAM: FlightState.TAKING_OFF,
         Phase.ENTER_OFFBOARD: FlightState.TAKING_OFF, Phase.MISSION: FlightState.OFFBOARD,
@@ -213,6 +239,53 @@ class FlightSequence:
         self._home_warned = False
         self._sensor_wait_logged = False
         self._armed_while_waiting = False
+        self._fence_job: FenceUpload | None = None
+        self._fence_stage = ""
+        self._fence_tries = 0
+        self._fence_param_list: list[tuple[str, float]] = []
+        self._home_geo: tuple[Geodetic, tuple[float, float]] | None = None
+        self.fence_watch = FenceWatch(link.cfg.sysid)
+        """Fence events (capped by the fence, setpoints outside it), each logged once."""
+        self.fence_verified = False
+        """The vehicle holds our fence, read back and enabled."""
+
+    # ------------------------------------------------------------------ fence I/O
+    def feed(self, msg, wall_s: float) -> None:
+        """Every message from the vehicle (after ``link.feed``): the fence transfer, the fence
+        watch and HOME_POSITION's geodetic position."""
+        if msg.get_srcSystem() != self.link.cfg.sysid:
+            return
+        kind = msg.get_type()
+        if kind == "HOME_POSITION":
+            try:
+                geo = Geodetic.from_mavlink_int(int(msg.latitude), int(msg.longitude), int(msg.altitude))
+            except ValueError:
+                return
+            if (msg.latitude, msg.longitude) != (0, 0):
+                self._home_geo = (geo, (float(msg.y), float(msg.x)))
+                if self._fence_job is not None and self.fence_watch.poly_local_m is None:
+                    self.fence_watch.poly_local_m = e7_to_local_polygon(self._fence_job.vertices, geo,
+                                                                        self._home_geo[1])
+        elif kind in ("STATUSTEXT", "SYS_STATUS"):
+            self.fence_watch.feed(msg)
+        elif self._fence_job is not None and kind.startswith("MISSION_"):
+            self._fence_job.feed(msg, wall_s)
+
+    def poll(self, wall_s: float) -> list:
+        """Messages of the fence transfer to send now."""
+        return self._fence_job.poll(wall_s) if self._fence_job is not None else []
+
+    def fence_estimates(self) -> tuple[tuple[str, float], ...]:
+        """Named status figures: fence events so far, and 1 while the vehicle is capped."""
+        if not (self.fence_verified or self.fence_watch.events):
+            return ()
+        return (("fence_events", float(len(self.fence_watch.events))),
+                ("fence_capped", 1.0 if self.fence_watch.capped else 0.0))
+
+    def _report_fence_events(self) -> None:
+        for text in self.fence_watch.take():
+            log.warning("sysid %d: FENCE: %s", self.link.cfg.sysid, text)
+            self.link.statustext(SEV_WARNING, f"D2OC fence: {text}")
 
     # ------------------------------------------------------------------ inputs
     def operator(self, code: CommandCode) -> None:
@@ -384,6 +457,7 @@ class FlightSequence:
             self._go(Phase.END_ACTION, "no gas readings: returning home (--require-sensor)", wall_s, warn=True)
         handler = getattr(self, "_" + self.phase.value)
         handler(wall_s, mission_done)
+        self._report_fence_events()
         return self._output()
 
     def _operator_during_outage(self) -> None:
@@ -485,11 +559,90 @@ class FlightSequence:
         self.setpoint_timeout_s = self.link.params.get(stack.setpoint_timeout_param,
                                                        stack.default_setpoint_timeout_s)
         if st.armed and not st.on_ground:
-            self._go(Phase.PRESTREAM, "already airborne: joining the mission", wall_s)
-        elif stack.guided_before_arm:
-            self._go(Phase.SET_GUIDED, "parameters read", wall_s)
+            self._go(Phase.PRESTREAM, "already airborne: joining the mission (no fence upload in flight)", wall_s)
+        elif self.cfg.fence_vertices_e7 or self.cfg.fence_local_m:
+            self._fence_stage, self._fence_tries, self._fence_job = "home", 0, None
+            self._go(Phase.FENCE, "parameters read: uploading the geofence", wall_s)
         else:
-            self._go(Phase.ARMING, "parameters read", wall_s)
+            self._after_fence("parameters read", wall_s)
+
+    def _after_fence(self, reason: str, wall_s: float) -> None:
+        if self.link.state.stack.guided_before_arm:
+            self._go(Phase.SET_GUIDED, reason, wall_s)
+        else:
+            self._go(Phase.ARMING, reason, wall_s)
+
+    def _fence(self, wall_s: float, mission_done: bool) -> None:
+        """home -> upload (+ readback, verify) -> [ArduPilot: read FENCE_TYPE] -> params -> on."""
+        st = self.link.state
+        stage = self._fence_stage
+        if stage == "home":
+            if self.cfg.fence_vertices_e7:
+                self._start_fence_upload(list(self.cfg.fence_vertices_e7), wall_s)
+            elif self._home_geo is not None:
+                geo, home_xy = self._home_geo
+                self._start_fence_upload(local_polygon_to_e7(self.cfg.fence_local_m, geo, home_xy), wall_s)
+            elif self._elapsed() > self.cfg.home_wait_s:
+                self._go(Phase.FAILED, "no HOME_POSITION with lat/lon from the vehicle: cannot place the geofence "
+                                       "(--no-fence flies without one, benches only)", wall_s, warn=True)
+            elif self._due():
+                self.link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [float(mavlink.MAVLINK_MSG_ID_HOME_POSITION)], wall_s)
+            return
+        if stage == "upload":
+            job = self._fence_job
+            if job.state == "failed":
+                final = "MAV_MISSION_UNSUPPORTED" in job.error or self._fence_tries >= self.cfg.fence_attempts
+                if final:
+                    self._go(Phase.FAILED, f"geofence upload failed: {job.error}", wall_s, warn=True)
+                else:
+                    log.warning("sysid %d: geofence attempt %d failed (%s): trying again", self.link.cfg.sysid,
+                                self._fence_tries, job.error)
+                    self._start_fence_upload(job.vertices, wall_s)
+            elif job.state == "done":
+                self._fence_stage = "read"
+                for name, _ in fence_params(st.stack.name, self.cfg.fence_action, None):
+                    self.link.read_param(name, wall_s)
+            return
+        if stage == "read":  # read the fence parameters first: set only those that differ
+            names = [n for n, _ in fence_params(st.stack.name, self.cfg.fence_action, None)]
+            if any(self.link.param_pending(n) for n in names):
+                return
+            failed = [n for n in names if self.link.param_failed(n)]
+            if failed:
+                self._go(Phase.FAILED, f"geofence: vehicle did not answer PARAM_REQUEST_READ {', '.join(failed)}",
+                         wall_s, warn=True)
+                return
+            self._set_fence_params(self.link.params.get("FENCE_TYPE"), wall_s)
+            return
+        names = [n for n, _ in self._fence_param_list]
+        if any(self.link.param_pending(n) for n in names):
+            return
+        failed = [n for n in names if self.link.param_failed(n)]
+        if failed:
+            self._go(Phase.FAILED, f"geofence: vehicle did not take {', '.join(failed)} "
+                                   f"(PARAM_SET not read back)", wall_s, warn=True)
+            return
+        self.fence_verified = True
+        settings = " ".join(f"{n}={v:g}" for n, v in self._fence_param_list)
+        self._after_fence(f"geofence of {len(self._fence_job.vertices)} vertices uploaded, read back and "
+                          f"enabled ({settings})", wall_s)
+
+    def _start_fence_upload(self, vertices_e7: list[tuple[int, int]], wall_s: float) -> None:
+        st = self.link.state
+        self._fence_tries += 1
+        self._fence_stage = "upload"
+        self._fence_job = FenceUpload(self.cfg.fence_upload, self.link.cfg.sysid, st.autopilot_compid,
+                                      vertices_e7, wall_s)
+        if self._home_geo is not None:
+            geo, home_xy = self._home_geo
+            self.fence_watch.poly_local_m = e7_to_local_polygon(vertices_e7, geo, home_xy)
+
+    def _set_fence_params(self, fence_type_now: float | None, wall_s: float) -> None:
+        self._fence_stage = "params"
+        self._fence_param_list = fence_params(self.link.state.stack.name, self.cfg.fence_action, fence_type_now)
+        for name, value in self._fence_param_list:
+            if self.link.params.get(name) != value:
+                self.link.set_param(name, value, wall_s, is_int=True)
 
     def _set_guided(self, wall_s: float, mission_done: bool) -> None:
         st = self.link.state

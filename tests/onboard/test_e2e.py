@@ -117,7 +117,7 @@ def test_ardupilot_vehicle_flown_in_guided_with_no_zenoh_seed_reachable(procs, t
     s = read_summary(out)
     ph = phases(s)
     assert s["flight_stack"] == "ardupilot" and s["steps_done"] == 100
-    assert ph[:4] == ["setup", "set_guided", "arming", "takeoff"], ph
+    assert ph[:5] == ["setup", "fence", "set_guided", "arming", "takeoff"], ph
     assert "mission" in ph and "enter_offboard" not in ph and ph[-1] == "done", ph
     assert s["counters"]["setpoints"]["sent"] >= 100
     assert s["counters"]["mission"]["step_errors"] == 0

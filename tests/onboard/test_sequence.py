@@ -29,7 +29,7 @@ def test_px4_sequence_steps_on_vehicle_time_and_streams_only_when_allowed():
     w = MemWorld(n=1, agent_kw=dict(steps=40, n_agents=1))
     a = w.agents[0]
     assert w.run_until(lambda: a.flight.finished, 200)
-    assert _phases(a) == ["setup", "arming", "takeoff", "prestream", "enter_offboard", "mission",
+    assert _phases(a) == ["setup", "fence", "arming", "takeoff", "prestream", "enter_offboard", "mission",
                           "end_action", "landing", "disarming", "done"]
     assert a.flight.phase == Phase.DONE and a.mission.k == 40
     dts = np.diff(a.mission.times_s)
@@ -105,7 +105,7 @@ def test_ardupilot_sequence_in_guided():
     w = MemWorld(n=1, autopilot="ardupilot", agent_kw=dict(steps=30, n_agents=1, end_action="rtl"))
     a = w.agents[0]
     assert w.run_until(lambda: a.flight.finished, 300)
-    assert _phases(a)[:5] == ["setup", "set_guided", "arming", "takeoff", "prestream"]
+    assert _phases(a)[:6] == ["setup", "fence", "set_guided", "arming", "takeoff", "prestream"]
     assert "mission" in _phases(a) and a.flight.phase == Phase.DONE and a.mission.k == 30
     assert a.link.state.stack.name == "ardupilot" and not w.vehicle().armed
 

@@ -76,8 +76,8 @@ def test_sim_restart_holds_then_resumes_on_operator_command(procs, tmp_path, ope
     i = ph.index("link_lost")
     assert ph[i - 1] == "mission" and ph[i + 1] == "paused", ph
     after = ph[i + 2:]
-    # RESUME on a restarted vehicle: the setup again (streams, parameters), arm, take off, mission
-    assert after[:2] == ["setup", "arming"] and "takeoff" in after and "mission" in after, ph
+    # RESUME on a restarted vehicle: the setup again (streams, parameters, its lost fence), arm, take off, mission
+    assert after[:3] == ["setup", "fence", "arming"] and "takeoff" in after and "mission" in after, ph
     assert ph[-1] == "done" and s["steps_done"] == STEPS, (ph, s["steps_done"])
     assert step_at_crash >= 15 and [c["command"] for c in s["operator_commands"]] == ["RESUME"]
     assert (out / "maps.npz").is_file() and (out / "trajectories.npz").is_file()
