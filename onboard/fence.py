@@ -51,8 +51,9 @@ def _result_name(result: int) -> str:
 
 # ---------------------------------------------------------------------- geometry
 def grow_polygon_m(poly_m, margin_m: float) -> np.ndarray:
-    """The polygon (N, 2) with every edge moved ``margin_m`` outwards (mitred corners, capped at
-    2·margin from the vertex so a sharp corner does not shoot out). Works for either winding."""
+    """The polygon (N, 2) with every edge moved ``margin_m`` outwards: each vertex goes to where
+    its two offset edges meet (mitre), so every edge keeps exactly ``margin_m``; only a near
+    hairpin (turn > ~170 degrees) is capped at 10·margin. Works for either winding."""
     p = np.asarray(poly_m, dtype=float).reshape(-1, 2)
     if margin_m == 0:
         return p.copy()
@@ -72,7 +73,7 @@ def grow_polygon_m(poly_m, margin_m: float) -> np.ndarray:
             out[i] = b + margin_m * normals[0]
             continue
         bis /= nb
-        cos_half = max(float(np.dot(bis, normals[0])), 0.5)  # miter limit 2·margin
+        cos_half = max(float(np.dot(bis, normals[0])), 0.1)  # mitre limit 10·margin
         out[i] = b + bis * margin_m / cos_half
     return out
 
