@@ -336,8 +336,9 @@ class Agent:
                          "link": dict(self.link.counters),
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,
                          "peer_drops": self.exchange.inbox.drops.as_dict() if self.exchange else {},
-                         "command_drops": self._cmd_inbox.drops.as_dict()},
-            "fence": {"verified": self.flight.fence_verified, "events": list(self.flight.fence_watch.events)},
+                         "command_drops": self._cmd_inbox.drops.as_dict(),
+                         "fence": {"verified": self.flight.fence_verified,
+                                   "events": list(self.flight.fence_watch.events)}},
             "sensor": dict(self.sensor.summary(), refused_streams={str(k): v for k, v in
                                                                    self.flight.refused_streams.items()}),
             "timings": {"step_ms": stats(steps_ms), "tick_ms": stats(ticks_ms),

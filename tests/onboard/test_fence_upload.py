@@ -196,6 +196,7 @@ def test_flight_uploads_verifies_and_enables_the_fence_before_arming(autopilot, 
     assert w.run_until(lambda: a.flight.phase in (Phase.ARMING, Phase.SET_GUIDED, Phase.FAILED), 60)
     assert a.flight.fence_verified, a.flight.reason
     assert not v.armed and "read back and enabled" in a.flight.reason
+    assert a.summary(0).counters["fence"] == {"verified": True, "events": []}
     for name, value in params.items():
         assert v.params[name] == value
     # the vehicle's polygon is the domain grown by 10 m, in the field frame: within 0.5 m, the
