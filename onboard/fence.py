@@ -88,16 +88,23 @@ def grow_deg_polygon_e7(vertices_deg, margin_m: float) -> list[tuple[int, int]]:
 
 
 def fence_polygons(cfg) -> dict:
-    """The FlightConfig fence fields of an AgentConfig: none with ``--no-fence``; the mission
-    file's polygon grown by the margin; else the domain rectangle grown, in the local frame."""
+    """The FlightConfig fence fields of an AgentConfig, in this order of preference:
+    none with ``--no-fence``; ``fence_polygon_deg`` (WGS84) grown by the margin; with a mission
+    frame (``cfg.mission_frame``: a geodetic mission origin, onboard.framing) its area, or the
+    ``domain_m`` box, in that frame, grown and placed through the mission origin; else the
+    ``domain_m`` box grown, in the vehicle's local frame (placed through HOME_POSITION later)."""
     if not cfg.fence:
         return {}
     margin = cfg.autopilot_fence_margin_m
     if cfg.fence_polygon_deg:
         return {"fence_vertices_e7": tuple(grow_deg_polygon_e7(cfg.fence_polygon_deg, margin))}
     x0, x1, y0, y1 = cfg.domain_m
-    rect = grow_polygon_m([(x0, y0), (x1, y0), (x1, y1), (x0, y1)], margin)
-    return {"fence_local_m": tuple((float(x), float(y)) for x, y in rect)}
+    box = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    frame = getattr(cfg, "mission_frame", None)
+    if frame is not None:
+        area = frame.area_m if getattr(frame, "area_m", None) else box
+        return {"fence_vertices_e7": tuple(local_polygon_to_e7(grow_polygon_m(area, margin), frame.origin, (0.0, 0.0)))}
+    return {"fence_local_m": tuple((float(x), float(y)) for x, y in grow_polygon_m(box, margin))}
 
 
 def local_polygon_to_e7(poly_local_m, ref: Geodetic, ref_local_m) -> list[tuple[int, int]]:

@@ -224,3 +224,18 @@ def test_no_fence_skips_the_phase():
     assert w.run_until(lambda: a.flight.phase == Phase.ARMING, 60)
     assert "fence" not in [t.new for t in a.flight.transitions]
     assert w.vehicle().fence_polygon_m() is None
+
+
+def test_fence_polygon_sources_in_order():
+    from types import SimpleNamespace as NS
+    from onboard.fence import fence_polygons
+    base = dict(fence=True, autopilot_fence_margin_m=10.0, fence_polygon_deg=(), domain_m=(0.0, 200.0, 0.0, 100.0))
+    assert fence_polygons(NS(**dict(base, fence=False))) == {}
+    local = fence_polygons(NS(**base))["fence_local_m"]
+    assert np.allclose(local, [(-10, -10), (210, -10), (210, 110), (-10, 110)])
+    # a mission frame: the box about the mission origin, on the globe through that origin
+    mf = NS(origin=REF, area_m=None)
+    e7 = fence_polygons(NS(**base, mission_frame=mf))["fence_vertices_e7"]
+    assert np.allclose(e7_to_local_polygon(e7, REF, (0.0, 0.0)), local, atol=0.02)
+    deg = ((40.579, -74.19), (40.579, -74.1876), (40.5808, -74.1876))
+    assert fence_polygons(NS(**dict(base, fence_polygon_deg=deg)))["fence_vertices_e7"] == tuple(grow_deg_polygon_e7(deg, 10.0))
