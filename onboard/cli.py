@@ -80,6 +80,12 @@ def build_parser() -> argparse.ArgumentParser:
       help="with --lockstep: wall seconds an exchange step waits for the live peers' sets (default 1.0)")
     a("--lockstep-watchdog-s", type=float, default=15.0,
       help="with --lockstep: no end-of-period marker for this many wall seconds ends the run, exit 3 (default 15)")
+    a("--no-fence", action="store_true",
+      help="do not upload and enable the autopilot geofence before arming (benches only)")
+    a("--fence-margin-m", type=float, default=10.0,
+      help="the autopilot geofence lies this far outside the survey area in m (default 10)")
+    a("--fence-action", choices=("hold", "rtl", "land"), default="hold",
+      help="what the autopilot does at its geofence (default hold)")
     a("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     a("--signing-key", type=Path, default=None, metavar="FILE",
       help="32-byte MAVLink 2 signing key (mode 600): sign every frame to the vehicle and accept only signed "
@@ -118,7 +124,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         pause_timeout_s=args.pause_timeout_s, lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period_s, exchange_grace_s=args.exchange_grace_s,
         lockstep_watchdog_s=args.lockstep_watchdog_s,
-        mission_frame=frame_settings(None, args.mission_origin))
+        mission_frame=frame_settings(None, args.mission_origin), fence=not args.no_fence,
+        autopilot_fence_margin_m=args.fence_margin_m, fence_action=args.fence_action)
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:
