@@ -14,9 +14,11 @@ rest of the code uses. The prior is a ``.npz`` path relative to the file, or ``"
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
+import tempfile
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +31,7 @@ from .geodesy import Geodetic, GeodesyError, enu_to_geodetic, geodetic_to_enu
 
 __all__ = ["MissionFileError", "Altitude", "Team", "SurveyArea", "Mission", "load_mission",
            "parse_mission", "polygon_to_enu_m", "bounding_domain_m", "prior_points", "describe",
-           "default_mission_path", "main", "END_ACTIONS", "MAX_AREA_RADIUS_M"]
+           "default_mission_path", "uniform_prior_file", "main", "END_ACTIONS", "MAX_AREA_RADIUS_M"]
 
 END_ACTIONS = ("land", "rtl", "hold")
 MAX_AREA_RADIUS_M = 10_000.0
@@ -282,6 +284,28 @@ def prior_points(mission: Mission) -> tuple[np.ndarray, np.ndarray]:
     if len(pts) > mission.n_samples:
         pts = pts[np.round(np.linspace(0, len(pts) - 1, mission.n_samples)).astype(int)]
     return pts, np.full(len(pts), 1.0 / len(pts))
+
+
+def uniform_prior_file(mission: Mission, folder: str | os.PathLike | None = None) -> Path:
+    """The mission's prior as a .npz path every program can take as ``--prior``: the file's own
+    prior, or for "uniform" the :func:`prior_points` of the polygon written once to ``folder``
+    (default: ``<tmp>/d2oc-mission-priors``) under a name keyed by the polygon and N_s, so two
+    processes of one mission read the same points."""
+    if mission.prior_path is not None:
+        return mission.prior_path
+    poly = np.round(mission.area.polygon_m, 3)
+    key = hashlib.sha256(poly.tobytes() + str(mission.n_samples).encode()).hexdigest()[:16]
+    d = Path(folder) if folder is not None else Path(tempfile.gettempdir()) / "d2oc-mission-priors"
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", mission.name)
+    path = d / f"{stem}_uniform_{key}.npz"
+    if not path.is_file():
+        d.mkdir(parents=True, exist_ok=True)
+        pts, w = prior_points(mission)
+        fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, points=pts, weights=w)
+        os.replace(tmp, path)   # atomic: a concurrent reader sees the whole file or none
+    return path
 
 
 # ---------------------------------------------------------------------- the loader

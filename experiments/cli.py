@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from comms.argtypes import nonneg_int, pos_int, prob
+from comms.missionargs import EXPERIMENTS as MISSION_KEYS, add_mission_arg, area_outside, parse_with_mission
 from onboard.core import D2ocConfig
 from sim_vehicle.world import WorldError, load_scenario
 
@@ -25,21 +26,36 @@ class CliError(ValueError):
 
 
 def add_mission_args(p: argparse.ArgumentParser) -> None:
+    add_mission_arg(p, MISSION_KEYS)
     p.add_argument("--field", default=None, help="ground-truth field .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz beside the field)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of every random stream")
     p.add_argument("--steps", type=nonneg_int, default=3000, help="control steps (M; 3000 = 600 s at 0.2 s)")
     p.add_argument("--agents", type=pos_int, default=5, help="number of agents N_a")
+    p.add_argument("--n-samples", type=pos_int, default=D2ocConfig().n_samples, help="N_s: samples per agent map (default 300)")
+    p.add_argument("--dt", type=float, default=D2ocConfig().dt_s, help="step of vehicle time in s (default 0.2)")
+    p.add_argument("--domain", type=float, nargs=4, metavar=("X0", "X1", "Y0", "Y1"), default=list(D2ocConfig().domain_m),
+                   help="mission area in metres, in the field's frame (default 0 200 0 200)")
     p.add_argument("--eval-every", type=nonneg_int, default=150, help="steps between W2 evaluations (0: none)")
     p.add_argument("--comm-loss", type=prob, default=0.0, help="random loss probability on the exchange")
     p.add_argument("--mlp-weights", default=None, help="MLP-MeanVar weights file (d2oc-ai)")
+
+
+def scenario(a):
+    """The field and prior of ``a``; the mission file's area must lie inside the field."""
+    sc = load_scenario(a.field, a.prior)
+    outside = area_outside(getattr(a, "mission", None), sc.field.extent, f"--field {a.field or sc.name}")
+    if outside:
+        raise CliError(outside)
+    return sc
 
 
 def mission_config(a, method: str) -> MissionConfig:
     if not 0.0 <= a.comm_loss < 1.0:
         raise CliError(f"--comm-loss must be in [0, 1), got {a.comm_loss}")
     opts = {"mlp_weights": a.mlp_weights} if a.mlp_weights else {}
-    d = replace(D2ocConfig(), n_agents=a.agents, t_op_s=max(a.steps, 1) * D2ocConfig().dt_s)
+    d = replace(D2ocConfig(), n_agents=a.agents, n_samples=a.n_samples, dt_s=a.dt, domain_m=tuple(a.domain),
+                t_op_s=max(a.steps, 1) * a.dt)
     return MissionConfig(method=method, n_agents=a.agents, steps=a.steps, seed=a.seed,
                          eval_every_steps=a.eval_every, comm_loss=a.comm_loss, d2oc=d, options=opts)
 
@@ -51,10 +67,10 @@ def cmd_run(argv: list[str]) -> int:
     p.add_argument("--method", default="d2oc", help=f"one of: {', '.join(method_names())}")
     p.add_argument("--out", default="runs/experiment", help="run folder to write")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    a = p.parse_args(argv)
+    a = parse_with_mission(p, argv, MISSION_KEYS)
     if a.method not in method_names():
         raise CliError(f"unknown method {a.method!r}; choose one of {', '.join(method_names())}")
-    sc = load_scenario(a.field, a.prior)
+    sc = scenario(a)
     mc = mission_config(a, a.method)
     r = run_mission(mc, sc, progress=not a.no_progress)
     from .runio import write_result  # the report's matplotlib loads only here (start-up time)
@@ -74,12 +90,12 @@ def cmd_paper(argv: list[str]) -> int:
     p.add_argument("--out", default="runs/paper", help="output folder")
     p.add_argument("--methods", nargs="+", default=None,
                    help="methods to compare (default: static d2oc d2oc-ai when available)")
-    a = p.parse_args(argv)
+    a = parse_with_mission(p, argv, MISSION_KEYS)
     methods = a.methods or [m for m in ("static", "d2oc", "d2oc-ai") if m in method_names()]
     for m in methods:
         if m not in method_names():
             raise CliError(f"unknown method {m!r}; choose from {', '.join(method_names())}")
-    sc = load_scenario(a.field, a.prior)
+    sc = scenario(a)
     out = Path(a.out)
     from runfolder import fig_w2  # matplotlib loads only for the figures (start-up time)
     from .runio import write_result

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from comms.argtypes import pos_int
+from comms.missionargs import GROUNDSTATION_MISSION as MISSION_KEYS, add_mission_arg, area_outside, parse_with_mission
 from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
 
 from .errors import GroundStationError
@@ -200,6 +201,7 @@ def mission_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m groundstation mission",
                                 description="One-command simulated mission: zenoh seed + sim_vehicle + "
                                             "N onboard agents + the monitor; report at the end.")
+    add_mission_arg(p, MISSION_KEYS)
     p.add_argument("--n", type=pos_int, default=5, help="vehicles / agents (default 5)")
     p.add_argument("--speedup", type=float, default=6.0, help="sim time / wall time, in (0, 1000] like sim_vehicle's (default 6: the highest speedup that held for 5 agents on a 2-core machine)")
     p.add_argument("--out", default="runs/mission", help="team run folder (default runs/mission)")
@@ -208,6 +210,7 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
     p.add_argument("--steps", type=pos_int, default=3000, help="D2OC steps M (default 3000 = 600 s)")
     p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
+    p.add_argument("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="kill agent K at mission time T s (repeatable)")
@@ -232,14 +235,22 @@ def mission_config(argv: list[str]) -> tuple[MissionConfig, str]:
     """``python -m groundstation mission`` flags -> (validated ``MissionConfig``, log level); ConfigError on bad values."""
     # the launcher's parts pull in the world and pymavlink (~1.5 s): only for this subcommand
     from .launch import MissionConfig, parse_kill, parse_outage
-    a = mission_parser().parse_args(argv)
+    from .errors import ConfigError
+    a = parse_with_mission(mission_parser(), argv, MISSION_KEYS)
+    if a.mission is not None:
+        from sim_vehicle.world import default_scenario_path, load_field
+        outside = area_outside(a.mission, load_field(a.field or default_scenario_path()).extent,
+                               f"--field {a.field or default_scenario_path()}")
+        if outside:
+            raise ConfigError(outside)
     faults = tuple(parse_kill(k) for k in a.kill_agent) + tuple(parse_outage(o) for o in a.link_outage)
     cfg = MissionConfig(out_dir=Path(a.out), n=a.n, speedup=a.speedup, seed=a.seed, field_path=a.field,
-                        prior_path=a.prior, steps=a.steps, dt_s=a.dt, ai=not a.no_ai,
+                        prior_path=a.prior, steps=a.steps, dt_s=a.dt, takeoff_alt_m=a.takeoff_alt, ai=not a.no_ai,
                         comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
                         zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,
                         report=not a.no_report, auto_resume=not a.no_auto_resume,
-                        secure_dir=Path(a.secure) if a.secure else None)
+                        secure_dir=Path(a.secure) if a.secure else None,
+                        mission_path=a.mission.path if a.mission is not None else None)
     return cfg, a.log_level
 
 

@@ -78,7 +78,7 @@ class Agent:
                  transport: Transport | None = None):
         self.cfg = cfg
         self.method = method
-        self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s,
+        self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s, n_samples=cfg.n_samples,
                                t_op_s=cfg.steps * cfg.dt_s, max_speed_m_s=cfg.max_speed_m_s)
         self.link = VehicleLink(LinkConfig(sysid=cfg.sysid, link_timeout_s=cfg.link_timeout_s))
         self.sensor = SensorFeed(make_adapter(cfg.sensor, self.link, cfg.dt_s, cfg.sysid), cfg.sensor, cfg.sysid)

@@ -8,11 +8,13 @@ import sys
 import threading
 from pathlib import Path
 
+from comms.missionargs import ONBOARD as MISSION_KEYS, add_mission_arg, parse_with_mission
+
 from .config import AgentConfig, default_connect_url, default_prior_path
 from .errors import AgentConfigError, LinkError, OnboardError
 from .sensors.config import SensorConfig
 
-__all__ = ["build_parser", "config_from_args", "main"]
+__all__ = ["build_parser", "parse_args", "config_from_args", "main"]
 
 log = logging.getLogger("onboard")
 
@@ -35,7 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
     a("--scenario", type=Path, default=None, help="scenario .npz: use its <name>_prior.npz as the prior (the field itself is never read)")
     a("--domain", type=float, nargs=4, metavar=("X0", "X1", "Y0", "Y1"), default=(0.0, 200.0, 0.0, 200.0),
       help="mission area and geofence in metres (default 0 200 0 200)")
+    add_mission_arg(p, MISSION_KEYS)
     a("--agents", type=int, default=5, help="team size N_a (default 5)")
+    a("--n-samples", type=int, default=300, help="N_s: samples per agent map (default 300)")
+    a("--fence-margin-m", type=float, default=5.0, help="setpoints keep the vehicle this far inside --domain in m (default 5)")
     a("--steps", type=int, default=3000, help="mission length M in steps (default 3000)")
     a("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     a("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
@@ -75,6 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The flags, with ``--mission FILE``'s values where no flag was given (comms.missionargs)."""
+    return parse_with_mission(build_parser(), argv, MISSION_KEYS)
+
+
 def config_from_args(args: argparse.Namespace) -> AgentConfig:
     if args.prior is not None and args.scenario is not None:
         raise AgentConfigError("give --prior or --scenario, not both")
@@ -91,6 +101,7 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
     return AgentConfig(
         sysid=args.sysid, connect_url=args.connect or default_connect_url(args.sysid), prior_path=prior,
         out_dir=args.out, domain_m=tuple(args.domain), n_agents=args.agents, steps=args.steps,
+        n_samples=args.n_samples, geofence_margin_m=args.fence_margin_m,
         dt_s=args.dt, takeoff_alt_m=args.takeoff_alt, end_action=args.end_action,
         zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
@@ -127,7 +138,7 @@ class _Stop(threading.Event):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format=f"%(asctime)s agent{args.sysid} %(levelname)s %(name)s: %(message)s")
     stop = _Stop()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,8 @@ class AgentConfig:
     """Mission area and geofence (xmin, xmax, ymin, ymax) in metres."""
     n_agents: int = 5
     """Team size N_a."""
+    n_samples: int = 300
+    """N_s: samples per agent map (D2ocConfig.n_samples)."""
     steps: int = 3000
     """Mission length M in D²OC steps."""
     dt_s: float = 0.2
@@ -94,6 +97,8 @@ class AgentConfig:
             raise AgentConfigError(f"--sysid {self.sysid} exceeds --agents {self.n_agents} (one ledger slot per agent)")
         if self.steps < 1:
             raise AgentConfigError(f"--steps must be >= 1, got {self.steps}")
+        if not 1 <= self.n_samples <= 100_000:
+            raise AgentConfigError(f"--n-samples must be in 1..100000, got {self.n_samples}")
         if not 0.01 <= self.dt_s <= 10.0:
             raise AgentConfigError(f"--dt must be in 0.01..10 s, got {self.dt_s}")
         if not 0.5 <= self.takeoff_alt_m <= 120.0:
@@ -103,6 +108,8 @@ class AgentConfig:
         x0, x1, y0, y1 = self.domain_m
         if not (x1 > x0 and y1 > y0):
             raise AgentConfigError(f"--domain needs X1 > X0 and Y1 > Y0, got {self.domain_m}")
+        if not (math.isfinite(self.geofence_margin_m) and 0.0 <= self.geofence_margin_m < 0.5 * min(x1 - x0, y1 - y0)):
+            raise AgentConfigError(f"--fence-margin-m must be in [0, half the domain's width), got {self.geofence_margin_m}")
         if self.setpoint_rate_hz < 5.0:
             raise AgentConfigError(f"setpoint rate must be >= 5 Hz, got {self.setpoint_rate_hz}")
         if not 0.0 <= self.comm_loss < 1.0:

@@ -7,13 +7,13 @@ import logging
 import signal
 import sys
 
-from .cli import build_parser, config_from_args
+from .cli import config_from_args, parse_args
 from .errors import ConfigError
 from .server import SimServer
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comms.missionargs import SIM_VEHICLE as MISSION_KEYS, add_mission_arg, area_outside, parse_with_mission
 from comms.security import KeyMaterialError, load_signing_key
 from sim_vehicle.world import QuadParams, SensorConfig, default_scenario_path, default_start_positions, load_field
 from sim_vehicle.world.errors import WorldError
@@ -32,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                 description="SITL-style multi-vehicle simulator: N quadrotors speaking MAVLink 2 over UDP "
                             "like PX4 SITL, with a footprint gas sensor (GAS_FOOTPRINT messages).")
     a = p.add_argument
+    add_mission_arg(p, MISSION_KEYS)
     a("--n", type=int, default=1, help="number of vehicles; vehicle i has sysid i+1 (default 1)")
     a("--field", type=Path, default=None, help="ground-truth field .npz (default: the shipped landfill scenario)")
     a("--speedup", type=float, default=1.0, help="sim time runs K times faster than wall time (default 1.0)")
@@ -77,6 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level (default INFO)")
     o.add_argument("--stats-period-s", type=float, default=10.0, help="wall seconds between sim/wall ratio log lines (default 10)")
     return p
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The flags, with ``--mission FILE``'s values where no flag was given (comms.missionargs)."""
+    return parse_with_mission(build_parser(), argv, MISSION_KEYS)
 
 
 def _check(cond: bool, message: str) -> None:
@@ -153,6 +160,8 @@ def config_from_args(args: argparse.Namespace):
         raise ConfigError(f"--field {path}: {exc}") from exc
     except (OSError, ValueError) as exc:
         raise ConfigError(f"--field {path}: cannot read ({exc})") from exc
+    outside = area_outside(getattr(args, "mission", None), field.extent, f"--field {path}")
+    _check(outside is None, outside or "")
     pts = start_positions(field, args.n, args.start, args.spacing_m, starts)
     wind_dir = math.radians(args.wind_from_deg)
     wind = (-args.wind_speed_m_s * math.sin(wind_dir), -args.wind_speed_m_s * math.cos(wind_dir))

@@ -1,19 +1,32 @@
 """Every CLI refuses bad input with a one-line error naming the bad value: malformed files
 (missing, a directory, truncated or corrupt .npz, wrong arrays, NaN / negative / zero-sum
-weights), out-of-range ports, wrong types and bad endpoints. Each case runs as a subprocess with a
-timeout and must exit with 2 (usage / configuration error), print no traceback, and end stderr
-with one error line that names the value."""
+weights, broken or contradictory mission files), out-of-range ports, wrong types and bad
+endpoints. Each case must exit with 2 (usage / configuration error), print no traceback, and end
+stderr with one error line that names the value.
+
+Most cases are refused while the flags are parsed and checked, before the program opens a port,
+starts a thread or spawns a process: those run in this test process, through the same ``main``
+that ``python -m`` runs, with stderr captured and the SystemExit code taken (and no thread may
+outlive the call). The cases in ``REAL_PROCESS`` need a real process (they open a port or spawn
+children before refusing, or are the one case per program that exercises the ``python -m``
+entry itself): those run as subprocesses with a timeout, a few at a time."""
 from __future__ import annotations
 
-import json
+import importlib
+import io
+import logging
+import signal
 import subprocess
 import sys
+import threading
+import traceback
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.timeout(1500)   # the first case runs them all (fixture `outcomes`)
+pytestmark = pytest.mark.timeout(900)   # the first case runs every real-process case (fixture `outcomes`)
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 180     # generous: a loaded 2-core CI box needs ~40 s to import the experiments stack
 
@@ -58,12 +71,22 @@ def bad(tmp_path_factory) -> dict[str, str]:
     (d / "good.key").chmod(0o600)
     (d / "rundir").mkdir()
     (d / "rundir" / "summary.json").write_text("{not json")
+    from comms.missionfile import default_mission_path
+    landfill = default_mission_path().read_text().replace(
+        '"../../sim_vehicle/world/data/landfill_prior.npz"', f'"{prior}"')
+    (d / "mission_malformed.toml").write_text(landfill.replace("\n[origin]", "\n[origin\n", 1))
+    (d / "mission_two_areas.toml").write_text(landfill.replace(
+        "\n[area]\n", "\n[area]\nbox = { lat_min = 40.579, lat_max = 40.5808, lon_min = -74.19, lon_max = -74.1876 }\n", 1))
+    (d / "mission_team3.toml").write_text(landfill.replace("sysids = [1, 2, 3, 4, 5]", "sysids = [1, 2, 3]"))
+    (d / "mission_big.toml").write_text(landfill.replace("x_max_m = 200.0", "x_max_m = 400.0"))
+    out.update({p.stem: p for p in d.glob("mission_*.toml")})
     out.update({p.stem: p for p in d.glob("*.npz") if p.is_file()})
     out.update({"short_key": d / "short.key", "good_key": d / "good.key", "rundir": d / "rundir", "d": d})
     return {k: str(v) for k, v in out.items()}
 
 
 OB = ["onboard", "--sysid", "1", "--no-zenoh", "--dry-run"]
+GSM = ["groundstation", "mission", "--n", "1"]
 GS = ["groundstation", "--no-zenoh", "--duration-s", "1"]
 # (id, argv after `python -m`, the text the error line must contain); {name} = a file from `bad`
 CASES = [
@@ -100,6 +123,11 @@ CASES = [
      "99999"),
     ("onboard-signing-key-short", OB + ["--signing-key", "{short_key}"], "short.key"),
     ("onboard-signing-key-missing", OB + ["--signing-key", "{missing}"], "missing.npz"),
+    ("onboard-mission-missing", OB + ["--mission", "{d}/no_such_mission.toml"], "no_such_mission.toml"),
+    ("onboard-mission-malformed", OB + ["--mission", "{mission_malformed}"], "mission_malformed.toml:"),
+    ("onboard-mission-two-areas", OB + ["--mission", "{mission_two_areas}"], "set exactly one of polygon, box, box_m"),
+    ("onboard-mission-sysid", ["onboard", "--sysid", "4", "--no-zenoh", "--dry-run", "--mission", "{mission_team3}"],
+     "--sysid 4 is not in the mission's team"),
     # --- python -m sim_vehicle
     ("sim-n-type", ["sim_vehicle", "--n", "abc"], "'abc'"),
     ("sim-n-zero", ["sim_vehicle", "--n", "0"], "0"),
@@ -115,6 +143,10 @@ CASES = [
     ("sim-field-wrong-arrays", ["sim_vehicle", "--n", "1", "--field", "{wrong_arrays}"], "wrong_arrays.npz"),
     ("sim-field-nan", ["sim_vehicle", "--n", "1", "--field", "{nan_field}"], "nan_field.npz"),
     ("sim-signing-key-short", ["sim_vehicle", "--n", "1", "--signing-key", "{short_key}"], "short.key"),
+    ("sim-mission-missing", ["sim_vehicle", "--mission", "{d}/no_such_mission.toml"], "no_such_mission.toml"),
+    ("sim-mission-malformed", ["sim_vehicle", "--mission", "{mission_malformed}"], "mission_malformed.toml:"),
+    ("sim-mission-two-areas", ["sim_vehicle", "--mission", "{mission_two_areas}"], "set exactly one of"),
+    ("sim-mission-outside-field", ["sim_vehicle", "--mission", "{mission_big}"], "lies outside --field"),
     # --- python -m comms
     ("comms-listen-port", ["comms", "listen", "--connect", "tcp/127.0.0.1:99999"], "99999"),
     ("comms-listen-port-type", ["comms", "listen", "--connect", "tcp/127.0.0.1:abc"], "abc"),
@@ -156,6 +188,14 @@ CASES = [
      "garbage"),
     ("gs-mission-prior", ["groundstation", "mission", "--n", "1", "--prior", "{negative_weights}", "--out", "{d}/m7"],
      "negative_weights.npz"),
+    ("gs-mission-mission-missing", GSM + ["--mission", "{d}/no_such_mission.toml", "--out", "{d}/m9"],
+     "no_such_mission.toml"),
+    ("gs-mission-mission-malformed", GSM + ["--mission", "{mission_malformed}", "--out", "{d}/m10"],
+     "mission_malformed.toml:"),
+    ("gs-mission-mission-two-areas", GSM + ["--mission", "{mission_two_areas}", "--out", "{d}/m11"],
+     "set exactly one of"),
+    ("gs-mission-mission-outside-field", GSM + ["--mission", "{mission_big}", "--out", "{d}/m12"],
+     "lies outside --field"),
     ("gs-mission-kill", ["groundstation", "mission", "--n", "1", "--kill-agent", "x@y", "--out", "{d}/m8"], "x@y"),
     ("gs-report-missing", ["groundstation", "report", "{d}/no_such_run"], "no_such_run"),
     ("gs-report-corrupt", ["groundstation", "report", "{rundir}"], "summary.json"),
@@ -172,6 +212,13 @@ CASES = [
     ("exp-run-prior-nan", ["experiments", "run", "--prior", "{nan_weights}"], "nan_weights.npz"),
     ("exp-run-weights", ["experiments", "run", "--method", "d2oc-ai", "--steps", "2", "--mlp-weights",
                          "{garbage}", "--out", "{d}/e1"], "garbage.npz"),
+    ("exp-run-mission-missing", ["experiments", "run", "--mission", "{d}/no_such_mission.toml"], "no_such_mission.toml"),
+    ("exp-run-mission-malformed", ["experiments", "run", "--mission", "{mission_malformed}"], "mission_malformed.toml:"),
+    ("exp-run-mission-two-areas", ["experiments", "run", "--mission", "{mission_two_areas}"], "set exactly one of"),
+    ("exp-run-mission-outside-field", ["experiments", "run", "--mission", "{mission_big}", "--steps", "2"],
+     "lies outside --field"),
+    ("exp-paper-mission-missing", ["experiments", "paper", "--mission", "{d}/no_such_mission.toml"],
+     "no_such_mission.toml"),
     ("exp-paper-seed", ["experiments", "paper", "--seed", "-1"], "-1"),
     ("exp-ablation-seeds", ["experiments", "ablation", "--seeds", "abc"], "'abc'"),
     ("exp-ablation-field", ["experiments", "ablation", "--fields", "{garbage}", "--seeds", "1", "--steps", "2",
@@ -199,6 +246,20 @@ CASES = [
 ]
 
 
+REAL_PROCESS = {
+    # refused only after a port is open or a child process runs
+    "onboard-signing-key-short", "onboard-signing-key-missing",   # the vehicle link is open first
+    "gs-zenoh-connect",        # the GCS link's sockets and threads are up first
+    "gs-mission-prior",        # the launcher has spawned the Zenoh seed first
+    # one case per program (and per mission-file program) through the real `python -m` entry
+    "onboard-mission-malformed", "sim-field-nan", "sim-mission-missing", "comms-listen-port",
+    "gs-mission-mission-malformed", "exp-run-field", "exp-run-mission-malformed", "bench-unknown",
+}
+ENTRY = {"onboard": "onboard.cli", "sim_vehicle": "sim_vehicle.__main__", "comms": "comms.__main__",
+         "groundstation": "groundstation.cli", "experiments": "experiments.cli", "benchmarks": "benchmarks.__main__"}
+"""The ``main(argv)`` that ``python -m <program>`` runs."""
+THREAD_GRACE_S = 3.0   # a thread may still be ending (the monitor's --duration-s timer): wait this long
+
 TEST_NAME = "test_bad_input_gives_one_line_error"
 PARALLEL = 3     # each case is mostly interpreter start-up: run a few at once
 
@@ -213,13 +274,47 @@ def _run(args: list[str]) -> tuple[int | None, str, str]:
     return r.returncode, r.stdout, r.stderr
 
 
+def _run_in_process(args: list[str]) -> tuple[int | None, str, str]:
+    """``python -m args...`` as a call of its ``main`` in this process: (exit code, stdout,
+    stderr), stderr holding what the program writes and any WARNING+ log record; an exception
+    that escapes ``main`` is printed as the interpreter would (a traceback, exit 1)."""
+    main = importlib.import_module(ENTRY[args[0]]).main
+    out, err = io.StringIO(), io.StringIO()
+    handler = logging.StreamHandler(err)
+    handler.setLevel(logging.WARNING)
+    root = logging.getLogger()
+    signals = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    before = set(threading.enumerate())
+    root.addHandler(handler)
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                rc = main(args[1:])
+            except SystemExit as exc:
+                rc = exc.code if isinstance(exc.code, int) or exc.code is None else 1
+                if isinstance(exc.code, str):
+                    err.write(exc.code + "\n")
+            except BaseException:  # what `python -m` would print
+                traceback.print_exc(file=err)
+                rc = 1
+    finally:
+        root.removeHandler(handler)
+        for s, h in signals.items():
+            signal.signal(s, h)
+    for t in set(threading.enumerate()) - before:
+        t.join(THREAD_GRACE_S)
+    alive = [t.name for t in set(threading.enumerate()) - before if t.is_alive()]
+    assert not alive, f"`python -m {' '.join(args)}` left threads running {alive}: it belongs in REAL_PROCESS"
+    return (0 if rc is None else rc), out.getvalue(), err.getvalue()
+
+
 @pytest.fixture(scope="module")
 def outcomes(request, bad) -> dict[str, tuple[int | None, str, str]]:
-    """Every selected case run once, as its own subprocess (a few at a time), by case id."""
+    """Every selected REAL_PROCESS case run once, as its own subprocess (a few at a time), by case id."""
     from concurrent.futures import ThreadPoolExecutor
     wanted = {it.callspec.id for it in request.session.items
               if getattr(it, "originalname", None) == TEST_NAME and hasattr(it, "callspec")}
-    todo = {i: [x.format(**bad) for x in argv] for i, argv, _ in CASES if i in wanted}
+    todo = {i: [x.format(**bad) for x in argv] for i, argv, _ in CASES if i in wanted and i in REAL_PROCESS}
     with ThreadPoolExecutor(PARALLEL) as ex:
         futs = {i: ex.submit(_run, args) for i, args in todo.items()}
         return {i: f.result() for i, f in futs.items()}
@@ -227,7 +322,7 @@ def outcomes(request, bad) -> dict[str, tuple[int | None, str, str]]:
 
 @pytest.mark.parametrize("case, argv, needle", [pytest.param(i, a, n, id=i) for i, a, n in CASES])
 def test_bad_input_gives_one_line_error(case, argv, needle, bad, outcomes):
-    rc, out, err = outcomes[case]
+    rc, out, err = outcomes[case] if case in REAL_PROCESS else _run_in_process([x.format(**bad) for x in argv])
     cmd = "python -m " + " ".join(x.format(**bad) for x in argv)
     needle = needle.format(**bad)
     assert rc is not None, f"`{cmd}` ran on for {TIMEOUT_S} s instead of refusing: {err[-600:]!r}"
@@ -238,3 +333,10 @@ def test_bad_input_gives_one_line_error(case, argv, needle, bad, outcomes):
     last = lines[-1]
     assert "error" in last.lower() and needle in last, \
         f"`{cmd}`: last stderr line does not name {needle!r}: {last!r}\n{err[-1500:]}"
+
+
+def test_real_process_cases_exist():
+    """REAL_PROCESS names only cases of the table, and every program keeps one real `python -m` run."""
+    ids = {i for i, _, _ in CASES}
+    assert REAL_PROCESS <= ids, REAL_PROCESS - ids
+    assert {argv[0] for i, argv, _ in CASES if i in REAL_PROCESS} == set(ENTRY)

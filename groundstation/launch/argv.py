@@ -10,6 +10,11 @@ from .config import MissionConfig
 __all__ = ["agent_argv", "agent_name", "seed_argv", "sim_argv"]
 
 
+def _mission(cfg: MissionConfig) -> list[str]:
+    """``--mission FILE`` for the sim and the agents (their explicit flags from ``cfg`` win)."""
+    return ["--mission", str(cfg.mission_path)] if cfg.mission_path is not None else []
+
+
 def agent_name(sysid: int) -> str:
     """Name of agent ``sysid``'s process (its log is logs/<name>.log, its run folder agents/<name>)."""
     return f"agent{sysid}"
@@ -30,7 +35,7 @@ def sim_argv(py: str, cfg: MissionConfig, field_path: str, signing: list[str]) -
             "--sensor-noise-rel", str(sens.noise_rel), "--sensor-noise-mult", str(sens.noise_mult),
             "--api-out-base", str(p.api_out), "--api-in-base", str(p.api_in),
             "--gcs-out", str(p.gcs_out), "--gcs-in-base", str(p.gcs_in),
-            "--control-port", str(p.control), "--log-level", "WARNING", *signing]
+            "--control-port", str(p.control), "--log-level", "WARNING", *signing, *_mission(cfg)]
 
 
 def agent_argv(py: str, cfg: MissionConfig, sysid: int, prior_path: str, out_dir: Path,
@@ -42,7 +47,7 @@ def agent_argv(py: str, cfg: MissionConfig, sysid: int, prior_path: str, out_dir
             "--dt", str(cfg.dt_s), "--takeoff-alt", str(cfg.takeoff_alt_m),
             "--zenoh-connect", cfg.zenoh_endpoint, "--swarm", cfg.swarm, "--seed", str(cfg.seed),
             "--out", str(Path(out_dir) / "agents" / agent_name(sysid)), "--log-level", "WARNING",
-            *signing, *zenoh_sec]
+            *signing, *zenoh_sec, *_mission(cfg)]
     if not cfg.ai:
         argv.append("--no-ai")
     if cfg.comm_loss > 0:

@@ -118,12 +118,17 @@ class MissionConfig:
     secure_dir: Path | None = None
     """Key directory from ``python -m comms keys init`` (None = off): field mode for every process,
     signed MAVLink (sim, agents, GCS) and mTLS Zenoh with CN access control (docs/SECURITY.md)."""
+    mission_path: Path | None = None
+    """Mission file (absolute), passed on as ``--mission`` to the simulator and every agent
+    (None: none); the launcher's own values above are passed explicitly and win there too."""
 
     def __post_init__(self) -> None:
         if self.n < 1:
             raise ConfigError(f"--n must be >= 1, got {self.n}")
         if self.steps < 1:
             raise ConfigError(f"--steps must be >= 1, got {self.steps}")
+        if not (math.isfinite(self.takeoff_alt_m) and 0.5 <= self.takeoff_alt_m <= 120.0):
+            raise ConfigError(f"--takeoff-alt must be in 0.5..120 m, got {self.takeoff_alt_m}")
         if not (math.isfinite(self.dt_s) and self.dt_s > 0):
             raise ConfigError(f"--dt must be a positive number of seconds, got {self.dt_s}")
         try:
