@@ -60,14 +60,18 @@ def mission_config(a, method: str) -> MissionConfig:
                          eval_every_steps=a.eval_every, comm_loss=a.comm_loss, d2oc=d, options=opts)
 
 
-def cmd_run(argv: list[str]) -> int:
+def run_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m experiments run",
                                 description="Run one in-process mission and write its run folder.")
     add_mission_args(p)
     p.add_argument("--method", default="d2oc", help=f"one of: {', '.join(method_names())}")
     p.add_argument("--out", default="runs/experiment", help="run folder to write")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    a = parse_with_mission(p, argv, MISSION_KEYS)
+    return p
+
+
+def cmd_run(argv: list[str]) -> int:
+    a = parse_with_mission(run_parser(), argv, MISSION_KEYS)
     if a.method not in method_names():
         raise CliError(f"unknown method {a.method!r}; choose one of {', '.join(method_names())}")
     sc = scenario(a)

@@ -66,6 +66,35 @@ def test_pause_without_an_operator_ends_at_the_deadline(tmp_path):
     assert 8.0 <= t_end - t_pause <= 8.5
     assert w.vehicle().armed and w.vehicle().mode == FlightMode.HOLD  # the agent left it hovering in Hold
     assert json.loads((out / "summary.json").read_text())["exit"]["code"] == EXIT_ABORTED
+    assert (out / "maps.npz").is_file() and (out / "trajectories.npz").is_file()
+
+
+class _Everything(set):
+    """A drop_in set that holds every message type: the vehicle's link goes silent."""
+
+    def __contains__(self, item) -> bool:
+        return True
+
+
+def test_link_lost_without_an_operator_ends_at_the_deadline_with_a_run_folder(tmp_path):
+    out = tmp_path / "run"
+    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=2000, n_agents=1, out_dir=out, pause_timeout_s=8.0))
+    cut = []
+
+    def hook(conn):
+        if not cut and conn.w.agents[0].mission.k >= 10:
+            cut.append(conn.w.core.now_s)
+            conn.drop_in = _Everything()   # nothing more from the vehicle, for good
+    code, _ = run_agent(w, max_s=200, hook=hook)
+    a = w.agents[0]
+    assert cut and code == EXIT_ABORTED and a.flight.phase == Phase.ABORTED
+    assert "vehicle link lost for 8 s" in a.flight.reason
+    t_lost = next(t.wall_s for t in a.flight.transitions if t.new == "link_lost")
+    assert 8.0 <= a.flight.transitions[-1].wall_s - t_lost <= 8.5
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["exit"]["code"] == EXIT_ABORTED and summary["exit"]["phase"] == "aborted"
+    assert [t["new"] for t in summary["transitions"]][-2:] == ["link_lost", "aborted"]
+    assert (out / "maps.npz").is_file() and (out / "trajectories.npz").is_file()
 
 
 def test_an_operator_command_during_the_pause_restarts_the_deadline(tmp_path):
