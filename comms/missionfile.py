@@ -404,6 +404,11 @@ def _area(raw: dict, origin: Geodetic) -> SurveyArea:
     if max(lons) - min(lons) > 180.0:
         raise _fail("area", kind, "crosses the antimeridian (not supported)")
     m = polygon_to_enu_m(deg, origin)
+    far = np.hypot(m[:, 0], m[:, 1])
+    if far.max() > MAX_AREA_RADIUS_M:   # here, before reordering, so the index is the file's
+        i = int(far.argmax())
+        raise _fail("area", kind, f"vertex {i} is {far[i] / 1000:.1f} km from the origin "
+                                  f"(limit {MAX_AREA_RADIUS_M / 1000:g} km; lat and lon swapped?)")
     deg, m = _ccw(deg, m)
     return SurveyArea(kind, tuple(deg), tuple(map(tuple, m.tolist())), float(margin))
 

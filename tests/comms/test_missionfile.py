@@ -158,6 +158,9 @@ ERRORS = [
      r"\[area\] polygon: polygon (has no area|intersects itself)"),
     ("lat lon swapped", lambda t: _box_line("polygon = [[-74.1900, 40.5790], [-74.1876, 40.5790], [-74.1876, 40.5808]]"),
      r"\[area\] polygon: vertex 0 is \d+\.\d km from the origin \(limit 10 km; lat and lon swapped\?\)"),
+    ("one vertex swapped, its index as in the file (a clockwise polygon is reordered)", lambda t: _box_line(
+        "polygon = [[40.5790, -74.1876], [-74.1876, 40.5808], [40.5808, -74.1900], [40.5790, -74.1900]]"),
+     r"\[area\] polygon: vertex 1 is \d+\.\d km from the origin"),
     ("two shapes", lambda t: t.replace("[area]\n", "[area]\n" + POLY + "\n"),
      r"^mission\.toml:13: \[area\]: set exactly one of polygon, box, box_m \(got polygon, box_m\)"),
     ("no shape", lambda t: _box_line("fence_margin_m = 3.0"), r"\[area\]: set exactly one of polygon, box, box_m \(got none\)"),
