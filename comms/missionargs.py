@@ -51,8 +51,8 @@ class ProgramSpec:
     prog: str
     """The program's error prefix, e.g. ``onboard``."""
     bindings: tuple[Binding, ...]
-    unused: str
-    """The keys this program does not read, for --help."""
+    others: str
+    """What becomes of the other keys (not read, checked, passed on), for --help."""
     check: Callable[[argparse.Namespace, Mission, frozenset[str]], str | None] | None = None
     """A contradiction check on the merged flags (None: none); returns the error text."""
 
@@ -92,7 +92,7 @@ ONBOARD = ProgramSpec(
                 also=("scenario",)),
         Binding("[altitude] above_home_m", "--takeoff-alt", "takeoff_alt", lambda m: m.altitude.above_home_m),
     ),
-    unused="[origin] (the agent's frame is its vehicle's local frame on this version), "
+    others="not read here: [origin] (the agent's frame is its vehicle's local frame on this version), "
            "[altitude] min_above_ground_m, [mission] name",
     check=_onboard_check,
 )
@@ -105,7 +105,7 @@ SIM_VEHICLE = ProgramSpec(
         Binding("[origin] lon", "--home-lon-deg", "home_lon_deg", lambda m: m.origin.lon_deg),
         Binding("[origin] alt_amsl_m", "--home-alt-m", "home_alt_m", lambda m: m.origin.alt_m),
     ),
-    unused="[mission], [altitude]; [area] is checked: it must lie inside the --field extent "
+    others="not read here: [mission], [altitude]; [area] is checked: it must lie inside the --field extent "
            "(the field is in the mission frame)",
 )
 
@@ -118,9 +118,9 @@ GROUNDSTATION_MISSION = ProgramSpec(
         Binding("[mission] prior", "--prior", "prior", lambda m: str(_prior(m)), _PRIOR_HOW),
         Binding("[altitude] above_home_m", "--takeoff-alt", "takeoff_alt", lambda m: m.altitude.above_home_m),
     ),
-    unused="none: the file is passed on as --mission to sim_vehicle and every agent, which take "
-           "[origin], [area], N_s and end_action from it (the flags above are passed explicitly and "
-           "win there too); [area] must lie inside the --field extent",
+    others="the file goes on as --mission to sim_vehicle and every agent, which take [origin], "
+           "[area], N_s and end_action from it (the flags above go to them explicitly and win there "
+           "too); [area] must lie inside the --field extent",
 )
 
 EXPERIMENTS = ProgramSpec(
@@ -133,7 +133,7 @@ EXPERIMENTS = ProgramSpec(
         Binding("[mission] dt_s", "--dt", "dt", lambda m: m.dt_s),
         Binding("[mission] prior", "--prior", "prior", lambda m: str(_prior(m)), _PRIOR_HOW),
     ),
-    unused="[origin], [altitude], [mission] end_action, [area] fence_margin_m (an in-process 2-D "
+    others="not read here: [origin], [altitude], [mission] end_action, [area] fence_margin_m (an in-process 2-D "
            "mission); [area] must lie inside the --field extent",
 )
 
@@ -143,7 +143,7 @@ def mission_help(spec: ProgramSpec) -> str:
     rows = "; ".join(f"{b.key} -> {b.flag}" + (f" ({b.how})" if b.how else "") for b in spec.bindings)
     return ("mission TOML file (check it first: python -m comms.missionfile FILE). Its keys set these "
             f"flags, and each flag given on the command line overrides its key: {rows}. "
-            f"Not read here: {spec.unused}.").replace("%", "%%")
+            f"Other keys: {spec.others}.").replace("%", "%%")
 
 
 def add_mission_arg(parser: argparse.ArgumentParser, spec: ProgramSpec) -> None:
