@@ -85,7 +85,7 @@ class Agent:
                  transport: Transport | None = None):
         self.cfg = cfg
         self.method = method
-        self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s,
+        self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s, n_samples=cfg.n_samples,
                                t_op_s=cfg.steps * cfg.dt_s, max_speed_m_s=cfg.max_speed_m_s)
         self.link = VehicleLink(LinkConfig(sysid=cfg.sysid, link_timeout_s=cfg.link_timeout_s))
         self.framing = Framing(cfg.mission_frame, cfg.sysid, cfg.domain_m, self.link)

@@ -8,11 +8,13 @@ import sys
 import threading
 from pathlib import Path
 
+from comms.missionargs import ONBOARD as MISSION_KEYS, add_mission_arg, parse_with_mission
+
 from .config import AgentConfig, default_connect_url, default_prior_path
 from .errors import AgentConfigError, LinkError, OnboardError
 from .sensors.config import SensorConfig
 
-__all__ = ["build_parser", "config_from_args", "main"]
+__all__ = ["build_parser", "parse_args", "config_from_args", "main"]
 
 log = logging.getLogger("onboard")
 
@@ -40,7 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
            "GPS_GLOBAL_ORIGIN, maps its local frame into the mission frame and does not arm while that "
            "frame is missing or implausible (docs/ONBOARD.md \"Mission frame\"); default: the "
            "vehicle's local frame is the mission frame")
+    add_mission_arg(p, MISSION_KEYS)
     a("--agents", type=int, default=5, help="team size N_a (default 5)")
+    a("--n-samples", type=int, default=300, help="N_s: samples per agent map (default 300)")
+    a("--fence-margin-m", type=float, default=5.0, help="setpoints keep the vehicle this far inside --domain in m (default 5)")
     a("--steps", type=int, default=3000, help="mission length M in steps (default 3000)")
     a("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     a("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
@@ -82,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
       help="with --lockstep: no end-of-period marker for this many wall seconds ends the run, exit 3 (default 15)")
     a("--no-fence", action="store_true",
       help="do not upload and enable the autopilot geofence before arming (benches only)")
-    a("--fence-margin-m", type=float, default=10.0,
+    a("--autopilot-fence-margin-m", type=float, default=10.0,
       help="the autopilot geofence lies this far outside the survey area in m (default 10)")
     a("--fence-action", choices=("hold", "rtl", "land"), default="hold",
       help="what the autopilot does at its geofence (default hold)")
@@ -93,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     from comms.security.cli import add_field_args
     add_field_args(p)
     return p
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The flags, with ``--mission FILE``'s values where no flag was given (comms.missionargs)."""
+    return parse_with_mission(build_parser(), argv, MISSION_KEYS)
 
 
 def config_from_args(args: argparse.Namespace) -> AgentConfig:
@@ -112,6 +122,7 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
     return AgentConfig(
         sysid=args.sysid, connect_url=args.connect or default_connect_url(args.sysid), prior_path=prior,
         out_dir=args.out, domain_m=tuple(args.domain), n_agents=args.agents, steps=args.steps,
+        n_samples=args.n_samples, geofence_margin_m=args.fence_margin_m,
         dt_s=args.dt, takeoff_alt_m=args.takeoff_alt, end_action=args.end_action,
         zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
@@ -124,8 +135,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         pause_timeout_s=args.pause_timeout_s, lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period_s, exchange_grace_s=args.exchange_grace_s,
         lockstep_watchdog_s=args.lockstep_watchdog_s,
-        mission_frame=frame_settings(None, args.mission_origin), fence=not args.no_fence,
-        autopilot_fence_margin_m=args.fence_margin_m, fence_action=args.fence_action)
+        mission_frame=frame_settings(args.mission, args.mission_origin), fence=not args.no_fence,
+        autopilot_fence_margin_m=args.autopilot_fence_margin_m, fence_action=args.fence_action)
 
 
 def _sign_link(conn, key_path: Path, cfg: AgentConfig) -> bool:
@@ -152,7 +163,7 @@ class _Stop(threading.Event):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format=f"%(asctime)s agent{args.sysid} %(levelname)s %(name)s: %(message)s")
     stop = _Stop()
