@@ -1,0 +1,227 @@
+"""A kernel estimator of the gas distribution (in the spirit of Kernel DM+V, Lilienthal et al.,
+IROS 2009), on a cell grid over the survey area.
+
+Each reading r_i at x_i spreads over the cells c within ``cutoff_sigmas`` kernel widths with the
+weight w_ic = exp(−‖x_i − c‖² / 2σ_k²) (peak 1). Per cell the sufficient statistics are
+
+    Ω_c = Σ_i w_ic,   S1_c = Σ_i w_ic r_i,   S2_c = Σ_i w_ic r_i²
+
+so that maps of different agents (origins) add exactly (``onboard.core.fusion``). From them:
+the weighted mean r_c = S1/Ω, the weighted variance v_c = S2/Ω − r_c², the confidence
+α_c = 1 − exp(−Ω_c² / σ_Ω²), and the blend with the prior map value p_c:
+
+    mean_c = α_c · r̃_c + (1 − α_c) · p_c,     var_c = α_c · se_c² + (1 − α_c) · prior_var
+
+where se_c² = max(v_c, σ_noise²) / max(Ω_c, 1) is the standard error of r_c and
+r̃_c = max(r_c − noise_z · se_c, 0) is the measured mean shrunk by its own noise level, so a cell
+of noise around zero gives zero mass (readings are never clipped; clipping noise at zero and
+averaging is what biases a running mean upward). Unread cells (Ω = 0, α = 0) keep the prior;
+read cells forget it. Values are in relative units (density / uniform density), as in the core.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import ConfigError
+
+__all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
+           "fold", "estimate", "prior_density"]
+
+
+@dataclass(frozen=True)
+class KernelConfig:
+    """Parameters of the kernel estimator (defaults: docs/COMPARISON.md, "Kernel estimator")."""
+
+    cell_m: float = 4.0
+    """Cell size of the estimator's grid (m)."""
+    kernel_m: float = 3.0
+    """σ_k: standard deviation of the Gaussian kernel a reading spreads with (m)."""
+    cutoff_sigmas: float = 3.0
+    """Cells farther than this many σ_k from a reading get no weight."""
+    sigma_omega: float = 10.0
+    """σ_Ω: confidence scale, α = 1 − exp(−Ω²/σ_Ω²)."""
+    noise_z: float = 1.0
+    """The measured mean is shrunk by this many standard errors before it counts as mass."""
+    sensor_noise_rel: float = 0.15
+    """Noise std of one reading (relative units): the floor of a cell's variance."""
+    prior_var_rel: float = 1.0
+    """Variance (relative units²) of a cell that was never read."""
+    prior_support_m: float = 10.0
+    """A prior point spreads its mass over the cells within this radius that are nearest to it."""
+    explore_weight: float = 1.0
+    """κ: an unread cell's exploration density in units of the map's mean density (the drive's
+    target is mean / mean(mean) + κ·(1 − α); 0 turns exploration off)."""
+
+    def __post_init__(self) -> None:
+        for name in ("cell_m", "kernel_m", "cutoff_sigmas", "sigma_omega", "sensor_noise_rel",
+                     "prior_var_rel", "prior_support_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
+        for name in ("noise_z", "explore_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+
+@dataclass(frozen=True)
+class KernelGrid:
+    """The cell grid over the domain (row-major, y rows of x cells)."""
+
+    domain_m: tuple[float, float, float, float]
+    nx: int
+    ny: int
+    dx: float
+    dy: float
+    centres: np.ndarray = field(repr=False)
+    """(G, 2) cell centres (m)."""
+
+    @property
+    def n_cells(self) -> int:
+        return self.nx * self.ny
+
+    @property
+    def cell_area_m2(self) -> float:
+        return self.dx * self.dy
+
+
+_GRIDS: dict[tuple, KernelGrid] = {}
+
+
+def grid_for(domain_m, cell_m: float) -> KernelGrid:
+    key = (tuple(float(v) for v in domain_m), float(cell_m))
+    g = _GRIDS.get(key)
+    if g is None:
+        x0, x1, y0, y1 = key[0]
+        nx, ny = max(1, int(round((x1 - x0) / cell_m))), max(1, int(round((y1 - y0) / cell_m)))
+        if nx * ny > 65535:
+            raise ConfigError(f"grid of {nx}x{ny} cells exceeds 65535 (the wire's cell index)")
+        dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
+        gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * dx, y0 + (np.arange(ny) + 0.5) * dy)
+        g = KernelGrid(key[0], nx, ny, dx, dy, np.column_stack([gx.ravel(), gy.ravel()]))
+        _GRIDS[key] = g
+    return g
+
+
+@dataclass
+class KernelStats:
+    """One origin's sufficient statistics on the grid (mutable; owned by one agent)."""
+
+    omega: np.ndarray
+    s1: np.ndarray
+    s2: np.ndarray
+
+    def copy(self) -> "KernelStats":
+        return KernelStats(self.omega.copy(), self.s1.copy(), self.s2.copy())
+
+    def __iadd__(self, other: "KernelStats") -> "KernelStats":
+        self.omega += other.omega
+        self.s1 += other.s1
+        self.s2 += other.s2
+        return self
+
+
+def empty_stats(g: KernelGrid) -> KernelStats:
+    z = np.zeros(g.n_cells)
+    return KernelStats(z.copy(), z.copy(), z.copy())
+
+
+def _stencil(g: KernelGrid, cfg: KernelConfig) -> tuple[np.ndarray, np.ndarray]:
+    r = cfg.cutoff_sigmas * cfg.kernel_m
+    kx, ky = int(math.ceil(r / g.dx)) + 1, int(math.ceil(r / g.dy)) + 1
+    ox, oy = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1))
+    return ox.ravel(), oy.ravel()
+
+
+def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
+         values_rel: np.ndarray) -> int:
+    """Add readings (positions (K, 2) m, values (K,) relative units, unclipped) to ``st`` in place.
+    Readings outside the domain or not finite are skipped; returns how many were used."""
+    p = np.asarray(positions_m, float).reshape(-1, 2)
+    v = np.asarray(values_rel, float).ravel()
+    x0, x1, y0, y1 = g.domain_m
+    ok = np.isfinite(v) & np.all(np.isfinite(p), axis=1)
+    ok &= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    p, v = p[ok], v[ok]
+    if len(v) == 0:
+        return 0
+    ox, oy = _stencil(g, cfg)
+    cx = np.clip(np.floor((p[:, 0] - x0) / g.dx).astype(int), 0, g.nx - 1)
+    cy = np.clip(np.floor((p[:, 1] - y0) / g.dy).astype(int), 0, g.ny - 1)
+    ix = cx[:, None] + ox[None, :]
+    iy = cy[:, None] + oy[None, :]
+    inside = (ix >= 0) & (ix < g.nx) & (iy >= 0) & (iy < g.ny)
+    px = x0 + (ix + 0.5) * g.dx - p[:, :1]
+    py = y0 + (iy + 0.5) * g.dy - p[:, 1:]
+    d2 = px * px + py * py
+    inside &= d2 <= (cfg.cutoff_sigmas * cfg.kernel_m) ** 2
+    w = np.exp(-d2[inside] / (2.0 * cfg.kernel_m ** 2))
+    cell = (iy * g.nx + ix)[inside]
+    vv = np.broadcast_to(v[:, None], ix.shape)[inside]
+    n = g.n_cells
+    st.omega += np.bincount(cell, weights=w, minlength=n)
+    st.s1 += np.bincount(cell, weights=w * vv, minlength=n)
+    st.s2 += np.bincount(cell, weights=w * vv * vv, minlength=n)
+    return int(len(v))
+
+
+@dataclass(frozen=True)
+class KernelMap:
+    """The estimate on the grid (relative units)."""
+
+    mean: np.ndarray
+    """(G,) blended mean, ≥ 0."""
+    var: np.ndarray
+    """(G,) variance of that mean (prior variance where unread)."""
+    alpha: np.ndarray
+    """(G,) confidence in [0, 1) (0 where never read)."""
+    raw_mean: np.ndarray
+    """(G,) the weighted mean of the readings r_c (0 where unread), unshrunk and unclipped."""
+
+
+def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig) -> KernelMap:
+    """The Kernel DM+V map of statistics ``st`` blended with the prior density ``prior_rel``."""
+    om = st.omega
+    read = om > 0
+    safe = np.where(read, om, 1.0)
+    r = np.where(read, st.s1 / safe, 0.0)
+    v = np.where(read, np.maximum(st.s2 / safe - r * r, 0.0), 0.0)
+    se2 = np.maximum(v, cfg.sensor_noise_rel ** 2) / np.maximum(om, 1.0)
+    shrunk = np.maximum(r - cfg.noise_z * np.sqrt(se2), 0.0)
+    alpha = 1.0 - np.exp(-(om * om) / cfg.sigma_omega ** 2)
+    mean = alpha * shrunk + (1.0 - alpha) * prior_rel
+    var = alpha * se2 + (1.0 - alpha) * cfg.prior_var_rel
+    return KernelMap(mean, var, alpha, r)
+
+
+def prior_density(points_m: np.ndarray, weights: np.ndarray, g: KernelGrid, cfg: KernelConfig,
+                  uniform_density: float) -> np.ndarray:
+    """The prior map as a density per cell (relative units): each prior point's mass spread evenly
+    over the cells nearest to it within ``prior_support_m`` (as ``core.samples.from_prior``
+    gives a point its clipped Voronoi area). Cells beyond every point's support get 0."""
+    pts = np.asarray(points_m, float).reshape(-1, 2)
+    w = np.clip(np.asarray(weights, float).ravel(), 0.0, None)
+    if len(w) == 0 or not w.sum() > 0:
+        return np.zeros(g.n_cells)
+    w = w / w.sum()
+    d, owner = cKDTree(pts).query(g.centres, distance_upper_bound=cfg.prior_support_m)
+    has = owner < len(pts)
+    cnt = np.bincount(owner[has], minlength=len(pts)).astype(float)
+    # a point whose support holds no cell centre gives its mass to the cell it lies in
+    lonely = np.flatnonzero((cnt == 0) & (w > 0))
+    mass = np.zeros(g.n_cells)
+    np.add.at(mass, np.flatnonzero(has), (w / np.maximum(cnt, 1.0))[owner[has]])
+    if len(lonely):
+        x0, _, y0, _ = g.domain_m
+        cx = np.clip(((pts[lonely, 0] - x0) // g.dx).astype(int), 0, g.nx - 1)
+        cy = np.clip(((pts[lonely, 1] - y0) // g.dy).astype(int), 0, g.ny - 1)
+        np.add.at(mass, cy * g.nx + cx, w[lonely])
+    return mass / (g.cell_area_m2 * uniform_density)

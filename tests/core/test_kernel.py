@@ -1,0 +1,108 @@
+"""The kernel estimator (onboard.core.kernel): its statistics, the prior blend, and no mass from noise."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from onboard.core import D2ocConfig, ConfigError, Readings, derive, from_prior, renew
+from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fold, grid_for,
+                                 prior_density)
+
+CFG = D2ocConfig()
+KC = KernelConfig()
+G = grid_for(CFG.domain_m, KC.cell_m)
+
+
+def _truth(xy: np.ndarray) -> np.ndarray:
+    """Relative density: zero everywhere but a compact source at (150, 50) (σ 4 m)."""
+    d2 = ((xy - np.array([150.0, 50.0])) ** 2).sum(-1)
+    peak = 1.0 / (2 * np.pi * 16.0) / CFG.uniform_density  # unit mass in relative units
+    return peak * np.exp(-d2 / 32.0)
+
+
+def _frames(rng: np.random.Generator, noise_rel: float = 0.15):
+    """A lawnmower over the whole area, 16 readings per frame in a 10 m disc, additive noise
+    noise_rel and 10 % multiplicative noise (the simulator's sensor model)."""
+    for y in np.arange(10.0, 200.0, 20.0):
+        xs = np.arange(0.0, 200.0, 2.0)
+        for x in (xs if int(y) % 40 == 10 else xs[::-1]):
+            ang = rng.uniform(0, 2 * np.pi, 16)
+            rad = 10.0 * np.sqrt(rng.uniform(0, 1, 16))
+            pts = np.column_stack([x + rad * np.cos(ang), y + rad * np.sin(ang)])
+            t = _truth(pts)
+            vals = t * (1 + 0.1 * rng.normal(size=16)) + noise_rel * rng.normal(size=16)
+            yield np.array([x, y]), pts, vals
+
+
+def test_config_is_validated():
+    with pytest.raises(ConfigError):
+        KernelConfig(kernel_m=0.0)
+    with pytest.raises(ConfigError):
+        KernelConfig(noise_z=-1.0)
+    with pytest.raises(ConfigError):
+        KernelConfig(sigma_omega=float("nan"))
+
+
+def test_weighted_mean_and_variance_per_cell():
+    st = empty_stats(G)
+    vals = np.array([1.0, 3.0, 5.0])
+    pos = np.tile(G.centres[1234], (3, 1))  # all at one cell centre: weight 1 each there
+    assert fold(st, G, KC, pos, vals) == 3
+    m = estimate(st, np.zeros(G.n_cells), KC)
+    assert st.omega[1234] == pytest.approx(3.0)
+    assert m.raw_mean[1234] == pytest.approx(3.0)
+    assert (st.s2[1234] / st.omega[1234] - 9.0) == pytest.approx(8.0 / 3.0)  # weighted variance
+    # the neighbour one cell away got weight exp(-cell²/2σ²) per reading and the same mean
+    w = np.exp(-KC.cell_m ** 2 / (2 * KC.kernel_m ** 2))
+    assert st.omega[1235] == pytest.approx(3 * w)
+    assert m.raw_mean[1235] == pytest.approx(3.0)
+    # readings outside the domain or not finite are skipped
+    assert fold(st, G, KC, np.array([[-5.0, 10.0], [10.0, 10.0]]), np.array([1.0, np.nan])) == 0
+
+
+def test_unread_cells_keep_the_prior_and_read_cells_forget_it():
+    prior = prior_density(np.array([[50.0, 50.0], [150.0, 150.0]]), np.array([0.5, 0.5]), G, KC,
+                          CFG.uniform_density)
+    assert prior.sum() * G.cell_area_m2 * CFG.uniform_density == pytest.approx(1.0)
+    st = empty_stats(G)
+    rng = np.random.default_rng(0)
+    # read the area around (150, 150) many times: the truth there is zero
+    pts = np.array([150.0, 150.0]) + rng.uniform(-12, 12, (4000, 2))
+    fold(st, G, KC, pts, 0.15 * rng.normal(size=len(pts)))
+    m = estimate(st, prior, KC)
+    near_read = np.hypot(*(G.centres - [150.0, 150.0]).T) < 5.0
+    near_unread = np.hypot(*(G.centres - [50.0, 50.0]).T) < 5.0
+    assert m.alpha[near_read].min() > 0.99
+    assert m.mean[near_read].max() < 0.05 * prior[near_read].max()  # forgotten
+    assert np.all(m.alpha[near_unread] == 0)
+    np.testing.assert_allclose(m.mean[near_unread], prior[near_unread])  # kept
+    assert np.all(m.var[near_unread] == KC.prior_var_rel)
+
+
+def test_noise_creates_no_mass_unlike_the_running_mean():
+    """On a field that is zero almost everywhere, the kernel map's mass away from the source stays
+    at noise level, where today's running-mean sample map (max(μ̂, 0), births above threshold) puts
+    a large share of its mass on noise."""
+    rng = np.random.default_rng(1)
+    st = empty_stats(G)
+    # today's estimator, started from a uniform prior of grid points as the missions' uniform prior
+    gx, gy = np.meshgrid(np.arange(6.0, 200.0, 12.0), np.arange(6.0, 200.0, 12.0))
+    pts0 = np.column_stack([gx.ravel(), gy.ravel()])
+    s = from_prior(pts0, np.ones(len(pts0)), CFG)
+    for t, (agent, pts, vals) in enumerate(_frames(rng)):
+        fold(st, G, KC, pts, vals)
+        s, _ = renew(s, Readings(pts, vals * CFG.uniform_density), agent, 0.2 * t, 1, CFG)
+    s = derive(s, CFG, positions_changed=True)
+    m = estimate(st, np.zeros(G.n_cells), KC)
+    kmass = m.mean / m.mean.sum()
+    far_k = np.hypot(*(G.centres - [150.0, 50.0]).T) > 20.0
+    far_s = np.hypot(*(s.pos_m - [150.0, 50.0]).T) > 20.0
+    kernel_far = float(kmass[far_k].sum())
+    samples_far = float(s.map_w[far_s].sum())
+    truth_far = float((_truth(G.centres)[far_k]).sum() / _truth(G.centres).sum())
+    assert truth_far < 1e-4
+    assert kernel_far < 0.02, kernel_far       # noise level: under 2 % of the map
+    assert samples_far > 5 * kernel_far, (samples_far, kernel_far)
+    # and the mean of the noise is not biased upward: the unshrunk mean averages to ~0
+    read = st.omega > 5
+    assert abs(float(np.mean(m.raw_mean[read & far_k]))) < 0.01
