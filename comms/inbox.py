@@ -14,7 +14,8 @@ from collections import Counter
 
 from .errors import DecodeError, DropReason, KeyExprError
 from .keys import Keys
-from .schema import AgentStatusMsg, DecodeLimits, Message, MsgType, OperatorCommandMsg, SampleSetMsg, decode
+from .schema import (AgentStatusMsg, DecodeLimits, KernelStatsMsg, Message, MsgType, OperatorCommandMsg,
+                     SampleSetMsg, decode)
 
 __all__ = ["DropCounter", "Inbox", "SequenceTracker"]
 
@@ -133,7 +134,8 @@ class Inbox:
             parsed = self.keys.parse(key)  # type: ignore[union-attr]
         except KeyExprError as exc:
             raise DecodeError(DropReason.BAD_SENDER, str(exc)) from None
-        expected_topic = {MsgType.SAMPLE_SET: "samples", MsgType.STATUS: "status", MsgType.COMMAND: "cmd"}
+        expected_topic = {MsgType.SAMPLE_SET: "samples", MsgType.STATUS: "status", MsgType.COMMAND: "cmd",
+                          MsgType.KERNEL_STATS: "kernel"}
         if parsed.kind != "agent" or parsed.topic != expected_topic[_type_of(msg)]:
             raise DecodeError(DropReason.BAD_TYPE, f"{type(msg).__name__} on key {key}")
         if isinstance(msg, OperatorCommandMsg):
@@ -148,4 +150,6 @@ def _type_of(msg: Message) -> MsgType:
         return MsgType.SAMPLE_SET
     if isinstance(msg, AgentStatusMsg):
         return MsgType.STATUS
+    if isinstance(msg, KernelStatsMsg):
+        return MsgType.KERNEL_STATS
     return MsgType.COMMAND

@@ -3,6 +3,7 @@
 Layout (sysid is the MAVLink system id of the vehicle the agent flies, 1..65535):
 
     d2oc/<swarm>/agent/<sysid>/samples    sample sets (SampleSetMsg), Stage C exchange
+    d2oc/<swarm>/agent/<sysid>/kernel     kernel-estimator statistics (KernelStatsMsg)
     d2oc/<swarm>/agent/<sysid>/status     agent status (AgentStatusMsg), for the ground station
     d2oc/<swarm>/agent/<sysid>/cmd        operator commands to one agent (OperatorCommandMsg)
     d2oc/<swarm>/agent/0/cmd              operator commands to every agent (target 0 = all)
@@ -23,7 +24,7 @@ __all__ = ["Keys", "ParsedKey", "PRESENCE_KINDS", "ROOT", "key_matches"]
 ROOT = "d2oc"
 PRESENCE_KINDS = ("agent", "vehicle", "gcs")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-_TOPICS = ("samples", "status", "cmd")
+_TOPICS = ("samples", "status", "cmd", "kernel")
 
 
 class ParsedKey(NamedTuple):
@@ -65,6 +66,9 @@ class Keys:
     def status(self, sysid: int) -> str:
         return f"{self.prefix}agent/{_check_sysid(sysid)}/status"
 
+    def kernel(self, sysid: int) -> str:
+        return f"{self.prefix}agent/{_check_sysid(sysid)}/kernel"
+
     def cmd(self, sysid: int) -> str:
         """Command key of one agent; ``cmd(0)`` is the broadcast key every agent also subscribes."""
         return f"{self.prefix}agent/{_check_sysid(sysid, allow_zero=True)}/cmd"
@@ -82,6 +86,9 @@ class Keys:
     # wildcard expressions (subscribe side)
     def all_samples(self) -> str:
         return f"{self.prefix}agent/*/samples"
+
+    def all_kernel(self) -> str:
+        return f"{self.prefix}agent/*/kernel"
 
     def all_status(self) -> str:
         return f"{self.prefix}agent/*/status"

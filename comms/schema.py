@@ -1,11 +1,11 @@
-"""Versioned wire schemas: the fixed header and the three message types, with strict validation.
+"""Versioned wire schemas: the fixed header and the four message types, with strict validation.
 
 Every payload = 38-byte little-endian header + body (arrays as raw little-endian bytes):
 
     offset size field
     0      2    magic b"D2"
     2      1    schema version (SCHEMA_VERSION)
-    3      1    message type (1 sample set, 2 status, 3 command)
+    3      1    message type (1 sample set, 2 status, 3 command, 4 kernel statistics)
     4      2    sender sysid (uint16)
     6      4    sequence number (uint32)
     10     8    sim time (float64 s)
@@ -34,6 +34,7 @@ __all__ = [
     "MAGIC", "Message", "MsgType", "OperatorCommandMsg", "SCHEMA_VERSION", "STATUS_NO_READINGS", "SampleSetMsg",
     "decode", "decode_command", "decode_sample_set", "decode_status", "encode",
     "encode_command", "encode_sample_set", "encode_status", "peek_header",
+    "KernelBlockMsg", "KernelStatsMsg", "encode_kernel_stats", "decode_kernel_stats",
 ]
 
 MAGIC = b"D2"
@@ -52,6 +53,7 @@ class MsgType(IntEnum):
     SAMPLE_SET = 1
     STATUS = 2
     COMMAND = 3
+    KERNEL_STATS = 4
 
 
 class FlightState(IntEnum):
@@ -182,7 +184,36 @@ class OperatorCommandMsg:
     sender_pos_m: tuple[float, float] = field(default=(0.0, 0.0))
 
 
-Message = Union[SampleSetMsg, AgentStatusMsg, OperatorCommandMsg]
+@dataclass(frozen=True, eq=False)
+class KernelBlockMsg:
+    """One origin's kernel statistics and coverage as its origin quantized them
+    (``onboard.core.fusion.Block``): only cells with weight, ascending cell indices."""
+
+    origin: int
+    version: int
+    t_s: float
+    idx: np.ndarray       # (n,) uint16 cell index
+    omega: np.ndarray     # (n,) float16 kernel weight sum >= 0
+    mean: np.ndarray      # (n,) float16 weighted mean (relative units)
+    var: np.ndarray       # (n,) float16 weighted variance >= 0
+    cov_idx: np.ndarray   # (m,) uint16 cell index
+    cov: np.ndarray       # (m,) float32 consumed coverage mass >= 0
+
+
+@dataclass(frozen=True, eq=False)
+class KernelStatsMsg:
+    """The kernel estimator's exchange: per-origin blocks on an nx x ny grid over the domain."""
+
+    sender_sysid: int
+    seq: int
+    sim_time_s: float
+    sender_pos_m: tuple[float, float]
+    nx: int
+    ny: int
+    blocks: tuple
+
+
+Message = Union[SampleSetMsg, AgentStatusMsg, OperatorCommandMsg, KernelStatsMsg]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -501,12 +532,97 @@ def _decode_command(payload: bytes, h: Header, limits: DecodeLimits) -> Operator
 
 
 # ----------------------------------------------------------------------------------------------
+# kernel statistics (message type 4)
+#
+# body: nx u16, ny u16, n_blocks u16; per block: origin u16, version u32, t_s f64, n u32, m u32,
+# then idx u16[n], omega f16[n], mean f16[n], var f16[n], cov_idx u16[m], cov f32[m].
+
+_KS_COUNTS = struct.Struct("<HHH")
+_KB_HEAD = struct.Struct("<HIdII")
+
+
+def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
+    nx, ny = int(msg.nx), int(msg.ny)
+    if not (1 <= nx and 1 <= ny and nx * ny <= 0xFFFF):
+        raise EncodeError(f"kernel grid {nx}x{ny} must hold 1..65535 cells")
+    if len(msg.blocks) > 0xFFFF:
+        raise EncodeError("too many kernel blocks")
+    parts = [_KS_COUNTS.pack(nx, ny, len(msg.blocks))]
+    for b in msg.blocks:
+        n, m = len(b.idx), len(b.cov_idx)
+        arrays = [(b.idx, "<u2", n), (b.omega, "<f2", n), (b.mean, "<f2", n), (b.var, "<f2", n),
+                  (b.cov_idx, "<u2", m), (b.cov, "<f4", m)]
+        if not 1 <= int(b.origin) <= 0xFFFF or not 0 <= int(b.version) <= 0xFFFFFFFF:
+            raise EncodeError(f"kernel block origin {b.origin} / version {b.version} out of range")
+        if not (math.isfinite(float(b.t_s)) and float(b.t_s) >= 0):
+            raise EncodeError(f"kernel block t_s {b.t_s} is not a finite non-negative number")
+        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m))
+        for arr, dt, k in arrays:
+            a = np.ascontiguousarray(arr, dtype=dt)
+            if a.shape != (k,):
+                raise EncodeError(f"kernel block arrays must be ({k},), got {a.shape}")
+            parts.append(a.tobytes())
+    body = b"".join(parts)
+    return _pack_header(MsgType.KERNEL_STATS, msg.sender_sysid, msg.seq, msg.sim_time_s,
+                        msg.sender_pos_m, len(body)) + body
+
+
+def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> KernelStatsMsg:
+    _check_agent_sender(h)
+    _check_sender_pos(h, limits)
+    if h.body_len < _KS_COUNTS.size:
+        raise DecodeError(DropReason.TRUNCATED, "kernel-stats body shorter than its counts")
+    nx, ny, nb = _KS_COUNTS.unpack_from(payload, HEADER_SIZE)
+    g = nx * ny
+    if nx < 1 or ny < 1 or g > 0xFFFF:
+        raise DecodeError(DropReason.BAD_FIELD, f"kernel grid {nx}x{ny} out of range")
+    if nb > limits.max_agents:
+        raise DecodeError(DropReason.TOO_MANY_AGENTS, f"{nb} kernel blocks > limit {limits.max_agents}")
+    off = HEADER_SIZE + _KS_COUNTS.size
+    end = HEADER_SIZE + h.body_len
+    blocks, origins = [], set()
+    for _ in range(nb):
+        if off + _KB_HEAD.size > end:
+            raise DecodeError(DropReason.TRUNCATED, "kernel block header past the body")
+        origin, version, t_s, n, m = _KB_HEAD.unpack_from(payload, off)
+        off += _KB_HEAD.size
+        if off + 8 * n + 6 * m > end:
+            raise DecodeError(DropReason.BAD_LENGTH, f"kernel block of {n} cells, {m} covered past the body")
+        if origin < 1 or origin in origins:
+            raise DecodeError(DropReason.BAD_SENDER, f"kernel block origin {origin} is 0 or repeated")
+        origins.add(origin)
+        if not (math.isfinite(t_s) and 0 <= t_s <= _MAX_ABS):
+            raise DecodeError(DropReason.NOT_FINITE, f"kernel block time {t_s} is not finite")
+        idx = np.frombuffer(payload, "<u2", n, off).astype(np.uint16)
+        f16 = np.frombuffer(payload, "<f2", 3 * n, off + 2 * n).astype(np.float16)
+        off += 8 * n
+        cov_idx = np.frombuffer(payload, "<u2", m, off).astype(np.uint16)
+        cov = np.frombuffer(payload, "<f4", m, off + 2 * m).astype(np.float32)
+        off += 6 * m
+        omega, mean, var = f16[:n], f16[n:2 * n], f16[2 * n:]
+        for name, ix in (("idx", idx), ("cov_idx", cov_idx)):
+            if ix.size and (int(ix.max()) >= g or np.any(np.diff(ix.astype(np.int64)) <= 0)):
+                raise DecodeError(DropReason.BAD_FIELD, f"kernel block {name} not ascending within the grid")
+        if not (np.isfinite(f16).all() and np.isfinite(cov).all()):
+            raise DecodeError(DropReason.NOT_FINITE, "kernel block holds NaN or inf")
+        if (n and (omega.min() < 0 or var.min() < 0)) or (m and cov.min() < 0):
+            raise DecodeError(DropReason.NEGATIVE, "kernel block holds a negative weight, variance or coverage")
+        blocks.append(KernelBlockMsg(int(origin), int(version), float(t_s), idx, omega, mean, var,
+                                     cov_idx, cov))
+    if off != end:
+        raise DecodeError(DropReason.BAD_LENGTH, f"kernel-stats body has {end - off} bytes left over")
+    return KernelStatsMsg(h.sender_sysid, h.seq, h.sim_time_s, h.sender_pos_m, int(nx), int(ny),
+                          tuple(blocks))
+
+
+# ----------------------------------------------------------------------------------------------
 # dispatch
 
 _DECODERS = {
     MsgType.SAMPLE_SET: _decode_sample_set,
     MsgType.STATUS: _decode_status,
     MsgType.COMMAND: _decode_command,
+    MsgType.KERNEL_STATS: _decode_kernel_stats,
 }
 
 
@@ -518,6 +634,8 @@ def encode(msg: Message) -> bytes:
         return encode_status(msg)
     if isinstance(msg, OperatorCommandMsg):
         return encode_command(msg)
+    if isinstance(msg, KernelStatsMsg):
+        return encode_kernel_stats(msg)
     raise EncodeError(f"cannot encode {type(msg).__name__}")
 
 
@@ -544,3 +662,7 @@ def decode_status(payload: bytes, limits: DecodeLimits) -> AgentStatusMsg:
 
 def decode_command(payload: bytes, limits: DecodeLimits) -> OperatorCommandMsg:
     return decode(payload, limits, MsgType.COMMAND)  # type: ignore[return-value]
+
+
+def decode_kernel_stats(payload: bytes, limits: DecodeLimits) -> KernelStatsMsg:
+    return decode(payload, limits, MsgType.KERNEL_STATS)  # type: ignore[return-value]

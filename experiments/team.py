@@ -160,7 +160,7 @@ def make_team(name: str, ctx: MissionContext, steps: int) -> Team:
 
 def _load_optional() -> None:
     """Import the modules that register more methods (AI estimator, baselines) if present."""
-    for mod in ("experiments.ai_methods", "experiments.baselines"):
+    for mod in ("experiments.ai_methods", "experiments.baselines", "experiments.kernel_methods"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

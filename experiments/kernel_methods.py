@@ -1,0 +1,50 @@
+"""D²OC on the kernel estimator (``--estimator kernel``), registered with :mod:`experiments.team`.
+
+- ``d2oc-kernel``: every agent flies ``onboard.kernel_policy.KernelD2ocPolicy`` (kernel map of its
+  own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP).
+
+Options (``MissionConfig.options``): ``kernel`` (dict of :class:`onboard.core.kernel.KernelConfig`
+fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields).
+The summary's extras carry ``kernel_bytes_per_agent_s``: kernel payload bytes each agent
+published per second of mission time (the drive's sample set the Mission still publishes is not
+counted there).
+"""
+from __future__ import annotations
+
+from dataclasses import fields
+
+from onboard.core.kernel import KernelConfig
+from onboard.kernel_policy import KernelD2ocPolicy, KernelExchangeConfig
+
+from .team import MissionContext, TeamPlan, register
+
+__all__ = ["kernel_plan", "KERNEL_METHODS"]
+
+KERNEL_METHODS = {"d2oc": "d2oc-kernel"}
+"""The kernel-estimator variant of each sample-map method (``--estimator kernel``)."""
+
+
+def _typed(cls, opts: dict | None, what: str):
+    opts = dict(opts or {})
+    names = {f.name for f in fields(cls)}
+    unknown = set(opts) - names
+    if unknown:
+        raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; known: {sorted(names)}")
+    return cls(**opts)
+
+
+def kernel_plan(ctx: MissionContext) -> TeamPlan:
+    kopts = dict(ctx.options.get("kernel") or {})
+    kopts.setdefault("sensor_noise_rel", ctx.cfg.sensor_noise_rel)  # the agent's sensor knowledge
+    kcfg = _typed(KernelConfig, kopts, "kernel")
+    xcfg = _typed(KernelExchangeConfig, ctx.options.get("kernel_exchange"), "kernel_exchange")
+    pols = [KernelD2ocPolicy(kcfg, xcfg) for _ in range(len(ctx.start_positions_m))]
+
+    def extras() -> dict:
+        return {"kernel_bytes_sent": [p.bytes_sent for p in pols],
+                "kernel_msgs_sent": [p.msgs_sent for p in pols]}
+
+    return TeamPlan(pols, sample_maps=False, extras=extras)
+
+
+register("d2oc-kernel", kernel_plan)

@@ -1,0 +1,152 @@
+"""D²OC driven by the kernel map: the N_s-point sample set quantized from the fused map, the
+coverage ledger kept on the cells, Stage B and Stage A on the points.
+
+Per step (docs/ALGORITHM.md, "D²OC on the kernel map"):
+
+1. the drive's target density on the cells, in the map's own scale:
+   t_c = mean_c / mean(mean) + κ · (1 − α_c)   (κ = ``explore_weight``: unread cells pull);
+2. the N_s points follow t by one weighted Lloyd iteration warm-started from the previous points
+   (each cell belongs to its nearest point; a point moves to the t-weighted centroid of its cells;
+   a point left without mass is re-seeded at the cell of largest distortion t·d²);
+3. the ledger lives on the cells, not on the points: point j's map weight is the target mass of
+   its cells, its consumed coverage the coverage of its cells (summed over origins), and its ledger
+   ℓ_j = R · normalize(max(w_j − c_j, 0)) as in ``core.samples.derive``. Stage B drains the budget
+   from the points; what it takes from point j is written back onto j's cells in proportion to
+   their target mass, so when the points move the consumed coverage stays where it was flown;
+4. φ_j = μ_j + c1 σ_j² + c2 σ_v,j² with μ_j the mean target density of j's cells and σ_j² their mean
+   variance over the map's scale² (an unread cell: prior_var_rel); Stage A as in the core.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .config import D2ocConfig
+from .kernel import KernelConfig, KernelGrid, KernelMap
+from .samples import SampleSet
+from .stage_a import control_input, limit_command, select_samples
+from .stage_b import coverage_update
+from .step import AgentState
+
+__all__ = ["DriveResult", "target_density", "lloyd_step", "lloyd", "drive_set", "kernel_step",
+           "map_scale"]
+
+
+def map_scale(km: KernelMap) -> float:
+    """The map's own scale: its mean density over the area (relative units), never below a floor."""
+    return max(float(km.mean.mean()), 1e-9)
+
+
+def target_density(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
+    """t_c = mean_c / mean(mean) + κ (1 − α_c)."""
+    return km.mean / map_scale(km) + kcfg.explore_weight * (1.0 - km.alpha)
+
+
+def lloyd_step(points_m: np.ndarray, cells_m: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One weighted Lloyd iteration of ``points_m`` on the cells; returns (points, labels of the
+    cells under the points *before* the move: the partition the step used)."""
+    n = len(points_m)
+    _, lab = cKDTree(points_m).query(cells_m)
+    m = np.bincount(lab, weights=mass, minlength=n)
+    out = points_m.copy()
+    ok = m > 0
+    for d in range(2):
+        s = np.bincount(lab, weights=mass * cells_m[:, d], minlength=n)
+        out[ok, d] = s[ok] / m[ok]
+    empty = np.flatnonzero(~ok)
+    if len(empty):
+        d2 = ((cells_m - points_m[lab]) ** 2).sum(axis=1) * mass
+        worst = np.argsort(-d2, kind="stable")[: len(empty)]
+        out[empty[: len(worst)]] = cells_m[worst]
+    return out, lab
+
+
+def lloyd(points_m: np.ndarray, cells_m: np.ndarray, mass: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndarray]:
+    """``iters`` Lloyd iterations, then the partition and the cell masses of the final points:
+    returns (points, weights summing to 1)."""
+    p = np.asarray(points_m, float).copy()
+    for _ in range(iters):
+        p, _ = lloyd_step(p, cells_m, mass)
+    _, lab = cKDTree(p).query(cells_m)
+    w = np.bincount(lab, weights=mass, minlength=len(p))
+    tot = w.sum()
+    return p, (w / tot if tot > 0 else np.full(len(p), 1.0 / len(p)))
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    cmd_vel_m_s: np.ndarray
+    agent: AgentState
+    samples: SampleSet
+    """The drive's sample set after Stage B (points, μ, σ², map weights, ledger)."""
+    points_m: np.ndarray
+    """The points for the next step (after this step's Lloyd move)."""
+    coverage_added: np.ndarray
+    """(G,) coverage mass this agent consumed this step, per cell."""
+    centroid_m: np.ndarray | None
+    removed_mass: float
+    labels: np.ndarray
+    """(G,) the partition (cell → point) this step used."""
+
+
+def drive_set(points_m: np.ndarray, labels: np.ndarray, target: np.ndarray, var_rel: np.ndarray,
+              coverage: np.ndarray, g: KernelGrid, cfg: D2ocConfig, sigma_v: np.ndarray | None = None) -> SampleSet:
+    """The N_s-point sample set of the partition ``labels`` (cell → point): map weights, ledger,
+    consumed (this agent's knowledge of the team's coverage, all in column 0) and statistics."""
+    n = len(points_m)
+    cnt = np.bincount(labels, minlength=n).astype(float)
+    tm = np.bincount(labels, weights=target, minlength=n)
+    tot = tm.sum()
+    map_w = tm / tot if tot > 0 else np.full(n, 1.0 / n)
+    area = np.maximum(cnt, 0.25) * g.cell_area_m2
+    mu = np.where(cnt > 0, tm / np.maximum(cnt, 1.0), 0.0)
+    var = np.where(cnt > 0, np.bincount(labels, weights=var_rel, minlength=n) / np.maximum(cnt, 1.0),
+                   0.0)
+    c = np.bincount(labels, weights=coverage, minlength=n)
+    rem = max(0.0, 1.0 - float(c.sum()))
+    deficit = np.maximum(map_w - c, 0.0)
+    dsum = deficit.sum()
+    ledger = rem * (deficit / dsum if dsum > 0 else map_w)
+    consumed = np.zeros((n, cfg.n_agents))
+    consumed[:, 0] = c
+    z = np.zeros(n)
+    return SampleSet(pos_m=points_m.copy(), mu=mu, var=var, n_obs=cnt.astype(np.int64),
+                     sigma_v=z.copy() if sigma_v is None else np.asarray(sigma_v, float),
+                     last_visit_s=np.full(n, -1.0), provenance=np.zeros(n, np.int64),
+                     consumed=consumed, area_m2=area, map_w=map_w, ledger=ledger)
+
+
+def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage: np.ndarray,
+                g: KernelGrid, cfg: D2ocConfig, kcfg: KernelConfig,
+                sigma_v: np.ndarray | None = None, labels: np.ndarray | None = None) -> DriveResult:
+    """One D²OC step on the kernel map: Lloyd move, Stage B on the cells' ledger, Stage A.
+    With ``labels`` (the partition of ``points_m`` from an earlier step) the points stay put this
+    step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``)."""
+    target = target_density(km, kcfg)
+    scale = map_scale(km)
+    var_rel = km.var / (scale * scale)
+    if labels is None:
+        new_pts, lab = lloyd_step(points_m, g.centres, target)
+    else:
+        new_pts, lab = points_m, labels
+    s = drive_set(points_m, lab, target, var_rel, coverage, g, cfg, sigma_v)
+    # Stage B with this agent as column 0 of the drive set's ledger
+    before = s.consumed[:, 0].copy()
+    s_b, removed = coverage_update(s, agent.pos_m, s.var, 1, cfg)
+    took = s_b.consumed[:, 0] - before
+    add = np.zeros(g.n_cells)
+    hit = np.flatnonzero(took > 0)
+    if len(hit):
+        tm = np.bincount(lab, weights=target, minlength=len(points_m))
+        cnt = np.bincount(lab, minlength=len(points_m)).astype(float)
+        share = np.where(tm[lab] > 0, target / np.where(tm[lab] > 0, tm[lab], 1.0),
+                         1.0 / np.maximum(cnt[lab], 1.0))
+        add = took[lab] * share
+    phi = s_b.mu + cfg.c1 * s_b.var + cfg.c2 * s_b.sigma_v ** 2
+    sel = select_samples(s_b.pos_m, agent.pos_m, phi, s_b.ledger, cfg.mass_budget, cfg)
+    u = np.zeros(2) if sel.centroid_m is None else control_input(agent.pos_m, sel.centroid_m, sel.gamma, cfg)
+    cmd, acc = limit_command(u, agent.cmd_m_s, agent.acc_m_s2, cfg)
+    new_agent = replace(agent, cmd_m_s=cmd, acc_m_s2=acc, step=agent.step + 1, t_s=agent.t_s + cfg.dt_s)
+    return DriveResult(cmd, new_agent, s_b, new_pts, add, sel.centroid_m, removed, lab)

@@ -1,0 +1,206 @@
+"""D²OC on the kernel estimator (``--estimator kernel``): the policy an agent flies with the fused
+kernel map instead of the paper's sample map.
+
+- ``sense`` folds the frame into this agent's own (exact) kernel statistics and, every
+  ``merge_period_steps``, publishes a ``comms.KernelStatsMsg`` on ``agent/<sysid>/kernel``: its own
+  block (quantized once) plus relayed blocks of other origins, newest known per origin, under
+  ``budget_bytes`` (``onboard.core.fusion.pack``);
+- ``act`` joins the blocks received through the range gate (re-judged against our position now)
+  into the per-origin CRDT state, sums the origins into the team statistics, and runs
+  ``onboard.core.kernel_drive.kernel_step``;
+- ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
+  the drive's points).
+
+The exchange uses the mission's ``PeerExchange`` only for its range gate and keys; the sample
+set the Mission still publishes on ``agent/<sysid>/samples`` is the drive's set, unused by peers
+flying this policy.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from comms import DecodeLimits, Inbox
+from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
+
+from .core import AgentState, D2ocConfig, Readings, RenewalStats, SampleSet
+from .core.errors import ConfigError
+from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
+from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold, grid_for,
+                          prior_density)
+from .core.kernel_drive import kernel_step, lloyd
+from .policy import Move, Policy
+
+__all__ = ["KernelExchangeConfig", "KernelD2ocPolicy"]
+
+log = logging.getLogger(__name__)
+
+_MSG_HEADER_BYTES = 38 + 6
+
+
+@dataclass(frozen=True)
+class KernelExchangeConfig:
+    budget_bytes: int = 32768
+    """Most bytes of one kernel message (own block always goes, even alone over budget)."""
+    map_lloyd_iters: int = 10
+    """Lloyd iterations of the reported map (warm-started from the drive's points)."""
+    lloyd_every_steps: int = 5
+    """The drive's points make one Lloyd move every this many steps (between, they stay)."""
+
+    def __post_init__(self) -> None:
+        if self.budget_bytes < _MSG_HEADER_BYTES or self.map_lloyd_iters < 0 or self.lloyd_every_steps < 1:
+            raise ConfigError(f"budget_bytes must be >= {_MSG_HEADER_BYTES}, map_lloyd_iters >= 0 "
+                              "and lloyd_every_steps >= 1")
+
+
+def _to_msg(b: Block) -> KernelBlockMsg:
+    return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov)
+
+
+def _from_msg(m: KernelBlockMsg) -> Block:
+    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov)
+
+
+class KernelD2ocPolicy(Policy):
+    """D²OC driven by the fused kernel map of this agent's own and its peers' readings."""
+
+    def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None):
+        self.kcfg = kcfg or KernelConfig()
+        self.xcfg = xcfg or KernelExchangeConfig()
+        self.exchange = None
+        self._inbox: Inbox | None = None
+        self._lock = threading.Lock()
+        self._fresh: list[KernelStatsMsg] = []
+        self.known: dict[int, Block] = {}
+        self._others: tuple[KernelStats, np.ndarray] | None = None
+        self._last_sent: dict[int, int] = {}
+        self._sent_msgs = 0
+        self.bytes_sent = 0
+        self.msgs_sent = 0
+        self._g = None
+        self._prior: np.ndarray | None = None
+        self._own: KernelStats | None = None
+        self._own_cov: np.ndarray | None = None
+        self._points: np.ndarray | None = None
+        self._version = 0
+        self._labels: np.ndarray | None = None
+        self._sub = None
+
+    # ------------------------------------------------------------------ setup
+    def attach(self, exchange) -> None:
+        self.exchange = exchange
+        if exchange is None:
+            return
+        self._inbox = Inbox(exchange.limits, exchange.keys)
+        self._sub = exchange.gate.subscribe(exchange.keys.all_kernel(), self._on_payload)
+
+    def _on_payload(self, key: str, payload: bytes) -> None:
+        msg = self._inbox.receive(key, payload)
+        if isinstance(msg, KernelStatsMsg) and msg.sender_sysid != self.exchange.sysid:
+            with self._lock:
+                self._fresh.append(msg)
+
+    def _init(self, samples: SampleSet, cfg: D2ocConfig) -> None:
+        if self._g is not None:
+            return
+        g = grid_for(cfg.domain_m, self.kcfg.cell_m)
+        self._g = g
+        self._prior = prior_density(samples.pos_m, samples.map_w, g, self.kcfg, cfg.uniform_density)
+        self._own = empty_stats(g)
+        self._own_cov = np.zeros(g.n_cells)
+        self._points = samples.pos_m.copy()
+
+    # ------------------------------------------------------------------ the two calls
+    def sense(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
+              cfg: D2ocConfig) -> tuple[SampleSet, RenewalStats]:
+        self._init(samples, cfg)
+        if frame is not None and len(frame.values):
+            fold(self._own, self._g, self.kcfg, frame.positions_m,
+                 np.asarray(frame.values, float) / cfg.uniform_density)
+        if self.exchange is not None and agent.step % cfg.merge_period_steps == 0:
+            self._publish(agent, cfg)
+        return samples, RenewalStats()
+
+    def act(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
+            peers: Sequence[SampleSet], cfg: D2ocConfig) -> Move:
+        self._init(samples, cfg)
+        merged = self._take(agent.pos_m) if self.exchange is not None else 0
+        st, cov = self.team_stats()
+        km = estimate(st, self._prior, self.kcfg)
+        relabel = self._labels is None or agent.step % self.xcfg.lloyd_every_steps == 0
+        r = kernel_step(agent, self._points, km, cov, self._g, cfg, self.kcfg,
+                        labels=None if relabel else self._labels)
+        self._own_cov += r.coverage_added
+        # between moves the points keep the partition they are the centroids of
+        self._labels = r.labels
+        self._points = r.points_m
+        return Move(r.cmd_vel_m_s, r.agent, r.samples, RenewalStats(), None, merged)
+
+    def map(self, samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
+        if self._g is None:
+            return samples.pos_m.copy(), samples.map_w.copy()
+        st, _ = self.team_stats()
+        km = estimate(st, self._prior, self.kcfg)
+        mass = km.mean
+        if not mass.sum() > 0:
+            mass = np.ones_like(mass)
+        return lloyd(self._points, self._g.centres, mass, self.xcfg.map_lloyd_iters)
+
+    # ------------------------------------------------------------------ fusion
+    def team_stats(self) -> tuple[KernelStats, np.ndarray]:
+        """Own exact statistics + every other origin's newest known block, each counted once."""
+        if self._others is None:
+            o = empty_stats(self._g)
+            c = np.zeros(self._g.n_cells)
+            for b in self.known.values():
+                o += block_stats(b, self._g)
+                c += block_coverage(b, self._g)
+            self._others = (o, c)
+        o, c = self._others
+        st = self._own.copy()
+        st += o
+        return st, self._own_cov + c
+
+    def _take(self, own_pos_m) -> int:
+        with self._lock:
+            msgs, self._fresh = self._fresh, []
+        me = self.exchange.sysid
+        g = self._g
+        incoming: dict[int, Block] = {}
+        taken = 0
+        for m in msgs:
+            if not self.exchange.gate.in_range(m.sender_pos_m, own_pos_m):
+                continue
+            if (m.nx, m.ny) != (g.nx, g.ny):
+                log.warning("agent %d: kernel grid %dx%d from %d does not match ours %dx%d",
+                            me, m.nx, m.ny, m.sender_sysid, g.nx, g.ny)
+                continue
+            taken += 1
+            incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me})
+        if incoming:
+            new = join(self.known, incoming)
+            if any(o not in self.known or not new[o].same(self.known[o]) for o in new):
+                self.known = new
+                self._others = None
+        return taken
+
+    def own_block(self, agent: AgentState) -> Block:
+        self._version += 1
+        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov)
+
+    def _publish(self, agent: AgentState, cfg: D2ocConfig) -> None:
+        own = self.own_block(agent)
+        blocks = pack(own, self.known, self._last_sent, self.xcfg.budget_bytes, _MSG_HEADER_BYTES)
+        self._sent_msgs += 1
+        for b in blocks:
+            self._last_sent[b.origin] = self._sent_msgs
+        msg = KernelStatsMsg(agent.sysid, self._sent_msgs, agent.t_s, (float(agent.pos_m[0]), float(agent.pos_m[1])),
+                             self._g.nx, self._g.ny, tuple(_to_msg(b) for b in blocks))
+        payload = encode_kernel_stats(msg)
+        self.exchange.gate.put(self.exchange.keys.kernel(agent.sysid), payload)
+        self.bytes_sent += len(payload)
+        self.msgs_sent += 1

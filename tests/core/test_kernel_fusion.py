@@ -1,0 +1,139 @@
+"""Per-origin kernel statistics as a state-based CRDT (onboard.core.fusion) and their wire codec."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from comms import DecodeLimits
+from comms.errors import DecodeError
+from comms.schema import (KernelBlockMsg, KernelStatsMsg, decode, decode_kernel_stats,
+                          encode_kernel_stats)
+from onboard.core import D2ocConfig
+from onboard.core.fusion import (Block, block_coverage, block_stats, fold_blocks, join, make_block,
+                                 pack)
+from onboard.core.kernel import KernelConfig, empty_stats, fold, grid_for
+
+CFG = D2ocConfig()
+KC = KernelConfig()
+G = grid_for(CFG.domain_m, KC.cell_m)
+
+
+def _block(origin: int, version: int, seed: int, n_read: int = 40) -> Block:
+    rng = np.random.default_rng([origin, version, seed])
+    s = empty_stats(G)
+    fold(s, G, KC, rng.uniform(0, 200, (n_read, 2)), rng.normal(1.0, 0.5, n_read))
+    cov = np.zeros(G.n_cells)
+    cov[rng.choice(G.n_cells, 5, replace=False)] = rng.uniform(0, 1e-3, 5)
+    return make_block(origin, version, 0.2 * version, s, cov)
+
+
+blocks = st.builds(_block, st.integers(1, 4), st.integers(0, 3), st.integers(0, 2))
+states = st.lists(blocks, max_size=5).map(fold_blocks)
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(a[o].same(b[o]) for o in a)
+
+
+@settings(max_examples=40, deadline=None)
+@given(states, states)
+def test_join_is_commutative(a, b):
+    assert _same(join(a, b), join(b, a))
+
+
+@settings(max_examples=40, deadline=None)
+@given(states, states, states)
+def test_join_is_associative(a, b, c):
+    assert _same(join(join(a, b), c), join(a, join(b, c)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(states, states)
+def test_join_is_idempotent_and_keeps_the_newest(a, b):
+    ab = join(a, b)
+    assert _same(join(ab, b), ab) and _same(join(ab, ab), ab)
+    for o, blk in ab.items():
+        assert blk.version == max(x[o].version for x in (a, b) if o in x)
+
+
+def test_block_stands_for_its_statistics():
+    rng = np.random.default_rng(3)
+    s = empty_stats(G)
+    fold(s, G, KC, rng.uniform(0, 200, (500, 2)), rng.normal(2.0, 0.3, 500))
+    b = make_block(2, 7, 1.4, s, np.zeros(G.n_cells))
+    back = block_stats(b, G)
+    read = s.omega > 0
+    np.testing.assert_array_equal(read, back.omega > 0)
+    np.testing.assert_allclose(back.omega[read], s.omega[read], rtol=1e-3)  # float16
+    np.testing.assert_allclose(back.s1[read] / back.omega[read], s.s1[read] / s.omega[read], rtol=2e-3)
+    assert b.nbytes == 22 + 8 * int(read.sum())
+
+
+def test_codec_round_trip_and_rejects_a_bad_body():
+    bl = [_block(1, 3, 0), _block(4, 1, 1)]
+    msg = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny,
+                         tuple(KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean,
+                                              b.var, b.cov_idx, b.cov) for b in bl))
+    payload = encode_kernel_stats(msg)
+    assert len(payload) == 38 + 6 + sum(b.nbytes for b in bl)
+    lim = DecodeLimits()
+    back = decode_kernel_stats(payload, lim)
+    assert back.sender_sysid == 2 and (back.nx, back.ny) == (G.nx, G.ny)
+    for b, m in zip(bl, back.blocks):
+        assert Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov).same(b)
+    assert isinstance(decode(payload, lim), KernelStatsMsg)
+    with pytest.raises(DecodeError):
+        decode_kernel_stats(payload[:-3] + b"\x00\x00\x00\x00", lim)  # body length disagrees
+    bad = bytearray(payload)
+    bad[38 + 6 + 22: 38 + 6 + 24] = (65535).to_bytes(2, "little")  # a cell index off the grid
+    with pytest.raises(DecodeError):
+        decode_kernel_stats(bytes(bad), lim)
+
+
+def test_pack_respects_the_budget_and_rotates_relays():
+    own = _block(1, 5, 0)
+    known = {o: _block(o, 2, 0) for o in (2, 3, 4, 5)}
+    size = own.nbytes + 2 * max(b.nbytes for b in known.values()) + 44
+    sent: dict[int, int] = {}
+    seen = set()
+    for k in range(1, 5):
+        out = pack(own, known, sent, size, 44)
+        assert out[0] is own and 44 + sum(b.nbytes for b in out) <= size
+        assert len(out) >= 3  # two relays always fit
+        for b in out:
+            sent[b.origin] = k
+        seen |= {b.origin for b in out[1:]}
+    assert seen == {2, 3, 4, 5}  # every origin gets relayed within a few messages
+    assert pack(own, known, {}, 44, 44) == [own]  # own always goes, even over budget
+
+
+def test_relay_through_a_chain_of_peers_counts_every_origin_once():
+    """Agents 1-2-3-4-5 in a line, each in range of its neighbours only. After enough exchange
+    rounds every agent's team statistics are the exact sum of the five origins' blocks, however
+    many times a block passed by."""
+    own = {a: _block(a, 1, 9, n_read=30) for a in range(1, 6)}
+    state = {a: {a: own[a]} for a in own}
+    for _ in range(6):
+        msgs = {a: dict(state[a]) for a in state}  # everyone sends what it knows (no budget here)
+        for a in state:
+            for nb in (a - 1, a + 1):
+                if nb in msgs:
+                    state[a] = join(state[a], msgs[nb])
+    want_om = sum(block_stats(b, G).omega for b in own.values())
+    want_cov = sum(block_coverage(b, G) for b in own.values())
+    for a, s in state.items():
+        assert set(s) == {1, 2, 3, 4, 5}
+        got = sum(block_stats(b, G).omega for b in s.values())
+        np.testing.assert_array_equal(got, want_om)
+        np.testing.assert_array_equal(sum(block_coverage(b, G) for b in s.values()), want_cov)
+    # a newer block of origin 1 replaces the old one everywhere, not on top of it
+    newer = _block(1, 2, 9, n_read=30)
+    state[1] = join(state[1], {1: newer})
+    for _ in range(6):
+        msgs = {a: dict(state[a]) for a in state}
+        for a in state:
+            for nb in (a - 1, a + 1):
+                if nb in msgs:
+                    state[a] = join(state[a], msgs[nb])
+    assert all(s[1].same(newer) for s in state.values())
