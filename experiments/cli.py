@@ -51,9 +51,18 @@ def cmd_run(argv: list[str]) -> int:
     p.add_argument("--method", default="d2oc", help=f"one of: {', '.join(method_names())}")
     p.add_argument("--out", default="runs/experiment", help="run folder to write")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--estimator", choices=("samples", "kernel"), default="samples",
+                   help="the map estimator of a D2OC method: the paper's sample map (default) or the "
+                        "kernel map with per-origin fusion (docs/ALGORITHM.md)")
     a = p.parse_args(argv)
     if a.method not in method_names():
         raise CliError(f"unknown method {a.method!r}; choose one of {', '.join(method_names())}")
+    if a.estimator == "kernel":
+        from .kernel_methods import KERNEL_METHODS
+        if a.method not in KERNEL_METHODS:
+            raise CliError(f"--estimator kernel: method {a.method!r} has no kernel variant "
+                           f"(one of: {', '.join(sorted(KERNEL_METHODS))})")
+        a.method = KERNEL_METHODS[a.method]
     sc = load_scenario(a.field, a.prior)
     mc = mission_config(a, a.method)
     r = run_mission(mc, sc, progress=not a.no_progress)

@@ -8,6 +8,9 @@ and the positions of its sources, built deterministically by name.
 | ``weak`` | 12 weak sources (rates 0.2–0.5) under a SSW wind | only 5 of them, each ~12 m off |
 | ``compact`` | one compact source (σ = 4 m) | a broad blob (σ = 25 m) 50 m away |
 | ``landfill`` | the shipped scenario (3 vents) | as shipped |
+| ``hidden`` | 2 plumes in the west and a strong compact source at (165, 40) | no uniform share: every prior point lies near the two plumes; the strong source is > 90 m from every prior point |
+
+``hidden`` is not in ``FIELD_NAMES`` (the default set of ``compare``); name it in ``--fields``.
 
 ``--fields`` also takes a path ``X.npz`` (a field file, optionally with ``sources_m`` (S, 2));
 its prior is ``X_prior.npz`` beside it when present, else a biased prior made from the field
@@ -103,7 +106,20 @@ def _landfill() -> tuple[Scenario, np.ndarray]:
     return build_landfill_scenario(), np.array([[s.x_m, s.y_m] for s in LANDFILL_SOURCES])
 
 
-_BUILDERS = {"plumes": _plumes, "ring": _ring, "weak": _weak, "compact": _compact, "landfill": _landfill}
+def _hidden() -> tuple[Scenario, np.ndarray]:
+    src = [PlumeSource(40.0, 60.0, 0.6), PlumeSource(55.0, 135.0, 0.5)]
+    cfg = PlumeConfig(wind_from_deg=200.0)
+    plumes = generate_plume_field(src, cfg)
+    spot = generate_gmm_field(np.array([[165.0, 40.0]]), np.array([np.eye(2) * 25.0]), np.array([1.0]))
+    d = np.asarray(plumes.density) / np.asarray(plumes.density).sum() + np.asarray(spot.density) / np.asarray(spot.density).sum()
+    field = make_field(d, plumes.extent)
+    wrong = generate_plume_field([PlumeSource(s.x_m + 8.0, s.y_m - 8.0, s.rate) for s in src], cfg)
+    prior = biased_prior(wrong, np.random.default_rng(106), uniform_fraction=0.0)
+    sc = Scenario("hidden", field, prior, default_start_positions(field, 16))
+    return sc, np.array([[s.x_m, s.y_m] for s in src] + [[165.0, 40.0]])
+
+
+_BUILDERS = {"plumes": _plumes, "ring": _ring, "weak": _weak, "compact": _compact, "landfill": _landfill, "hidden": _hidden}
 
 
 @lru_cache(maxsize=16)

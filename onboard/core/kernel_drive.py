@@ -4,7 +4,8 @@ coverage ledger kept on the cells, Stage B and Stage A on the points.
 Per step (docs/ALGORITHM.md, "D²OC on the kernel map"):
 
 1. the drive's target density on the cells, in the map's own scale:
-   t_c = mean_c / mean(mean) + κ · (1 − α_c)   (κ = ``explore_weight``: unread cells pull);
+   t_c = mean_c / mean(mean) + κ · (1 − α_c)   (κ = ``explore_weight``: unread cells pull;
+   mean(mean) is floored at a tenth of the sensor's noise std, so an empty map's noise stays small);
 2. the N_s points follow t by one weighted Lloyd iteration warm-started from the previous points
    (each cell belongs to its nearest point; a point moves to the t-weighted centroid of its cells;
    a point left without mass is re-seeded at the cell of largest distortion t·d²);
@@ -34,14 +35,15 @@ __all__ = ["DriveResult", "target_density", "lloyd_step", "lloyd", "drive_set", 
            "map_scale"]
 
 
-def map_scale(km: KernelMap) -> float:
-    """The map's own scale: its mean density over the area (relative units), never below a floor."""
-    return max(float(km.mean.mean()), 1e-9)
+def map_scale(km: KernelMap, kcfg: KernelConfig) -> float:
+    """The map's own scale: its mean density over the area (relative units), never below a tenth
+    of one reading's noise std (a map that weak holds no gas: its noise must not be blown up)."""
+    return max(float(km.mean.mean()), 0.1 * kcfg.sensor_noise_rel)
 
 
 def target_density(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
     """t_c = mean_c / mean(mean) + κ (1 − α_c)."""
-    return km.mean / map_scale(km) + kcfg.explore_weight * (1.0 - km.alpha)
+    return km.mean / map_scale(km, kcfg) + kcfg.explore_weight * (1.0 - km.alpha)
 
 
 def lloyd_step(points_m: np.ndarray, cells_m: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -125,7 +127,7 @@ def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage
     With ``labels`` (the partition of ``points_m`` from an earlier step) the points stay put this
     step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``)."""
     target = target_density(km, kcfg)
-    scale = map_scale(km)
+    scale = map_scale(km, kcfg)
     var_rel = km.var / (scale * scale)
     if labels is None:
         new_pts, lab = lloyd_step(points_m, g.centres, target)

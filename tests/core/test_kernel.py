@@ -106,3 +106,28 @@ def test_noise_creates_no_mass_unlike_the_running_mean():
     # and the mean of the noise is not biased upward: the unshrunk mean averages to ~0
     read = st.omega > 5
     assert abs(float(np.mean(m.raw_mean[read & far_k]))) < 0.01
+
+
+def test_exploration_pulls_the_agent_to_unread_cells():
+    """Half the area read (zero gas), the other half never read and the prior empty there: the
+    drive's target puts the unread half's mass in front of the agent, and its command heads there."""
+    from onboard.core import initial_agent
+    from onboard.core.kernel_drive import kernel_step, target_density
+
+    st = empty_stats(G)
+    rng = np.random.default_rng(5)
+    west = rng.uniform([0, 0], [100, 200], (20000, 2))
+    fold(st, G, KC, west, 0.15 * rng.normal(size=len(west)))
+    prior = prior_density(np.array([[50.0, 100.0]]), np.array([1.0]), G, KC, CFG.uniform_density)
+    m = estimate(st, prior, KC)
+    t = target_density(m, KC)
+    east = G.centres[:, 0] > 95
+    assert t[east].sum() > 0.95 * t.sum()   # the read, empty west holds almost no target mass
+    pts = rng.uniform(0, 200, (300, 2))
+    agent = initial_agent(1, [60.0, 100.0], CFG)
+    cmd = None
+    for _ in range(5):  # a few steps: the jerk limit ramps the command up
+        r = kernel_step(agent, pts, m, np.zeros(G.n_cells), G, CFG, KC)
+        agent, pts, cmd = r.agent, r.points_m, r.cmd_vel_m_s
+        assert r.centroid_m[0] > 100.0
+    assert cmd[0] > 0.5 and abs(cmd[1]) < cmd[0]

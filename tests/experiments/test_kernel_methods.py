@@ -1,0 +1,60 @@
+"""``d2oc-kernel`` in the in-process harness: it learns the map, its agents exchange per-origin
+kernel blocks through the range gate under the byte budget, and ``--estimator`` selects it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.cli import main as cli_main
+from experiments.fields import build_field
+from experiments.harness import MissionConfig, run_mission
+from experiments.team import MissionContext, make_team, method_names
+from onboard.core import D2ocConfig
+from onboard.kernel_policy import KernelD2ocPolicy
+
+pytestmark = pytest.mark.timeout(900)
+
+
+def test_registered():
+    assert "d2oc-kernel" in method_names()
+
+
+def test_short_mission_learns_the_map_and_exchanges_within_budget():
+    bf = build_field("compact")
+    budget = 20000
+    mc = MissionConfig(method="d2oc-kernel", n_agents=5, steps=300, seed=101, eval_every_steps=0,
+                       final_cell_m=4.0, options={"kernel_exchange": {"budget_bytes": budget}})
+    r = run_mission(mc, bf.scenario)
+    assert r.step_errors == 0
+    assert r.w2_map_final < 0.8 * r.w2_prior, (r.w2_map_final, r.w2_prior)
+    sent = r.extras["kernel_bytes_sent"]
+    msgs = r.extras["kernel_msgs_sent"]
+    assert msgs == [60] * 5  # one message every merge period (5 steps) per agent
+    assert all(b > 0 for b in sent)
+
+
+def test_blocks_relay_only_through_the_gate_and_fit_the_budget():
+    bf = build_field("compact")
+    sc = bf.scenario
+    cfg = D2ocConfig(n_agents=3)
+    # agents 1-2 12 m apart (in range), agent 3 far away
+    starts = np.array([[20.0, 20.0], [32.0, 20.0], [180.0, 180.0]])
+    ctx = MissionContext(cfg=cfg, prior_points_m=sc.prior.points_m, prior_weights=sc.prior.weights,
+                         start_positions_m=starts, seed=0,
+                         options={"kernel_exchange": {"budget_bytes": 4000}})
+    team = make_team("d2oc-kernel", ctx, 20)
+    from onboard.core import Readings
+    rng = np.random.default_rng(0)
+    for k in range(11):
+        frames = [Readings(p + rng.uniform(-8, 8, (16, 2)), np.full(16, 1e-5)) for p in starts]
+        team.command(k, 0.2 * k, starts, np.zeros((3, 2)), frames)
+    pols: list[KernelD2ocPolicy] = team.plan.policies
+    assert set(pols[0].known) == {2} and set(pols[1].known) == {1}
+    assert pols[2].known == {}
+    for p in pols:  # 3 messages each; own block alone is ~1.5 kB, so relays fit the 4 kB budget
+        assert p.msgs_sent == 3 and p.bytes_sent <= 3 * 4000
+
+
+def test_cli_estimator_flag_rejects_a_method_without_a_kernel_variant(capsys):
+    assert cli_main(["run", "--method", "lawnmower", "--estimator", "kernel", "--steps", "1"]) == 2
+    assert "no kernel variant" in capsys.readouterr().err
