@@ -46,6 +46,39 @@ def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
     return times
 
 
+def _kernel_step_times(steps: int, seed: int) -> dict[str, list[float]]:
+    """Time the kernel policy's step per agent inside a ``d2oc-kernel`` mission: ``sense`` (fold
+    the frame; every 5th step also quantize and encode the message) + ``act`` (join the received
+    blocks, estimate, Lloyd move, Stages B and A). "with_merge": steps that joined peer blocks."""
+    from onboard.kernel_policy import KernelD2ocPolicy
+    from experiments.harness import MissionConfig, run_mission
+    from sim_vehicle.world import load_scenario
+    times: dict[str, list[float]] = {"all": [], "with_merge": [], "no_merge": []}
+    o_sense, o_act = KernelD2ocPolicy.sense, KernelD2ocPolicy.act
+    pending: dict[int, float] = {}
+
+    def sense(self, *a, **kw):
+        t0 = time.perf_counter()
+        r = o_sense(self, *a, **kw)
+        pending[id(self)] = time.perf_counter() - t0
+        return r
+
+    def act(self, *a, **kw):
+        t0 = time.perf_counter()
+        mv = o_act(self, *a, **kw)
+        dt = time.perf_counter() - t0 + pending.pop(id(self), 0.0)
+        times["all"].append(dt)
+        times["with_merge" if mv.merged_peers else "no_merge"].append(dt)
+        return mv
+
+    KernelD2ocPolicy.sense, KernelD2ocPolicy.act = sense, act
+    try:
+        run_mission(MissionConfig(method="d2oc-kernel", steps=steps, seed=seed, evaluate=False), load_scenario())
+    finally:
+        KernelD2ocPolicy.sense, KernelD2ocPolicy.act = o_sense, o_act
+    return times
+
+
 def _pieces(repeats: int) -> dict[str, float]:
     from onboard.core import (D2ocConfig, Readings, coverage_update, derive, from_prior, merge,
                               renew, select_samples, support_areas)
@@ -89,6 +122,19 @@ def main(argv: list[str] | None = None) -> int:
     for k in ("all", "no_merge", "with_merge"):
         if t[k]:
             print(f"  {k:28s} {statistics.median(t[k]) * 1e3:8.3f} ms   (mean {statistics.mean(t[k]) * 1e3:.3f} ms, n={len(t[k])})")
+    k = _kernel_step_times(min(a.steps, 1500), 0)
+    print(f"kernel estimator's agent step inside a d2oc-kernel mission (median of {len(k['all'])}):")
+    for name in ("all", "no_merge", "with_merge"):
+        if k[name]:
+            print(f"  {name:28s} {statistics.median(k[name]) * 1e3:8.3f} ms   (mean {statistics.mean(k[name]) * 1e3:.3f} ms, n={len(k[name])})")
+    med = {n: statistics.median(v) for src in (("d2oc", t), ("kernel", k)) for n, v in
+           ((f"{src[0]}:{x}", src[1][x]) for x in src[1]) if v}
+    print("ratios (same run, same machine):")
+    print(f"  kernel step / today's step (median)        {med['kernel:all'] / med['d2oc:all']:6.2f}x")
+    if "d2oc:with_merge" in med and "d2oc:no_merge" in med:
+        print(f"  today: step with merge / without           {med['d2oc:with_merge'] / med['d2oc:no_merge']:6.2f}x")
+    if "kernel:with_merge" in med and "kernel:no_merge" in med:
+        print(f"  kernel: step with merge / without          {med['kernel:with_merge'] / med['kernel:no_merge']:6.2f}x")
     walls, steps_s = [], []
     for rep in range(a.repeats):
         w, s = _mission_wall("d2oc", a.steps, rep)

@@ -15,7 +15,8 @@ Per step (docs/ALGORITHM.md, "D²OC on the kernel map"):
    from the points; what it takes from point j is written back onto j's cells in proportion to
    their target mass, so when the points move the consumed coverage stays where it was flown;
 4. φ_j = μ_j + c1 σ_j² + c2 σ_v,j² with μ_j the mean target density of j's cells and σ_j² their mean
-   variance over the map's scale² (an unread cell: prior_var_rel); Stage A as in the core.
+   variance in the target's units (``drive_variance``: an unread cell scores prior_var_rel times
+   the map's peak², a read one its standard error²); Stage A as in the core.
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from .stage_a import control_input, limit_command, select_samples
 from .stage_b import coverage_update
 from .step import AgentState
 
-__all__ = ["DriveResult", "target_density", "lloyd_step", "lloyd", "drive_set", "kernel_step",
+__all__ = ["DriveResult", "target_density", "drive_variance", "lloyd_step", "lloyd", "drive_set", "kernel_step",
            "map_scale"]
 
 
@@ -39,6 +40,17 @@ def map_scale(km: KernelMap, kcfg: KernelConfig) -> float:
     """The map's own scale: its mean density over the area (relative units), never below a tenth
     of one reading's noise std (a map that weak holds no gas: its noise must not be blown up)."""
     return max(float(km.mean.mean()), 0.1 * kcfg.sensor_noise_rel)
+
+
+def drive_variance(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
+    """σ_c² in the target's units: a read cell's standard error² over the map's scale², an unread
+    cell's prior_var_rel times the map's peak² (the 99th percentile of mean / scale, at least 1),
+    so an unread point scores as high as the strongest gas the agent knows of, whatever the
+    field's strength (the rule that replaces an absolute σ_max)."""
+    scale = map_scale(km, kcfg)
+    peak = max(float(np.percentile(km.mean, 99.0)) / scale, 1.0)
+    read_part = np.maximum(km.var - (1.0 - km.alpha) * kcfg.prior_var_rel, 0.0) / (scale * scale)
+    return read_part + (1.0 - km.alpha) * kcfg.prior_var_rel * peak * peak
 
 
 def target_density(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
@@ -127,8 +139,7 @@ def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage
     With ``labels`` (the partition of ``points_m`` from an earlier step) the points stay put this
     step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``)."""
     target = target_density(km, kcfg)
-    scale = map_scale(km, kcfg)
-    var_rel = km.var / (scale * scale)
+    var_rel = drive_variance(km, kcfg)
     if labels is None:
         new_pts, lab = lloyd_step(points_m, g.centres, target)
     else:
