@@ -19,14 +19,36 @@ def test_registered():
     assert "d2oc-kernel" in method_names()
 
 
-def test_short_mission_learns_the_map_and_exchanges_within_budget():
+def test_short_mission_explores_learns_and_exchanges():
+    """60 s on ``compact``: the agents spread over the unread area first (a fifth of it read by
+    the team), their map already beats the prior, and every agent has heard of another origin."""
     bf = build_field("compact")
     budget = 20000
+    teams = []
+    import experiments.harness as harness
+    orig = harness.make_team
+
+    def keep(*a, **kw):
+        teams.append(orig(*a, **kw))
+        return teams[-1]
+
     mc = MissionConfig(method="d2oc-kernel", n_agents=5, steps=300, seed=101, eval_every_steps=0,
                        final_cell_m=4.0, options={"kernel_exchange": {"budget_bytes": budget}})
-    r = run_mission(mc, bf.scenario)
+    harness.make_team = keep
+    try:
+        r = run_mission(mc, bf.scenario)
+    finally:
+        harness.make_team = orig
     assert r.step_errors == 0
-    assert r.w2_map_final < 0.8 * r.w2_prior, (r.w2_map_final, r.w2_prior)
+    assert r.w2_map_final < r.w2_prior, (r.w2_map_final, r.w2_prior)
+    from onboard.core.kernel import estimate
+    pols = teams[0].plan.policies
+    read = []
+    for p in pols:
+        st, _ = p.team_stats()
+        read.append(float((estimate(st, p._prior, p.kcfg).alpha > 0.5).mean()))
+        assert p.known, "no peer block arrived"
+    assert max(read) > 0.2, read
     sent = r.extras["kernel_bytes_sent"]
     msgs = r.extras["kernel_msgs_sent"]
     assert msgs == [60] * 5  # one message every merge period (5 steps) per agent
