@@ -134,11 +134,18 @@ def empty_stats(g: KernelGrid) -> KernelStats:
     return KernelStats(z.copy(), z.copy(), z.copy())
 
 
+_STENCILS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _stencil(g: KernelGrid, cfg: KernelConfig) -> tuple[np.ndarray, np.ndarray]:
     r = cfg.cutoff_sigmas * cfg.kernel_m
-    kx, ky = int(math.ceil(r / g.dx)) + 1, int(math.ceil(r / g.dy)) + 1
-    ox, oy = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1))
-    return ox.ravel(), oy.ravel()
+    key = (g.dx, g.dy, r)
+    out = _STENCILS.get(key)
+    if out is None:
+        kx, ky = int(math.ceil(r / g.dx)) + 1, int(math.ceil(r / g.dy)) + 1
+        ox, oy = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1))
+        out = _STENCILS[key] = (ox.ravel(), oy.ravel())
+    return out
 
 
 def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,

@@ -80,3 +80,17 @@ def test_blocks_relay_only_through_the_gate_and_fit_the_budget():
 def test_cli_estimator_flag_rejects_a_method_without_a_kernel_variant(capsys):
     assert cli_main(["run", "--method", "lawnmower", "--estimator", "kernel", "--steps", "1"]) == 2
     assert "no kernel variant" in capsys.readouterr().err
+
+
+def test_hidden_field_prior_misses_the_strong_source():
+    """The benchmark field of issue 14: no uniform share in the prior, and its strong source (half
+    the truth's mass within 15 m) lies more than 50 m from every prior point."""
+    bf = build_field("hidden")
+    sc = bf.scenario
+    spot = bf.sources_m[-1]
+    assert np.hypot(*(sc.prior.points_m - spot).T).min() > 50.0
+    c, m = sc.field.cell_centers(), sc.field.cell_masses()
+    assert m[np.hypot(*(c - spot).T) < 15.0].sum() / m.sum() > 0.45
+    # the prior is drawn from the two plumes it knows only (no uniform share)
+    near = np.hypot(*(sc.prior.points_m[:, None, :] - bf.sources_m[None, :2, :]).transpose(2, 0, 1))
+    assert np.median(near.min(axis=1)) < 40.0
