@@ -1,0 +1,96 @@
+"""``d2oc-kernel`` in the in-process harness: it learns the map, its agents exchange per-origin
+kernel blocks through the range gate under the byte budget, and ``--estimator`` selects it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.cli import main as cli_main
+from experiments.fields import build_field
+from experiments.harness import MissionConfig, run_mission
+from experiments.team import MissionContext, make_team, method_names
+from onboard.core import D2ocConfig
+from onboard.kernel_policy import KernelD2ocPolicy
+
+pytestmark = pytest.mark.timeout(900)
+
+
+def test_registered():
+    assert "d2oc-kernel" in method_names()
+
+
+def test_short_mission_explores_learns_and_exchanges():
+    """60 s on ``compact``: the agents spread over the unread area first (a fifth of it read by
+    the team), their map already beats the prior, and every agent has heard of another origin."""
+    bf = build_field("compact")
+    budget = 20000
+    teams = []
+    import experiments.harness as harness
+    orig = harness.make_team
+
+    def keep(*a, **kw):
+        teams.append(orig(*a, **kw))
+        return teams[-1]
+
+    mc = MissionConfig(method="d2oc-kernel", n_agents=5, steps=300, seed=101, eval_every_steps=0,
+                       final_cell_m=4.0, options={"kernel_exchange": {"budget_bytes": budget}})
+    harness.make_team = keep
+    try:
+        r = run_mission(mc, bf.scenario)
+    finally:
+        harness.make_team = orig
+    assert r.step_errors == 0
+    assert r.w2_map_final < r.w2_prior, (r.w2_map_final, r.w2_prior)
+    from onboard.core.kernel import estimate
+    pols = teams[0].plan.policies
+    read = []
+    for p in pols:
+        st, _ = p.team_stats()
+        read.append(float((estimate(st, p._prior, p.kcfg).alpha > 0.5).mean()))
+        assert p.known, "no peer block arrived"
+    assert max(read) > 0.2, read
+    sent = r.extras["kernel_bytes_sent"]
+    msgs = r.extras["kernel_msgs_sent"]
+    assert msgs == [60] * 5  # one message every merge period (5 steps) per agent
+    assert all(b > 0 for b in sent)
+
+
+def test_blocks_relay_only_through_the_gate_and_fit_the_budget():
+    bf = build_field("compact")
+    sc = bf.scenario
+    cfg = D2ocConfig(n_agents=3)
+    # agents 1-2 12 m apart (in range), agent 3 far away
+    starts = np.array([[20.0, 20.0], [32.0, 20.0], [180.0, 180.0]])
+    ctx = MissionContext(cfg=cfg, prior_points_m=sc.prior.points_m, prior_weights=sc.prior.weights,
+                         start_positions_m=starts, seed=0,
+                         options={"kernel_exchange": {"budget_bytes": 4000}})
+    team = make_team("d2oc-kernel", ctx, 20)
+    from onboard.core import Readings
+    rng = np.random.default_rng(0)
+    for k in range(11):
+        frames = [Readings(p + rng.uniform(-8, 8, (16, 2)), np.full(16, 1e-5)) for p in starts]
+        team.command(k, 0.2 * k, starts, np.zeros((3, 2)), frames)
+    pols: list[KernelD2ocPolicy] = team.plan.policies
+    assert set(pols[0].known) == {2} and set(pols[1].known) == {1}
+    assert pols[2].known == {}
+    for p in pols:  # 3 messages each; own block alone is ~1.5 kB, so relays fit the 4 kB budget
+        assert p.msgs_sent == 3 and p.bytes_sent <= 3 * 4000
+
+
+def test_cli_estimator_flag_rejects_a_method_without_a_kernel_variant(capsys):
+    assert cli_main(["run", "--method", "lawnmower", "--estimator", "kernel", "--steps", "1"]) == 2
+    assert "no kernel variant" in capsys.readouterr().err
+
+
+def test_hidden_field_prior_misses_the_strong_source():
+    """The benchmark field of issue 14: no uniform share in the prior, and its strong source (half
+    the truth's mass within 15 m) lies more than 50 m from every prior point."""
+    bf = build_field("hidden")
+    sc = bf.scenario
+    spot = bf.sources_m[-1]
+    assert np.hypot(*(sc.prior.points_m - spot).T).min() > 50.0
+    c, m = sc.field.cell_centers(), sc.field.cell_masses()
+    assert m[np.hypot(*(c - spot).T) < 15.0].sum() / m.sum() > 0.45
+    # the prior is drawn from the two plumes it knows only (no uniform share)
+    near = np.hypot(*(sc.prior.points_m[:, None, :] - bf.sources_m[None, :2, :]).transpose(2, 0, 1))
+    assert np.median(near.min(axis=1)) < 40.0
