@@ -42,8 +42,14 @@ async def _run(cfg, field) -> int:
     finally:
         await server.close()
     st = server.status()
-    logging.getLogger("sim_vehicle").info("stopped at sim %.2f s after %.3f s wall (%.2fx), cpu %.3f s",
-                                          st["sim_time_s"], st["wall_s"], st["ratio"], st["cpu_s"])
+    logger = logging.getLogger("sim_vehicle")
+    logger.info("stopped at sim %.2f s after %.3f s wall (%.2fx), cpu %.3f s",
+                st["sim_time_s"], st["wall_s"], st["ratio"], st["cpu_s"])
+    ls = st["lockstep"]
+    if ls["on"]:
+        logger.info("lockstep: held %.2fx sim/wall since the clock started; %d periods, %d waits, %d re-sends, "
+                    "%d detaches, %d re-attaches; attached at the end %s", ls["sim_wall_ratio"], ls["periods"],
+                    ls["waits"], ls["resends"], ls["detaches"], ls["reattaches"], ls["attached"])
     return 0
 
 
