@@ -293,3 +293,28 @@ def test_t0_marker_replaces_the_initial_streamed_system_time():
     assert [m.get_type() for m in api].count("SYSTEM_TIME") == 1
     assert api[-1].get_type() == "SYSTEM_TIME" and api[-1].time_boot_ms == 0
     assert any(m.get_type() == "GAS_FOOTPRINT" for m in api)  # the t = 0 frame precedes the marker
+
+
+def test_ardupilot_marker_also_on_the_tcp_link():
+    core = make_core(1, "--autopilot", "ardupilot", "--tcp-base", "5760")
+    core.take_outgoing()
+    ms = core.step_period(0.2)
+    outs = [o for _, o in core.take_outgoing()]
+    for link in ("api", "tcp"):
+        mine = [o.msg for o in outs if o.link in (link, None)]
+        assert mine[-1].get_type() == "SYSTEM_TIME" and mine[-1].time_boot_ms == ms
+    assert not any(o.link == "gcs" and o.msg.get_type() == "SYSTEM_TIME" and o.msg.time_boot_ms == ms
+                   for o in outs)
+
+
+def test_server_config_checks_the_lockstep_period_against_the_physics_rate():
+    from dataclasses import replace
+    cfg, _ = config_from_args(build_parser().parse_args(["--n", "1", "--tcp-base", "0", "--lockstep"]))
+    assert cfg.lockstep == LockstepConfig()
+    with pytest.raises(ConfigError, match="whole number of physics ticks"):
+        replace(cfg, lockstep=LockstepConfig(period_s=0.25), sim=replace(cfg.sim, physics_rate_hz=50.0))
+    replace(cfg, lockstep=LockstepConfig(period_s=0.25), sim=replace(cfg.sim, physics_rate_hz=100.0))
+    with pytest.raises(ConfigError, match="LockstepConfig"):
+        replace(cfg, lockstep=0.2)
+    plain, _ = config_from_args(build_parser().parse_args(["--n", "1", "--tcp-base", "0"]))
+    assert plain.lockstep is None

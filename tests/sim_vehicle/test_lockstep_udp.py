@@ -10,6 +10,7 @@ the agents of vehicles 1 and 2 of a 3-vehicle sim.
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import socket
 import threading
@@ -42,16 +43,18 @@ def next_marker(c: MavClient, sysid: int, after_ms: int, timeout_s: float = 10.0
 
 class Answerer(threading.Thread):
     """A scripted agent for one vehicle: on each new marker T it sends what ``script(self, T_ms)``
-    returns, then answers T. From ``silent_from_ms`` on it neither answers nor sends. Records
+    returns, then answers T. From ``silent_from_ms`` (until ``resume_at_ms``) and from
+    ``stop_at_ms`` on it neither answers nor sends. Records
     LOCAL_POSITION_NED and GAS_FOOTPRINT payloads received after its first answer."""
 
     def __init__(self, offset: int, index: int, script=None, silent_from_ms: float = math.inf,
-                 stop_at_ms: float = math.inf, max_wall_s: float = 90.0):
+                 stop_at_ms: float = math.inf, max_wall_s: float = 90.0, resume_at_ms: float = math.inf):
         super().__init__(daemon=True, name=f"answerer-{index + 1}")
         self.c = client(offset, index)
         self.sysid = index + 1
         self.script = script or (lambda a, ms: [])
         self.silent_from_ms = silent_from_ms
+        self.resume_at_ms = resume_at_ms
         self.stop_at_ms = stop_at_ms
         self.max_wall_s = max_wall_s
         self.last_ms = -1
@@ -77,7 +80,7 @@ class Answerer(threading.Thread):
                     ms = m.time_boot_ms
                     if ms >= self.stop_at_ms:
                         self.done.set()
-                    if ms >= self.silent_from_ms or ms >= self.stop_at_ms:
+                    if self.silent_from_ms <= ms < self.resume_at_ms or ms >= self.stop_at_ms:
                         continue
                     if ms > self.last_ms:
                         self.last_ms = ms
@@ -168,10 +171,11 @@ def test_one_period_per_answer_never_past_an_unanswered_period(sim_factory):
         c2.close()
 
 
-def test_silent_vehicle_is_detached_and_its_failsafe_acts_in_sim_time(sim_factory):
+def test_silent_vehicle_is_detached_and_its_failsafe_acts_in_sim_time(sim_factory, caplog):
+    caplog.set_level(logging.INFO, logger="sim_vehicle.lockstep_task")
     st = sim_factory(3, OFFSET + 10, *LOCKSTEP, "--lockstep-grace-s", "1.0")
     a1 = Answerer(OFFSET + 10, 0, fly_script, stop_at_ms=12000)
-    a2 = Answerer(OFFSET + 10, 1, fly_script, silent_from_ms=6000)
+    a2 = Answerer(OFFSET + 10, 1, fly_script, silent_from_ms=6000, resume_at_ms=9000)
     for a in (a1, a2):
         a.start()
     try:
@@ -185,10 +189,20 @@ def test_silent_vehicle_is_detached_and_its_failsafe_acts_in_sim_time(sim_factor
         # left OFFBOARD (COM_OBL_RC_ACT 5 = Hold), however long the wall-clock grace took
         assert v2["mode"] == "HOLD" and v2["armed"]
         assert 6.8 <= v2["mode_since_s"] <= 6.9, v2["mode_since_s"]
-        ls = s["lockstep"]
-        assert ls["attached"] == [1] and ls["detaches"] == 1 and ls["reattaches"] == 0
         assert s["sim_time_s"] >= 12.0
         assert wall < 1.0 + 30.0  # the grace once, then the clock went on (a generous CI bound)
+        # vehicle 2's agent came back at T = 9 s: re-attached; vehicle 1's agent stopped at 12 s:
+        # detached after the grace, and the clock goes on with vehicle 2 alone
+        wait_or_fail(lambda: lockstep_status(st)["lockstep"]["detaches"] == 2, 20, "vehicle 1 detached")
+        ls = lockstep_status(st)["lockstep"]
+        assert ls["attached"] == [2] and ls["reattaches"] == 1 and ls["attaches"] == 2
+        t = lockstep_status(st)["sim_time_s"]
+        wait_or_fail(lambda: lockstep_status(st)["sim_time_s"] >= t + 2.0, 20, "the clock with vehicle 2 alone")
+        records = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "sim_vehicle.lockstep_task"]
+        assert any(lv == logging.WARNING and "sysid 2 detached" in m for lv, m in records), records
+        assert any(lv == logging.WARNING and "sysid 1 detached" in m for lv, m in records), records
+        assert any(lv == logging.INFO and "sysid 2 reattached" in m for lv, m in records), records
+        assert any(lv == logging.INFO and "sysid 1 attached" in m for lv, m in records), records
     finally:
         a1.halt()
         a2.halt()
