@@ -271,3 +271,42 @@ def test_same_seed_same_answers_byte_identical_telemetry(sim_factory):
     first = run_scripted(sim_factory, OFFSET + 30)
     second = run_scripted(sim_factory, OFFSET + 40)
     assert first == second
+
+
+def test_lockstep_process_status_over_the_control_channel():
+    import subprocess
+    import sys
+
+    from mavclient import GCS_IN, GCS_OUT
+    from sim_vehicle.control import control_request
+
+    off = OFFSET + 50
+    ctl = GCS_IN + off + 9
+    args = ["--lockstep", "--lockstep-expect", "1", "--n", "2", "--control-port", str(ctl), "--tcp-base", "0",
+            "--api-out-base", str(API_OUT + off), "--api-in-base", str(API_IN + off),
+            "--gcs-out", str(GCS_OUT + off), "--gcs-in-base", str(GCS_IN + off), "--log-level", "INFO"]
+    c = client(off, 0)
+    proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        t_ms = next_marker(c, 1, -1, timeout_s=30)
+        assert t_ms == 0
+        for _ in range(5):
+            answer(c, t_ms)
+            t_ms = next_marker(c, 1, t_ms)
+        st = control_request(ctl, {"op": "status"}, timeout_s=2.0)
+        assert st["ok"] and st["sim_time_s"] == pytest.approx(1.0)
+        ls = st["lockstep"]
+        assert ls["on"] and ls["started"] and ls["attached"] == [1] and ls["waiting_for"] == [1]
+        assert ls["period_s"] == 0.2 and ls["detaches"] == 0 and ls["periods"] == 5
+        assert control_request(ctl, {"op": "stop"})["ok"]
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0
+        assert "lockstep: vehicle sysid 1 attached" in err
+        assert "clock starts with 1 of 1 expected vehicles attached [1]" in err
+        assert "lockstep: held" in err and "5 periods" in err
+    finally:
+        c.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=5)
