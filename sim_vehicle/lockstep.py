@@ -34,6 +34,13 @@ def marker_ms(t_s: float) -> int:
     return int(round(t_s * 1000.0)) & 0xFFFFFFFF
 
 
+def is_period_end(time_boot_ms: int, period_s: float) -> bool:
+    """True when ``time_boot_ms`` is a multiple of the period (a SYSTEM_TIME there on the API link
+    is an end-of-period marker; one between period ends, from a faster stream, is not)."""
+    period_ms = int(round(period_s * 1000.0))
+    return period_ms > 0 and int(time_boot_ms) % period_ms == 0
+
+
 def ticks_per_period(period_s: float, physics_dt_s: float) -> int:
     """``period_s`` in physics ticks; ConfigError unless it is a whole number >= 1 of them."""
     ticks = period_s / physics_dt_s

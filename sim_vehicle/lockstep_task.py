@@ -2,8 +2,8 @@
 
 Used instead of the real-time clock when ``ServerConfig.lockstep`` is set (docs/SIM_VEHICLE.md,
 "Lockstep"). It never sleeps a fixed time in the hot path: after announcing T_k it waits on an
-``asyncio.Event`` that the receive path sets for every accepted datagram, with a timeout at the
-clock's next deadline (re-send, detach, end of the start hold). Messages that arrive while the
+``asyncio.Event`` that the receive path sets for every accepted datagram and a timer sets at the
+clock's next deadline (a re-send, a detach, the end of the start hold). Messages that arrive while the
 clock stands at T_k are handled at sim time T_k in arrival order (``SimCore.handle_inbox``);
 the next period is stepped once every attached vehicle has answered, and everything it produced
 is flushed at once, the marker last.
@@ -117,13 +117,17 @@ class LockstepTask:
                 srv._flush_vehicle(i)
 
     async def _wait(self, timeout_s: float) -> None:
+        """Wait until the receive path kicks the clock or ``timeout_s`` passes. (A timer sets
+        the same event: no ``asyncio.wait_for``, whose Python 3.11 version can turn a task
+        cancellation into a TimeoutError and so swallow the server's shutdown.)"""
         if timeout_s <= 0:
             await asyncio.sleep(0)
             return
+        timer = asyncio.get_running_loop().call_later(timeout_s, self.wake.set)
         try:
-            await asyncio.wait_for(self.wake.wait(), timeout_s)
-        except asyncio.TimeoutError:
-            pass
+            await self.wake.wait()
+        finally:
+            timer.cancel()
 
     def _log_start(self) -> None:
         srv, clk = self.server, self.clock

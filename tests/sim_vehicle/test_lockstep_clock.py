@@ -10,7 +10,8 @@ import pytest
 
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.errors import ConfigError
-from sim_vehicle.lockstep import RECENT_MARKERS, LockstepClock, LockstepConfig, marker_ms, ticks_per_period
+from sim_vehicle.lockstep import (RECENT_MARKERS, LockstepClock, LockstepConfig, is_period_end, marker_ms,
+                                  ticks_per_period)
 from sim_vehicle.simcore import SimCore, estimate_rng, sensor_rng
 
 
@@ -46,6 +47,11 @@ def test_expected_defaults_to_all_and_is_capped():
     assert LockstepConfig(expect=2).expected(5) == 2
     assert LockstepConfig(expect=9).expected(5) == 5
     assert LockstepConfig(expect=0).expected(5) == 0
+
+
+def test_is_period_end():
+    assert is_period_end(0, 0.2) and is_period_end(600, 0.2) and is_period_end(1000, 0.25)
+    assert not is_period_end(100, 0.2) and not is_period_end(1100, 0.2)
 
 
 def test_marker_ms_rounds_float_sim_time():

@@ -203,6 +203,11 @@ def test_silent_vehicle_is_detached_and_its_failsafe_acts_in_sim_time(sim_factor
         assert any(lv == logging.WARNING and "sysid 1 detached" in m for lv, m in records), records
         assert any(lv == logging.INFO and "sysid 2 reattached" in m for lv, m in records), records
         assert any(lv == logging.INFO and "sysid 1 attached" in m for lv, m in records), records
+        # shutdown while the clock waits (vehicle 2's agent gone too): prompt, sockets released
+        a2.halt()
+        t0 = time.monotonic()
+        st.stop(timeout_s=10.0)
+        assert not st._thread.is_alive() and time.monotonic() - t0 < 5.0
     finally:
         a1.halt()
         a2.halt()
