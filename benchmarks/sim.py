@@ -214,9 +214,9 @@ def lockstep_figure(n: int, sim_s: float, listeners: bool, period_s: float = 0.2
     # lockstep: from the clock's start (after every vehicle attached), as the simulator reports it
     ls_pps, rt_pps = ls["held_ratio"] / period_s, rt["ratio"] / period_s
     print(f"lockstep:  {ls_pps:8.1f} periods of {period_s:g} s per wall second (sim/wall {ls['held_ratio']:.1f}x), "
-          f"CPU {ls['cpu_s']:.2f} s, answerer CPU {ls['listener_cpu_s']:.2f} s")
+          f"simulator CPU {1000 * ls['cpu_s'] / ls['sim_s']:.1f} ms per sim s, answerer CPU {ls['listener_cpu_s']:.2f} s")
     print(f"real time: {rt_pps:8.1f} periods per wall second at --speedup 1000 (sim/wall {rt['ratio']:.1f}x), "
-          f"CPU {rt['cpu_s']:.2f} s")
+          f"simulator CPU {1000 * rt['cpu_s'] / rt['sim_s']:.1f} ms per sim s")
     print(f"lockstep / real-time max: {ls_pps / rt_pps:.2f}\n")
     return {"lockstep": ls, "realtime": rt}
 
