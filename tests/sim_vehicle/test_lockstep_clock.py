@@ -10,7 +10,8 @@ import pytest
 
 from sim_vehicle.cli import build_parser, config_from_args
 from sim_vehicle.errors import ConfigError
-from sim_vehicle.lockstep import RECENT_MARKERS, LockstepClock, LockstepConfig, marker_ms, ticks_per_period
+from sim_vehicle.lockstep import (RECENT_MARKERS, LockstepClock, LockstepConfig, is_period_end, marker_ms,
+                                  ticks_per_period)
 from sim_vehicle.simcore import SimCore, estimate_rng, sensor_rng
 
 
@@ -46,6 +47,11 @@ def test_expected_defaults_to_all_and_is_capped():
     assert LockstepConfig(expect=2).expected(5) == 2
     assert LockstepConfig(expect=9).expected(5) == 5
     assert LockstepConfig(expect=0).expected(5) == 0
+
+
+def test_is_period_end():
+    assert is_period_end(0, 0.2) and is_period_end(600, 0.2) and is_period_end(1000, 0.25)
+    assert not is_period_end(100, 0.2) and not is_period_end(1100, 0.2)
 
 
 def test_marker_ms_rounds_float_sim_time():
@@ -293,3 +299,28 @@ def test_t0_marker_replaces_the_initial_streamed_system_time():
     assert [m.get_type() for m in api].count("SYSTEM_TIME") == 1
     assert api[-1].get_type() == "SYSTEM_TIME" and api[-1].time_boot_ms == 0
     assert any(m.get_type() == "GAS_FOOTPRINT" for m in api)  # the t = 0 frame precedes the marker
+
+
+def test_ardupilot_marker_also_on_the_tcp_link():
+    core = make_core(1, "--autopilot", "ardupilot", "--tcp-base", "5760")
+    core.take_outgoing()
+    ms = core.step_period(0.2)
+    outs = [o for _, o in core.take_outgoing()]
+    for link in ("api", "tcp"):
+        mine = [o.msg for o in outs if o.link in (link, None)]
+        assert mine[-1].get_type() == "SYSTEM_TIME" and mine[-1].time_boot_ms == ms
+    assert not any(o.link == "gcs" and o.msg.get_type() == "SYSTEM_TIME" and o.msg.time_boot_ms == ms
+                   for o in outs)
+
+
+def test_server_config_checks_the_lockstep_period_against_the_physics_rate():
+    from dataclasses import replace
+    cfg, _ = config_from_args(build_parser().parse_args(["--n", "1", "--tcp-base", "0", "--lockstep"]))
+    assert cfg.lockstep == LockstepConfig()
+    with pytest.raises(ConfigError, match="whole number of physics ticks"):
+        replace(cfg, lockstep=LockstepConfig(period_s=0.25), sim=replace(cfg.sim, physics_rate_hz=50.0))
+    replace(cfg, lockstep=LockstepConfig(period_s=0.25), sim=replace(cfg.sim, physics_rate_hz=100.0))
+    with pytest.raises(ConfigError, match="LockstepConfig"):
+        replace(cfg, lockstep=0.2)
+    plain, _ = config_from_args(build_parser().parse_args(["--n", "1", "--tcp-base", "0"]))
+    assert plain.lockstep is None
