@@ -7,6 +7,7 @@ flags in one process) bit for bit."""
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -53,7 +54,7 @@ def test_networked_lockstep_d2oc_ai_mission_improves_the_map_and_equals_in_proce
     procs.start("seed", ["-m", "comms", "seed", "--listen", mc.zenoh_endpoint, "--duration-s", "800"])
     procs.start("sim", sim_argv(sys.executable, mc, field_path, [])[1:] + ["--lockstep", "--log-level", "INFO"])
     agents = {s: procs.start(f"agent{s}", agent_argv(sys.executable, mc, s, prior_path, net, [], [])[1:]
-                             + ["--lockstep"]) for s in (1, 2)}
+                             + ["--lockstep", "--log-level", "INFO"]) for s in (1, 2)}
     for s, p in agents.items():
         assert p.wait(600) == 0, procs.log(f"agent{s}")[-3000:] + procs.log("sim")[-2000:]
     runs = {s: read_run(net / "agents" / f"agent{s}") for s in (1, 2)}
@@ -65,7 +66,12 @@ def test_networked_lockstep_d2oc_ai_mission_improves_the_map_and_equals_in_proce
         assert sm["counters"]["mission"]["step_errors"] == 0 and sm["mlp_loss"]
         waits = sm["counters"]["exchange_waits"]
         assert waits["rounds"] > 0 and waits["timed_out"] == 0, waits  # every exchange complete, no grace spent
-    assert "detached" not in procs.log("sim")
+    # no vehicle was detached before its agent had finished (an exiting agent is detached after
+    # the simulator's grace: that is the only detach allowed)
+    for line in procs.log("sim").splitlines():
+        m = re.search(r"vehicle sysid (\d) detached: no answer for T=([\d.]+) s", line)
+        if m:
+            assert float(m.group(2)) > sums[int(m.group(1))]["trajectory_times_s"][-1] + 2.0, line
     # the map improved on the prior by the stated margin
     sc = load_scenario(field_path, prior_path)
     truth = grid_measure(sc.field, 2.0)
