@@ -6,10 +6,11 @@ real connection. ``tick`` is ``begin_tick`` (feed, sequence, sense + share of a 
 then ``end_tick`` (act, setpoint, status, what to send), so an in-memory harness can let every
 agent share before any agent acts; in lockstep (``--lockstep``, ``onboard.lockstep``) ``run``
 ticks only at the simulator's end-of-period markers, on vehicle time, and ``end_tick`` first
-waits (bounded) for the peers' sets of an exchange step. Paced on vehicle time: one D²OC step per Δt of the vehicle's clock, setpoints
-at ``setpoint_rate_hz`` of vehicle time, status at ``status_rate_hz``. Nothing in the loop waits
-on the network: transports' ``put`` only queues, command/sample handlers only append to bounded
-queues, the run folder is written once at exit (every exit path).
+waits (bounded) for the peers' sets of an exchange step. Paced on vehicle time: one D²OC step
+per Δt of the vehicle's clock, setpoints at ``setpoint_rate_hz`` of vehicle time, status at
+``status_rate_hz``. Nothing in the loop waits on the network (but that bounded exchange wait):
+transports' ``put`` only queues, command/sample handlers only append to bounded queues, the run
+folder is written once at exit (every exit path).
 """
 from __future__ import annotations
 
@@ -136,7 +137,7 @@ class Agent:
         self.exit_reason = ""
         self.started_wall = time.monotonic()
         self._saved = False
-        self._tick: tuple[float, float, Phase, bool] | None = None  # (now, t, phase, stepping) until end_tick
+        self._tick: tuple | None = None  # (now, t, FlightOutput, stepping) from begin_tick to end_tick
         self.lockstep_gate: MarkerGate | None = None
         self._lockstep_silent = ""
 

@@ -22,8 +22,11 @@ ZENOH_PORT = 17511
 STEPS = 120
 MARGIN = 0.6
 """Team map below MARGIN x the prior's exact W2 (in-process reference: 48.07 m -> 15.43 m)."""
-PORT_OFFSET = 20000
-"""The launcher's port plan + 20000 = the onboard tests' ports (API 34540/34580, GCS 34550/38570)."""
+PORT_OFFSET = 21000
+"""The launcher's port plan + 21000 (API 35540/35580, GCS 35550/39570, control 35599): ports of
+this test alone. With the onboard tests' shared ports (+20000) a first run stalled, most likely as another
+test's agent bound the same UDP port meanwhile (udpin binds with SO_REUSEADDR, so the newer socket
+takes the datagrams): both agents got no marker for 15 s and the watchdog ended them, exit 3."""
 
 
 def _scenario(tmp_path: Path) -> Path:
