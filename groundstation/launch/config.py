@@ -15,9 +15,10 @@ from ..errors import ConfigError
 __all__ = ["Fault", "MissionConfig", "MissionPorts", "parse_kill", "parse_outage"]
 
 FAULT_KINDS = ("kill_agent", "link_outage")
-LOCKSTEP_MIN_SPEEDUP = 2.0
-"""The slowest held speedup the default wall-time bound allows a lockstep mission (a loaded
-2-core machine held well above it; see README)."""
+LOCKSTEP_MIN_SPEEDUP = 0.5
+"""The slowest held speedup the default wall-time bound allows a lockstep mission: a lockstep
+clock runs as fast as the agents answer, so a shared, busy 2-core machine holds ~1x (measured:
+5 d2oc-ai agents held about 1x with a load average of 14 from other jobs; see README)."""
 
 
 @dataclass(frozen=True)

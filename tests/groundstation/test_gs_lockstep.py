@@ -59,7 +59,7 @@ def test_graces_must_be_positive(kw):
 
 
 def test_wall_bound_in_lockstep_does_not_trust_the_speedup():
-    assert MissionConfig(steps=3000, speedup=1000.0).wall_bound_s == pytest.approx(600 / 2 + 120)
+    assert MissionConfig(steps=3000, speedup=1000.0).wall_bound_s == pytest.approx(600 / 0.5 + 120)
     assert MissionConfig(steps=3000, speedup=6.0, lockstep=False).wall_bound_s == pytest.approx(3 * 100 + 120)
     assert MissionConfig(timeout_s=50.0).wall_bound_s == 50.0
 
