@@ -239,3 +239,12 @@ def test_fence_polygon_sources_in_order():
     assert np.allclose(e7_to_local_polygon(e7, REF, (0.0, 0.0)), local, atol=0.02)
     deg = ((40.579, -74.19), (40.579, -74.1876), (40.5808, -74.1876))
     assert fence_polygons(NS(**dict(base, fence_polygon_deg=deg)))["fence_vertices_e7"] == tuple(grow_deg_polygon_e7(deg, 10.0))
+
+
+def test_without_home_position_the_fence_cannot_be_placed_and_the_agent_does_not_arm():
+    from sensor_world import run_agent
+    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=50, n_agents=1))
+    code, _ = run_agent(w, max_s=60.0, drop_in={"HOME_POSITION"})
+    a = w.agents[0]
+    assert code == 1 and a.flight.phase == Phase.FAILED and not w.vehicle().armed
+    assert a.flight.reason.startswith("no HOME_POSITION with lat/lon from the vehicle: cannot place the geofence")

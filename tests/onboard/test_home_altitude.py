@@ -13,9 +13,9 @@ from sensor_world import run_agent
 pytestmark = pytest.mark.timeout(120)
 
 
-def _fly(caplog, **run_kw):
+def _fly(caplog, fence: bool = True, **run_kw):
     caplog.set_level(logging.WARNING, logger="onboard.flight")
-    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=2000, n_agents=1))
+    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=2000, n_agents=1, fence=fence))
     alts, above_home = [], []
 
     def hook(conn):
@@ -40,6 +40,8 @@ def test_mission_altitude_is_above_home(caplog):
 
 
 def test_without_home_position_the_origin_is_used_with_one_warning(caplog):
-    alts, _, warnings = _fly(caplog, drop_in={"HOME_POSITION"})
+    # without HOME_POSITION the geofence cannot be placed on the globe (the agent refuses to arm,
+    # tests/onboard/test_fence_upload.py): this flight is a --no-fence bench flight
+    alts, _, warnings = _fly(caplog, fence=False, drop_in={"HOME_POSITION"})
     assert len(alts) > 100 and np.all(np.abs(alts - 10.0) < 0.5)
     assert len(warnings) == 1 and "holding altitude above its local origin" in warnings[0]
