@@ -219,11 +219,14 @@ def _no_process_left(out: Path, zenoh: int) -> None:
     assert str(out) not in ps and f"127.0.0.1:{zenoh}" not in ps, "a mission process outlived the launcher"
 
 
-# 2 agents x 300 steps (60 s of vehicle time) of d2oc-ai, seed 3. Measured on the 2-core dev
-# machine: final team W2 23.30 m against the prior's 35.38 m (-34 %), the same to the bit as the
-# in-process reference (experiments.vehicles). The bound asks for at least IMPROVE_MIN of
-# improvement: a lost map, MLPs that never ran or a swarm that never flew stays near the prior.
-STEPS, SEED, IMPROVE_MIN = 300, 3, 0.25
+# 2 agents x 300 steps (60 s of vehicle time) of d2oc-ai, seed 3. Measured (python -m experiments
+# vehicles --n 2 --steps 300 --seed 3, the in-process reference this mission equals to the bit):
+# final team W2 31.15 m against the prior's 35.38 m (-12 %) since the agents upload the geofence
+# before arming (the mission starts 2.6 s of sim time later, other noise draws); 23.30 m (-34 %)
+# without that phase. So short missions spread by several metres from one start to the next; the
+# bound asks for IMPROVE_MIN = 8 % of improvement, under both: a lost map, MLPs that never ran or
+# a swarm that never flew stays near the prior.
+STEPS, SEED, IMPROVE_MIN = 300, 3, 0.08
 
 
 @pytest.mark.timeout(600)

@@ -67,9 +67,11 @@ def fly(vehicle_kw, mission_frame: bool, seed: int = 0) -> tuple[float, MemWorld
 def test_two_ekf_origins_40_m_apart_map_like_one_shared_origin():
     w2_shared, ws = fly(SHARED, mission_frame=True)
     w2_apart, wa = fly(APART, mission_frame=True)
-    # every agent knows where it is in the mission frame (= the field frame here), to the mm
+    # every agent knows where it is in the mission frame (= the field frame here): to the cm, plus
+    # how far the vehicle moved since its last LOCAL_POSITION_NED (the agent asks for 20 Hz)
     for a, v in zip(wa.agents, wa.core.vehicles):
-        np.testing.assert_allclose(a._pos_m[:2], v.est_pos[:2], atol=0.01)
+        lag_m = float(np.linalg.norm(v.est_vel[:2])) / 20.0
+        assert float(np.linalg.norm(a._pos_m[:2] - v.est_pos[:2])) <= lag_m + 0.01, (a._pos_m, v.est_pos, lag_m)
     origins = [a.framing.frame.check().ekf_origin_mission_m for a in wa.agents]
     assert math.dist(origins[0][:2], origins[1][:2]) == pytest.approx(40.0, abs=0.05)
     assert abs(w2_apart - w2_shared) <= W2_SPREAD_M, (w2_apart, w2_shared)
