@@ -81,7 +81,12 @@ def test_onboard_landfill_file_equals_flags():
     flags = ["--sysid", "3", "--agents", "5", "--domain", "0", "200", "0", "200", "--fence-margin-m", "5",
              "--n-samples", "300", "--steps", "3000", "--dt", "0.2", "--end-action", "land",
              "--prior", LANDFILL_PRIOR, "--takeoff-alt", "10"]
-    assert _agent(["--sysid", "3", "--mission", LANDFILL]) == _agent(flags)
+    from_file = _agent(["--sysid", "3", "--mission", LANDFILL])
+    # the file also gives the mission frame (its origin and survey polygon; no flag gives the polygon)
+    m = load_mission(Path(LANDFILL))
+    assert from_file.mission_frame.origin == m.origin
+    np.testing.assert_allclose(from_file.mission_frame.area_m, m.area.vertices_m, atol=1e-9)
+    assert replace(from_file, mission_frame=None) == _agent(flags)
 
 
 def test_onboard_polygon_file_equals_flags(north):
@@ -93,7 +98,8 @@ def test_onboard_polygon_file_equals_flags(north):
              "--prior", str(prior), "--takeoff-alt", "15"]
     from_file = _agent(["--sysid", "2", "--mission", str(north)])
     assert from_file.domain_m == pytest.approx(tuple(dom), abs=1e-9)
-    assert from_file == replace(_agent(flags), domain_m=from_file.domain_m)
+    assert from_file.mission_frame.origin == load_mission(north).origin
+    assert replace(from_file, mission_frame=None) == replace(_agent(flags), domain_m=from_file.domain_m)
     with np.load(prior) as z:      # "uniform": N_s equal weights over the polygon
         pts, w = z["points"], z["weights"]
     from comms.polygon import contains
