@@ -77,13 +77,13 @@ class LinkSigning:
             for r, n in old.counts.items():
                 self.verifier.counts[r] = self.verifier.counts.get(r, 0) + n
         for mav, link_id in self._attached:
-            setup_signing(mav, key, link_id, self.clock(), self.store)
+            setup_signing(mav, key, link_id, self.clock(), self.store, clock=self.clock)
 
     def attach(self, mav, link_id: int = 0) -> None:
         """Sign what ``mav`` (a pymavlink MAVLink object) packs, now and after any rekey."""
         self._attached.append((mav, int(link_id)))
         if self.verifier is not None:
-            setup_signing(mav, self.verifier.key, link_id, self.clock(), self.store)
+            setup_signing(mav, self.verifier.key, link_id, self.clock(), self.store, clock=self.clock)
 
     def save_timestamps(self) -> None:
         """Persist the newest outgoing timestamp (call on shutdown when a store is set)."""

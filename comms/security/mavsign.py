@@ -33,7 +33,7 @@ import struct
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 __all__ = ["MAVLINK_EPOCH_UNIX_S", "Reason", "SignatureVerifier", "TimestampStore", "Verdict",
            "VerifierConfig", "frame_is_signed", "frames_signed", "mavlink_timestamp", "message_is_signed",
@@ -288,11 +288,37 @@ class TimestampStore:
             log.warning("cannot persist the signing timestamp to %s: %s", self.path, exc)
 
 
-def setup_signing(mav, key: bytes, link_id: int, now_s: float, store: TimestampStore | None = None) -> None:
+_CLOCKED: dict[type, type] = {}
+
+
+def _follow_clock(signing, clock: Callable[[], float]) -> None:
+    """Make ``signing.timestamp`` (pymavlink's, bumped by 1 = 10 us per frame sent) never lag
+    ``clock``: each frame gets max(last + 1, now), as the MAVLink signing spec and PX4 do. Without
+    it a sender of fewer than 100000 frames/s drifts behind the wall clock (a simulator after 16 min:
+    985 s behind), and a receiver that starts later rejects its streams as stale."""
+    base = type(signing)
+    if base not in _CLOCKED and not getattr(base, "_follows_clock", False):
+        def _get(self):
+            return max(self._ts, mavlink_timestamp(self._clock()))
+
+        def _set(self, v):
+            self._ts = int(v)
+        _CLOCKED[base] = type(f"Clocked{base.__name__}", (base,),
+                              {"timestamp": property(_get, _set), "_follows_clock": True})
+    ts = int(signing.__dict__.get("timestamp", getattr(signing, "_ts", 0)))
+    if not getattr(base, "_follows_clock", False):
+        signing.__class__ = _CLOCKED[base]
+    signing._clock = clock
+    signing._ts = ts
+
+
+def setup_signing(mav, key: bytes, link_id: int, now_s: float, store: TimestampStore | None = None,
+                  clock: Callable[[], float] | None = None) -> None:
     """Sign every frame ``mav`` (a pymavlink MAVLink object) sends with ``key`` on ``link_id``.
 
     Only the sending half of pymavlink's signing is enabled: the receive-side check stays ours
-    (``SignatureVerifier``). The first timestamp is max(now, persisted + 1).
+    (``SignatureVerifier``). The first timestamp is max(now, persisted + 1); with ``clock`` (Unix
+    seconds) every later one is max(last + 1, clock()), so the stream never falls behind time.
     """
     if len(key) != 32:
         raise ValueError("signing key must be 32 bytes")
@@ -303,6 +329,8 @@ def setup_signing(mav, key: bytes, link_id: int, now_s: float, store: TimestampS
         start = max(start, store.load() + 1)
     mav.signing.secret_key = bytes(key)
     mav.signing.link_id = int(link_id)
+    if clock is not None:
+        _follow_clock(mav.signing, clock)
     mav.signing.timestamp = start
     mav.signing.sign_outgoing = True
     # pymavlink checks incoming signatures itself when secret_key is set; accept everything there

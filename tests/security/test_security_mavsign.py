@@ -210,3 +210,31 @@ def test_fuzz_arbitrary_bytes_never_raise_or_pass(data, prefix):
 def test_fuzz_seeded_run_of_at_least_40k_frames():
     n = _run_fuzz(12345, 3000)
     assert n >= 40_000, n
+
+
+def test_a_slow_sender_never_falls_behind_its_clock():
+    """pymavlink adds 1 (10 us) per frame sent: a sender of a few hundred frames a second drifted
+    985 s behind the wall clock in 16 min (found on a signed simulator), and a receiver started
+    later rejected it as stale. With a clock, each frame gets max(last + 1, now)."""
+    t = [NOW]
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    setup_signing(mav, KEY, 0, NOW, clock=lambda: t[0])
+    stamps = []
+    for _ in range(5):
+        t[0] += 10.0  # ten seconds between frames: far more than 1 tick per frame
+        stamps.append(mav.signing.timestamp)
+        mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)
+    assert stamps == [mavlink_timestamp(NOW + 10.0 * (i + 1)) for i in range(5)]
+    # a burst within one clock tick still counts up by one per frame (no replayed timestamp)
+    before = mav.signing.timestamp
+    for _ in range(3):
+        mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)
+    assert mav.signing.timestamp == before + 3
+    # and a receiver that starts now accepts the stream (not stale)
+    assert SignatureVerifier(KEY).verify(_cmd(mav), t[0]).reason == Reason.SIGNED_OK
+    # without a clock (the old behaviour) the same sender is 50 s behind and stale 10 s later
+    old = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    setup_signing(old, KEY, 0, NOW)
+    for _ in range(5):
+        old.heartbeat_encode(6, 8, 0, 0, 0).pack(old)
+    assert SignatureVerifier(KEY).verify(_cmd(old), NOW + 70.0).reason == Reason.STALE_STREAM
