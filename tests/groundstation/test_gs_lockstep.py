@@ -121,7 +121,7 @@ def test_outcome_lines_tell_the_story_in_mission_time():
         "agent1 finished all 300 steps (exit code 0)",
         "agent2 did not finish: ?/300 steps, exit code -9"]
     no_log = outcome_lines(w, events, agents, 300, 20.0)
-    assert "at mission time 14.0 s (seen by the status poll" in no_log[1]
+    assert any("detached by the lockstep clock at mission time 14.0 s (seen by the status poll" in x for x in no_log)
 
 
 def test_outcome_stops_following_a_vehicle_once_its_agent_answers_again():
@@ -274,10 +274,6 @@ def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_ti
                                    offset=30100, zenoh=17861, http=18095)
     assert rc == 0, text[-3000:]
     assert "[mission] report:" in text and "agents up" in text
-    # bounded: 30 s of mission, one 2 s wall grace for the dead agent and one for the outage, plus
-    # start-up, landing and the report; measured 115 s of wall time for the whole command on the
-    # 2-core dev machine with a load average of 11 from other jobs (63 s of it in the launcher)
-    assert wall_s < 200, wall_s
     s = json.loads((out / "summary.json").read_text())
     texts = [e["text"] for e in s["events"]]
     kill = next(e for e in s["events"] if "agent 2 killed" in e["text"])
@@ -314,6 +310,10 @@ def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_ti
     assert (out / "figures" / "w2.png").is_file() and (out / "mavlink.tlog").stat().st_size > 10_000
     assert (out / "agents" / "agent1" / "summary.json").is_file()
     _no_process_left(out, 17861)
+    # bounded: 30 s of mission, one 2 s wall grace for the dead agent and one for the outage, plus
+    # start-up, landing and the report's exact W2s; measured for the whole command on the 2-core
+    # dev machine shared with other jobs: 115 s at a load average of 11, 220 s at about 20
+    assert wall_s < 280, wall_s
 
 
 def test_a_held_lockstep_clock_flags_no_vehicle_stale_but_a_silent_one_still_is():
