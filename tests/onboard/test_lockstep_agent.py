@@ -170,12 +170,13 @@ def test_answers_every_marker_after_its_setpoint_and_steps_once_per_period_on_ma
     agent = _agent()
     code = agent.run(sim, threading.Event())
     assert code == 0 and agent.flight.phase.value == "done", agent.exit_reason
-    # every marker answered with its own time, in order; T = 0 twice (the streamed SYSTEM_TIME of
-    # T = 0, then the marker: the agent attaches there without a tick), every later one once
+    # every marker answered with its own time, in order, every one once; T = 0 is where the agent
+    # attaches without a tick (answered twice if the T = 0 burst also carries a streamed SYSTEM_TIME)
     markers = [m for m, _ in sim.answers]
-    assert [a for _, a in sim.answers] == markers and markers[:4] == [0, 0, 200, 400]
-    assert all(b - a == 200 for a, b in zip(markers[1:], markers[2:]))
-    assert sim.sent[0] == [] and sim.sent[1] == []  # nothing but the answer before the first tick
+    n0 = markers.count(0)
+    assert [a for _, a in sim.answers] == markers and n0 in (1, 2) and markers[n0:n0 + 2] == [200, 400]
+    assert all(b - a == 200 for a, b in zip(markers[n0 - 1:], markers[n0:]))
+    assert all(batch == [] for batch in sim.sent[:n0])  # nothing but the answer before the first tick
     # the answer is the last thing of each tick; setpoints carry the vehicle time they were computed at
     sp = [(ms, m) for ms, batch in zip(markers, sim.sent) for m in batch
           if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
@@ -184,7 +185,7 @@ def test_answers_every_marker_after_its_setpoint_and_steps_once_per_period_on_ma
     times_ms = [round(t * 1000) for t in agent.mission.times_s]
     assert len(times_ms) == 40 and all(t in markers for t in times_ms)
     assert np.all(np.diff(times_ms) == 200)
-    assert agent.lockstep_gate.counters["repeats"] == 1
+    assert agent.lockstep_gate.counters["repeats"] == n0 - 1
 
 
 def test_duplicate_markers_are_answered_again_and_change_nothing():
