@@ -5,9 +5,11 @@ Pure numpy. A polygon is an (N, 2) array of vertices (x east, y north), N >= 3, 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["signed_area_m2", "self_intersection", "contains", "distance_to_polygon_m",
+__all__ = ["signed_distance_m", "signed_area_m2", "self_intersection", "contains", "distance_to_polygon_m",
            "bounding_domain"]
 
 
@@ -85,3 +87,28 @@ def bounding_domain(poly: np.ndarray) -> tuple[float, float, float, float]:
     """(xmin, xmax, ymin, ymax) of the vertices."""
     return (float(poly[:, 0].min()), float(poly[:, 0].max()),
             float(poly[:, 1].min()), float(poly[:, 1].max()))
+
+
+def signed_distance_m(poly: np.ndarray, xy) -> float:
+    """Distance of a point to the polygon's boundary: negative inside, positive outside (m).
+
+    Plain Python over the edges (the physics loop calls it a few times per vehicle and tick;
+    numpy's per-call overhead dominates for a handful of vertices); agrees with
+    :func:`distance_to_polygon_m` (the fence code of sim_vehicle and onboard both use it)."""
+    px, py = float(xy[0]), float(xy[1])
+    pts = poly.tolist() if isinstance(poly, np.ndarray) else poly
+    n = len(pts)
+    best = math.inf
+    inside = False
+    for i in range(n):
+        ax, ay = pts[i]
+        bx, by = pts[(i + 1) % n]
+        if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
+            inside = not inside
+        dx, dy = bx - ax, by - ay
+        ll = dx * dx + dy * dy
+        t = 0.0 if ll <= 0 else min(max(((px - ax) * dx + (py - ay) * dy) / ll, 0.0), 1.0)
+        ex, ey = ax + t * dx - px, ay + t * dy - py
+        best = min(best, ex * ex + ey * ey)
+    d = math.sqrt(best)
+    return -d if inside else d

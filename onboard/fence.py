@@ -28,6 +28,7 @@ import numpy as np
 from comms.dialect import load_mavlink
 from comms.geodesy import Geodetic, enu_to_geodetic, geodetic_to_enu
 from comms.mavlink.enums import MAV_COMP_ID_ONBOARD_COMPUTER
+from comms.polygon import signed_distance_m
 
 __all__ = ["fence_polygons", "grow_deg_polygon_e7", "grow_polygon_m", "local_polygon_to_e7", "e7_to_local_polygon", "FenceUploadConfig",
            "FenceUpload", "fence_params", "FENCE_ACTIONS", "FenceWatch", "signed_distance_m"]
@@ -123,23 +124,6 @@ def e7_to_local_polygon(vertices_e7, ref: Geodetic, ref_local_m) -> np.ndarray:
     return enu[:, :2] + np.asarray(ref_local_m, dtype=float)[:2]
 
 
-def signed_distance_m(poly: np.ndarray, xy) -> float:
-    """Distance of a point to the polygon's boundary: negative inside, positive outside (m)."""
-    px, py = float(xy[0]), float(xy[1])
-    pts = np.asarray(poly, dtype=float).tolist()
-    n, best, inside = len(pts), math.inf, False
-    for i in range(n):
-        ax, ay = pts[i]
-        bx, by = pts[(i + 1) % n]
-        if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
-            inside = not inside
-        dx, dy = bx - ax, by - ay
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll <= 0 else min(max(((px - ax) * dx + (py - ay) * dy) / ll, 0.0), 1.0)
-        ex, ey = ax + t * dx - px, ay + t * dy - py
-        best = min(best, ex * ex + ey * ey)
-    d = math.sqrt(best)
-    return -d if inside else d
 
 
 # ---------------------------------------------------------------------- the transfer

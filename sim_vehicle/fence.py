@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from comms.polygon import signed_distance_m
+
 from .common import Out, mavlink
 from .geo import GeoOrigin
 
@@ -233,31 +235,6 @@ def polygon_field_m(vertices: tuple[FenceVertex, ...], origin: GeoOrigin) -> np.
         return None
     pts = [origin.to_local(v.lat_e7 / 1e7, v.lon_e7 / 1e7, origin.alt_m)[:2] for v in vertices]
     return np.asarray(pts, dtype=float)
-
-
-def signed_distance_m(poly: np.ndarray, xy) -> float:
-    """Distance of a point to the polygon's boundary: negative inside, positive outside (m).
-
-    Plain Python over the edges (the physics loop calls it a few times per vehicle and tick;
-    numpy's per-call overhead dominates for a handful of vertices); agrees with
-    ``comms.polygon.distance_to_polygon_m``."""
-    px, py = float(xy[0]), float(xy[1])
-    pts = poly.tolist() if isinstance(poly, np.ndarray) else poly
-    n = len(pts)
-    best = math.inf
-    inside = False
-    for i in range(n):
-        ax, ay = pts[i]
-        bx, by = pts[(i + 1) % n]
-        if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
-            inside = not inside
-        dx, dy = bx - ax, by - ay
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll <= 0 else min(max(((px - ax) * dx + (py - ay) * dy) / ll, 0.0), 1.0)
-        ex, ey = ax + t * dx - px, ay + t * dy - py
-        best = min(best, ex * ex + ey * ey)
-    d = math.sqrt(best)
-    return -d if inside else d
 
 
 def stopping_distance_m(speed_m_s: float, decel_m_s2: float = BRAKE_DECEL_M_S2,

@@ -3,11 +3,13 @@ decoded, the exchange over a MemoryBus) in one process in lockstep: deterministi
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from experiments.vehicles import VehiclesConfig, run_vehicles
+from scenarios import plume_the_prior_misses
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -16,18 +18,8 @@ MARGIN = 0.6
 """The team map must end below MARGIN x the prior's exact W2 (measured: 48.07 m -> 15.5 m at 150 steps)."""
 
 
-def lockstep_scenario(tmp_path):
-    """A compact plume at (70, 70) that the prior misses (its mass sits south-east, at (100, 45));
-    two vehicles start 12 m apart at (45, 45), (57, 45): in range of each other at the start, and
-    a short mission finds the plume (the scenario of tests/onboard/test_e2e.py)."""
-    from sim_vehicle.world import Scenario, generate_gmm_field, make_prior, save_scenario
-    field = generate_gmm_field([[70, 70]], [np.eye(2) * 144], [1.0])
-    rng = np.random.default_rng(3)
-    pts = np.vstack([rng.normal([100, 45], 8, (225, 2)), rng.uniform(0, 200, (75, 2))])
-    prior = make_prior(np.clip(pts, 0, 200), np.full(300, 1 / 300), field)
-    path = tmp_path / "ls.npz"
-    save_scenario(path, Scenario("ls", field, prior, np.array([[45.0, 45.0], [57.0, 45.0]])))
-    return path
+def lockstep_scenario(tmp_path: Path) -> Path:
+    return plume_the_prior_misses(tmp_path)
 
 
 def test_config_is_validated():

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from onboard_helpers import read_summary
+from scenarios import plume_the_prior_misses
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -30,14 +31,7 @@ takes the datagrams): both agents got no marker for 15 s and the watchdog ended 
 
 
 def _scenario(tmp_path: Path) -> Path:
-    from sim_vehicle.world import Scenario, generate_gmm_field, make_prior, save_scenario
-    field = generate_gmm_field([[70, 70]], [np.eye(2) * 144], [1.0])
-    rng = np.random.default_rng(3)
-    pts = np.vstack([rng.normal([100, 45], 8, (225, 2)), rng.uniform(0, 200, (75, 2))])
-    prior = make_prior(np.clip(pts, 0, 200), np.full(300, 1 / 300), field)
-    path = tmp_path / "ls.npz"
-    save_scenario(path, Scenario("ls", field, prior, np.array([[45.0, 45.0], [57.0, 45.0]])))
-    return path
+    return plume_the_prior_misses(tmp_path)
 
 
 def test_networked_lockstep_d2oc_ai_mission_improves_the_map_and_equals_in_process_bit_for_bit(procs, tmp_path):
