@@ -50,10 +50,10 @@ WRONG_BY_M = 10.0
 33.92 m, seed 0), far outside the spread."""
 
 
-def fly(vehicle_kw, mission_frame: bool, seed: int = 0) -> tuple[float, MemWorld]:
+def fly(vehicle_kw, mission_frame: bool, seed: int = 0, fence: bool = True) -> tuple[float, MemWorld]:
     fs = FrameSettings(origin=MISSION_ORIGIN) if mission_frame else None
     w = MemWorld(n=2, sim_args=("--seed", str(seed)), vehicle_kw=vehicle_kw,
-                 agent_kw=dict(steps=STEPS, n_agents=2, seed=seed, mission_frame=fs))
+                 agent_kw=dict(steps=STEPS, n_agents=2, seed=seed, mission_frame=fs, fence=fence))
     assert w.run_until(lambda: all(a.mission.done for a in w.agents), 200.0), \
         [a.flight.phase.value for a in w.agents]
     merged = [a.mission.counters["merged_sets"] for a in w.agents]
@@ -75,8 +75,10 @@ def test_two_ekf_origins_40_m_apart_map_like_one_shared_origin():
     origins = [a.framing.frame.check().ekf_origin_mission_m for a in wa.agents]
     assert math.dist(origins[0][:2], origins[1][:2]) == pytest.approx(40.0, abs=0.05)
     assert abs(w2_apart - w2_shared) <= W2_SPREAD_M, (w2_apart, w2_shared)
-    # the old behaviour, forced: each vehicle's local frame taken as the mission frame
-    w2_local, wl = fly(APART, mission_frame=False)
+    # the old behaviour, forced: each vehicle's local frame taken as the mission frame, and no
+    # autopilot fence (with one, the domain box placed in vehicle 2's local frame leaves it outside
+    # its own fence, and the vehicle refuses to arm: the fence catches the wrong frame too)
+    w2_local, wl = fly(APART, mission_frame=False, fence=False)
     assert w2_local - w2_shared > WRONG_BY_M, (w2_local, w2_shared)
 
 
