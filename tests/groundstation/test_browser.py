@@ -48,7 +48,9 @@ def test_dashboard_live_mission(live_mission, tmp_path):
             page.wait_for_function("/^[0-9.]+\u00d7$/.test(document.querySelector('#speedup').textContent)",
                                    timeout=10_000)
             held = float(page.inner_text("#speedup").rstrip("\u00d7"))
-            assert 2.0 <= held <= 4.5, held
+            # a 5 s window: above 4x after a stall, while the clock catches up (it re-anchors only
+            # beyond 1 s behind), below it while the machine is busy
+            assert 2.0 <= held <= 5.0, held
             # the W2 chart updates
             n0 = page.evaluate("window.__gs.w2Points")
             page.wait_for_function(f"window.__gs.w2Points > {n0}", timeout=20_000)
