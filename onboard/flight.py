@@ -248,29 +248,30 @@ class FlightSequence:
         self._fence_stage = ""
         self._fence_tries = 0
         self._fence_param_list: list[tuple[str, float]] = []
-        self._home_geo: tuple[Geodetic, tuple[float, float]] | None = None
         self.fence_watch = FenceWatch(link.cfg.sysid)
         """Fence events (capped by the fence, setpoints outside it), each logged once."""
         self.fence_verified = False
         """The vehicle holds our fence, read back and enabled."""
 
     # ------------------------------------------------------------------ fence I/O
+    @property
+    def _home_geo(self) -> tuple[Geodetic, tuple[float, float]] | None:
+        """The vehicle's home: its lat/lon/alt and its local (east, north), from the link."""
+        st = self.link.state
+        if st.home_geo is None or st.home_m is None:
+            return None
+        return st.home_geo, (st.home_m[0], st.home_m[1])
+
     def feed(self, msg, wall_s: float) -> None:
         """Every message from the vehicle (after ``link.feed``): the fence transfer, the fence
         watch and HOME_POSITION's geodetic position."""
         if msg.get_srcSystem() != self.link.cfg.sysid:
             return
         kind = msg.get_type()
-        if kind == "HOME_POSITION":
-            try:
-                geo = Geodetic.from_mavlink_int(int(msg.latitude), int(msg.longitude), int(msg.altitude))
-            except ValueError:
-                return
-            if (msg.latitude, msg.longitude) != (0, 0):
-                self._home_geo = (geo, (float(msg.y), float(msg.x)))
-                if self._fence_job is not None and self.fence_watch.poly_local_m is None:
-                    self.fence_watch.poly_local_m = e7_to_local_polygon(self._fence_job.vertices, geo,
-                                                                        self._home_geo[1])
+        if kind == "HOME_POSITION":  # parsed by the link (link.feed runs first)
+            home = self._home_geo
+            if home is not None and self._fence_job is not None and self.fence_watch.poly_local_m is None:
+                self.fence_watch.poly_local_m = e7_to_local_polygon(self._fence_job.vertices, *home)
         elif kind in ("STATUSTEXT", "SYS_STATUS"):
             self.fence_watch.feed(msg)
         elif self._fence_job is not None and kind.startswith("MISSION_"):
@@ -587,8 +588,8 @@ class FlightSequence:
         if stage == "home":
             if self.cfg.fence_vertices_e7:
                 self._start_fence_upload(list(self.cfg.fence_vertices_e7), wall_s)
-            elif self._home_geo is not None:
-                geo, home_xy = self._home_geo
+            elif (home := self._home_geo) is not None:
+                geo, home_xy = home
                 self._start_fence_upload(local_polygon_to_e7(self.cfg.fence_local_m, geo, home_xy), wall_s)
             elif self._elapsed() > self.cfg.home_wait_s:
                 self._go(Phase.FAILED, "no HOME_POSITION with lat/lon from the vehicle: cannot place the geofence "
@@ -641,9 +642,8 @@ class FlightSequence:
         self._fence_stage = "upload"
         self._fence_job = FenceUpload(self.cfg.fence_upload, self.link.cfg.sysid, st.autopilot_compid,
                                       vertices_e7, wall_s)
-        if self._home_geo is not None:
-            geo, home_xy = self._home_geo
-            self.fence_watch.poly_local_m = e7_to_local_polygon(vertices_e7, geo, home_xy)
+        if (home := self._home_geo) is not None:
+            self.fence_watch.poly_local_m = e7_to_local_polygon(vertices_e7, *home)
 
     def _set_fence_params(self, fence_type_now: float | None, wall_s: float) -> None:
         self._fence_stage = "params"

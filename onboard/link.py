@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from comms.dialect import FootprintAssembler, FootprintFrame, load_mavlink
+from comms.geodesy import Geodetic
+from comms.mavlink.lockstep import marker_ms
 from comms.mavlink.enums import (MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_PX4, MAV_COMP_ID_ONBOARD_COMPUTER,
                                  MAV_FRAME_LOCAL_NED, MAV_LANDED_STATE_ON_GROUND,
                                  MAV_MODE_FLAG_SAFETY_ARMED, MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS,
@@ -128,6 +130,8 @@ class VehicleState:
     """SYS_STATUS GPS health bit (None before any SYS_STATUS)."""
     battery_remaining: int = -1
     home_m: tuple[float, float, float] | None = None
+    home_geo: Geodetic | None = None
+    """HOME_POSITION's latitude/longitude/altitude (None until one with a lat/lon other than 0, 0)."""
 
     @property
     def mode(self) -> str:
@@ -246,6 +250,12 @@ class VehicleLink:
 
     def _on_home_position(self, msg, now_s: float) -> None:
         self.state.home_m = (float(msg.y), float(msg.x), float(-msg.z))
+        if (msg.latitude, msg.longitude) != (0, 0):
+            try:
+                self.state.home_geo = Geodetic.from_mavlink_int(int(msg.latitude), int(msg.longitude),
+                                                                int(msg.altitude))
+            except ValueError:
+                pass  # out of range: keep the last good one
 
     def _on_command_ack(self, msg, now_s: float) -> None:
         if msg.target_system not in (0, self.cfg.sysid) or msg.target_component not in (0, COMPANION_COMPID):
@@ -360,7 +370,7 @@ class VehicleLink:
         ve, vn, vu = (float(v) for v in vel_enu_m_s)
         if not all(math.isfinite(v) for v in (ve, vn, vu)):
             raise ValueError(f"refusing a non-finite setpoint {ve, vn, vu}")
-        t_ms = int(round(max(0.0, vehicle_time_s) * 1000)) & 0xFFFFFFFF
+        t_ms = marker_ms(max(0.0, vehicle_time_s))  # the vehicle time it was computed from (lockstep)
         self._out.append(mavlink.MAVLink_set_position_target_local_ned_message(
             t_ms, self.cfg.sysid, self.state.autopilot_compid, MAV_FRAME_LOCAL_NED, VELOCITY_MASK,
             0.0, 0.0, 0.0, vn, ve, -vu, 0.0, 0.0, 0.0, 0.0, 0.0))
