@@ -428,8 +428,8 @@ class VehicleEndpoint:
         raise NotImplementedError
 
     def inside_fence(self, p: np.ndarray) -> bool:
-        x0, x1, y0, y1 = self.cfg.fence_extent_m
-        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1 and p[2] <= self.max_alt_m()):
+        """Inside the field extent (and altitude) and inside the uploaded polygon, if any."""
+        if not self._inside_extent(p):
             return False
         poly = self.fence_polygon_m()
         return poly is None or signed_distance_m(poly, p) <= 0.0
@@ -474,15 +474,18 @@ class VehicleEndpoint:
             self.fence_breached = False
             return
         poly = self.fence_polygon_m()
+        in_extent = self._inside_extent(p)
         predicted_out = False
-        if poly is not None:
-            if signed_distance_m(poly, p) <= -1.0:
+        inside = in_extent
+        if poly is not None:  # one distance to the polygon per tick
+            d = signed_distance_m(poly, p)
+            inside = in_extent and d <= 0.0
+            if d <= -1.0:
                 self.last_inside_m = self.est_pos.copy()
             speed = math.hypot(self.truth_vel[0], self.truth_vel[1])
             if self.fence_predicts() and speed > 0.3:
                 stop = p[:2] + self.truth_vel[:2] / speed * stopping_distance_m(speed)
                 predicted_out = signed_distance_m(poly, stop) > 0.0
-        inside = self.inside_fence(p)
         if inside and not predicted_out:
             x0, x1, y0, y1 = self.cfg.fence_extent_m
             margin = 1.0
@@ -495,7 +498,7 @@ class VehicleEndpoint:
         action = self.fence_action()
         if action == "none":
             return
-        if predicted_out or self._inside_extent(p):  # the uploaded polygon, not the field extent
+        if predicted_out or in_extent:  # the uploaded polygon, not the field extent
             what = "predicted, stopping" if predicted_out else "polygon"
             self.statustext(MAV_SEVERITY_CRITICAL, f"Geofence breached ({what})")
         else:
@@ -504,7 +507,7 @@ class VehicleEndpoint:
             self.set_mode(FlightMode.HOLD if self.autopilot_type == MAV_AUTOPILOT_PX4 else FlightMode.BRAKE, "Geofence")
             if predicted_out:
                 self.hold_brake = True  # brake now, then hold where it stopped: inside the fence
-            elif self._inside_extent(p):  # outside the polygon: back to where it last was inside
+            elif in_extent:  # outside the polygon: back to where it last was inside
                 self.hold_target = self.last_inside_m.copy()
                 self.hold_brake = False
             else:
