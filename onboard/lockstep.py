@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from comms.dialect import load_mavlink
+from comms.mavlink.lockstep import is_period_end_ms
 
 __all__ = ["MarkerGate", "Tick", "answer_message", "is_marker"]
 
@@ -45,7 +46,7 @@ def answer_message(ms: int):
 def is_marker(msg, sysid: int, period_ms: int) -> bool:
     """An end-of-period marker of vehicle ``sysid`` (a lockstep period of ``period_ms``)."""
     return (msg.get_type() == "SYSTEM_TIME" and msg.get_srcSystem() == sysid
-            and msg.get_srcComponent() != 191 and int(msg.time_boot_ms) % period_ms == 0)
+            and msg.get_srcComponent() != 191 and is_period_end_ms(msg.time_boot_ms, period_ms))
 
 
 @dataclass(frozen=True)

@@ -23,22 +23,18 @@ import numbers
 from collections import OrderedDict
 from dataclasses import dataclass
 
+from comms.mavlink.lockstep import is_period_end_ms, marker_ms
+
 from .errors import ConfigError
 
 RECENT_MARKERS = 8
 """An answer for any of this many most recent announced period ends attaches a vehicle."""
 
 
-def marker_ms(t_s: float) -> int:
-    """``time_boot_ms`` of the end-of-period marker at vehicle time ``t_s`` (rounded, 32-bit)."""
-    return int(round(t_s * 1000.0)) & 0xFFFFFFFF
-
-
 def is_period_end(time_boot_ms: int, period_s: float) -> bool:
-    """True when ``time_boot_ms`` is a multiple of the period (a SYSTEM_TIME there on the API link
-    is an end-of-period marker; one between period ends, from a faster stream, is not)."""
-    period_ms = int(round(period_s * 1000.0))
-    return period_ms > 0 and int(time_boot_ms) % period_ms == 0
+    """True when ``time_boot_ms`` is a multiple of the period (comms.mavlink.lockstep's rule, for a
+    period given in seconds)."""
+    return is_period_end_ms(time_boot_ms, int(round(period_s * 1000.0)))
 
 
 def ticks_per_period(period_s: float, physics_dt_s: float) -> int:
