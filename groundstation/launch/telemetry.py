@@ -59,16 +59,22 @@ class MissionClock:
     start_sim_s: float | None = None
     end_wall_s: float | None = None
     end_sim_s: float | None = None
+    _observed_sim_s: float | None = None
 
     @property
     def started(self) -> bool:
         return self.start_wall_s is not None
 
     def observe(self, now_wall_s: float, sample: Sample) -> bool:
-        """Note the start from ``sample``; True exactly once, when the mission is first seen started."""
+        """Note the start from ``sample``; True exactly once, when the mission is first seen started.
+
+        ``start_sim_s`` is the vehicles' own first OFFBOARD, the origin of mission time (the fault
+        clock and the events use it too); the speedup pairs the wall time of this observation
+        with the sim time seen at it, since the telemetry can lag the first OFFBOARD."""
         if self.started or sample.first_offboard_s is None:
             return False
-        self.start_wall_s, self.start_sim_s = now_wall_s, sample.sim_time_s
+        self.start_wall_s, self.start_sim_s = now_wall_s, sample.first_offboard_s
+        self._observed_sim_s = sample.sim_time_s
         return True
 
     def mark_end(self, now_wall_s: float, sim_time_s: float) -> None:
@@ -88,4 +94,4 @@ class MissionClock:
         w = self.mission_wall_s
         if w is None or w <= 0:
             return None
-        return (self.end_sim_s - self.start_sim_s) / w
+        return (self.end_sim_s - self._observed_sim_s) / w

@@ -281,13 +281,11 @@ def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_ti
     s = json.loads((out / "summary.json").read_text())
     texts = [e["text"] for e in s["events"]]
     kill = next(e for e in s["events"] if "agent 2 killed" in e["text"])
-    # fired at its sim time: the launcher's fault clock (the simulator's own, near a fault) says
-    # 12.x s of mission time; the event's own stamp uses the recorder's mission start, taken from
-    # decoded telemetry, which can sit a few periods off that clock when the CPU is busy (seen:
-    # 11.6 s for a kill at 12.1 s), so it is checked within 1 s of the fault clock
+    # fired at its sim time: the launcher's fault clock says 12.x s of mission time, and the event
+    # is stamped on the same clock (the summary's mission start is the vehicles' first OFFBOARD)
     fired_s = float(re.search(r"at mission time ([0-9.]+) s", kill["text"]).group(1))
     assert 12.0 <= fired_s <= 13.0, kill
-    assert abs(kill["sim_time_s"] - fired_s) <= 1.0, kill
+    assert kill["sim_time_s"] == pytest.approx(fired_s, abs=0.05), kill
     assert any("vehicle 1 link outage" in t for t in texts), texts
     assert any("vehicle 2 detached by the lockstep clock" in t for t in texts), texts
     assert any("LAND sent by the ground station" in t for t in texts), texts   # agent 2's vehicle

@@ -33,7 +33,7 @@ def test_mission_clock_start_end_and_speedup_held():
     assert c.mission_wall_s is None and c.speedup_held is None
     assert c.observe(102.0, Sample(sim_time_s=12.0, first_offboard_s=11.5))
     assert not c.observe(103.0, Sample(sim_time_s=18.0, first_offboard_s=11.5))   # once
-    assert c.start_sim_s == 12.0
+    assert c.start_sim_s == 11.5    # the vehicles' first OFFBOARD: mission time 0 for faults and events
     c.mark_end(112.0, 72.0)
     c.mark_end(150.0, 300.0)                                                 # the first end counts
     assert c.mission_wall_s == 10.0 and c.speedup_held == pytest.approx(6.0)
