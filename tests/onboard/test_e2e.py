@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from onboard_helpers import (agent_args, phases, read_summary, set_vehicle_param, sim_args, vehicle_status,
-                      wait_for)
+                             wait_for)
+from scenarios import plume_the_prior_misses
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -25,15 +26,11 @@ def _scenario(tmp_path):
     within 200 s two agents sense the empty prior cluster and find the plume on the way, so the
     maps improve on the prior by a wide margin (in-process: 48 m -> 29 m on seeds 0-2). The shipped
     landfill scenario needs the full 600 s mission for that (its W2 is not monotonic early on)."""
-    from sim_vehicle.world import Scenario, generate_gmm_field, make_prior, save_scenario
+    from sim_vehicle.world import load_scenario
     from sim_vehicle.world.metrics import grid_measure
-    field = generate_gmm_field([[70, 70]], [np.eye(2) * 144], [1.0])
-    rng = np.random.default_rng(3)
-    pts = np.vstack([rng.normal([100, 45], 8, (225, 2)), rng.uniform(0, 200, (75, 2))])
-    prior = make_prior(np.clip(pts, 0, 200), np.full(300, 1 / 300), field)
-    path = tmp_path / "e2e.npz"
-    save_scenario(path, Scenario("e2e", field, prior, np.array([[45.0, 45.0], [57.0, 45.0]])))
-    return path, path.with_name("e2e_prior.npz"), grid_measure(field, 4.0), prior
+    path = plume_the_prior_misses(tmp_path, "e2e")
+    sc = load_scenario(path)
+    return path, path.with_name("e2e_prior.npz"), grid_measure(sc.field, 4.0), sc.prior
 
 
 def _interp(times, traj, t):
