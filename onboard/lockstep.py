@@ -9,7 +9,10 @@ period's last message on the agent's link and waits for the answer. The agent
   the datagrams' timing; what arrives after the marker waits for the next one);
 - ticks on vehicle time T_k (its link and flight-sequence timers too), sends what the tick
   produced, then answers ``SYSTEM_TIME{time_unix_usec: 0, time_boot_ms: T_k}``;
-- answers a repeated marker (the simulator re-sends while it waits) again, without ticking;
+- answers a repeated marker (the simulator re-sends while it waits) again, without ticking, but
+  only once its tick has answered it: a re-send found in the same read as the original (a busy
+  agent) is answered by that tick's own answer, never before the tick, or the simulator would run
+  the next period before the tick's setpoints arrived and they would act one period late;
 - *attaches* at its first marker T_a (T = 0 when it was up before the clock started): it answers
   it without ticking and discards what arrived before it or before any repeat of it, then ticks
   from the next period on. Whether a process saw the simulator's first datagrams (the telemetry
@@ -100,7 +103,8 @@ class MarkerGate:
             if ms <= self.last_ms:
                 if ms == self.last_ms:
                     self.counters["repeats"] += 1
-                    repeats.append(ms)
+                    if not (ticks and ticks[-1].ms == ms):   # its tick, in this batch, answers it
+                        repeats.append(ms)
                     continue
                 if ms / 1000.0 + self.restart_back_s >= self.last_ms / 1000.0:
                     self.counters["old_markers"] += 1

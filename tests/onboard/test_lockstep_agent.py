@@ -200,6 +200,68 @@ def test_duplicate_markers_are_answered_again_and_change_nothing():
     assert a.mission.times_s == b.mission.times_s and a.mission.trajectory == b.mission.trajectory
 
 
+class EagerLockstepSim(LockstepSim):
+    """The real simulator's timing: it advances the moment the current marker is answered (what
+    the agent sends after that answer is handled at the next period), and a marker re-sent while
+    the agent was too busy to read reaches it in the same batch as the original one."""
+
+    def __init__(self, resend_unread: bool = False):
+        super().__init__()
+        self.resend_unread = resend_unread
+        self._ready: list = []
+
+    def recv(self, timeout_s: float) -> list:
+        if self._first:
+            self._first = False
+            return self._out()
+        if not self._ready:
+            time.sleep(min(timeout_s, 0.001))
+            return []
+        out, self._ready = self._ready, []
+        return out
+
+    def send(self, msgs: list) -> None:
+        items = []
+        for m in msgs:
+            for d in self.vdec.decode(m.pack(self.aenc)):
+                items.append(("api", d))
+                if d.get_type() == "SYSTEM_TIME" and int(d.time_boot_ms) == self.current_ms:
+                    self.core.handle_inbox(0, items)      # what came before the answer acts at T_k
+                    items = []
+                    self.answers.append((self.current_ms, int(d.time_boot_ms)))
+                    self.current_ms = self.core.step_period(0.2)
+                    out = self._out()
+                    if self.resend_unread:                # the agent was slow: a re-send is queued too
+                        self.core.queue_markers()
+                        out += self._out()
+                    self._ready += out
+        self.core.handle_inbox(0, items)                  # the rest: at the period it arrived in
+
+
+def test_a_marker_resent_before_the_agent_read_it_is_answered_by_its_tick_not_before_it():
+    """A busy agent finds period k's marker twice in one read (the simulator re-sent it after
+    0.25 s). Answering the repeat before ticking would let the simulator run period k+1 before the
+    setpoints computed for T_k arrived: they would act one period late, and the mission would part
+    from the same seed's other runs without any failsafe to show it (a networked run under load
+    diverged from the in-process reference this way)."""
+    base, dup = EagerLockstepSim(), EagerLockstepSim(resend_unread=True)
+    a, b = _agent(steps=30), _agent(steps=30)
+    assert a.run(base, threading.Event()) == 0 and b.run(dup, threading.Event()) == 0
+    assert b.lockstep_gate.counters["repeats"] > 20
+    assert a.mission.times_s == b.mission.times_s and a.mission.trajectory == b.mission.trajectory
+    pa, pb = a.mission.map(), b.mission.map()
+    assert np.array_equal(pa[0], pb[0]) and np.array_equal(pa[1], pb[1])
+
+
+def test_gate_does_not_answer_a_repeat_of_the_marker_it_is_about_to_tick():
+    g = MarkerGate(sysid=1, period_ms=200)
+    g.push([_st(0)])
+    ticks, ans = g.push([_hb(), _st(200), _st(200)])      # re-sent before the agent read the first
+    assert [t.ms for t in ticks] == [200] and ans == [] and g.counters["repeats"] == 1
+    ticks, ans = g.push([_st(200)])                       # after its tick: answered again
+    assert ticks == [] and ans == [200]
+
+
 def test_a_held_clock_fires_no_link_timeout():
     # the clock stands for 2.5 s of wall time in the mission: more than the link watchdog (1.5 s),
     # less than the lockstep watchdog; on vehicle time nothing is late
