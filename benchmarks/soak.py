@@ -10,8 +10,12 @@ the operator's auto-RESUME after a failsafe), on its own ports. Every process's 
 (VmRSS from /proc/<pid>/status; psutil when installed) is sampled every ``--sample-every-s``:
 "start" is the first sample once every vehicle is in OFFBOARD (the mission flying), "end" the last
 sample taken while the process was alive (the agents exit when their steps are done). Printed: one
-row per process (RSS start, end, delta, peak) and whether every run folder was written (each
-agent's summary.json with all its steps and exit 0, maps.npz; the team folder and report).
+row per process (RSS start, end, delta, peak, and the slope of a least-squares line through the
+samples of the mission's second half, MiB per hour: warm-up growth is not a leak, a steady slope
+is) and whether every run folder was written (each agent's summary.json with all its steps and
+exit 0, maps.npz; the team folder and report). Written to ``--out``: ``rss.csv`` (every sample)
+and ``rss.png`` (RSS over mission time per process).
+A SIGINT or SIGTERM to this tool stops the mission early (the launcher writes every folder).
 Not a test: it takes sim-minutes x 60 / speedup wall seconds and most of the machine.
 """
 from __future__ import annotations
@@ -124,6 +128,10 @@ def run(args) -> int:
     control = MissionPorts(args.port_offset).control
     start_t = None
     next_sample = next_print = 0.0
+    def _stop(signum, _frame):   # also when started in the background, where SIGINT is ignored
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
     try:
         while launcher.poll() is None:
             now = time.monotonic() - t0
@@ -158,12 +166,57 @@ def run(args) -> int:
     wall_s = time.monotonic() - t0
     order = sorted(procs.values(), key=lambda p: (not p.name.startswith("launcher"), not p.name.startswith("zenoh"),
                                                   not p.name.startswith("sim"), len(p.name), p.name))
+    _write_samples(order, start_t, out)
     return _print_table(order, start_t, out, steps, args, wall_s, launcher.returncode)
+
+
+def slope_mib_h(samples: list[tuple[float, int]]) -> float | None:
+    """Least-squares slope (MiB per hour) of RSS over the second half of ``samples`` ((s, KiB))."""
+    if len(samples) < 4:
+        return None
+    t0, t1 = samples[0][0], samples[-1][0]
+    half = [(t, r) for t, r in samples if t >= 0.5 * (t0 + t1)]
+    if len(half) < 2 or half[-1][0] <= half[0][0]:
+        return None
+    import numpy as np
+    t = np.array([x[0] for x in half]) / 3600.0
+    r = np.array([x[1] for x in half]) / 1024.0
+    return float(np.polyfit(t, r, 1)[0])
+
+
+def _write_samples(procs, start_t, out: Path) -> None:
+    """rss.csv (process, wall s, mission s, RSS MiB) and rss.png."""
+    with open(out / "rss.csv", "w") as f:
+        f.write("process,wall_s,mission_s,rss_mib\n")
+        for p in procs:
+            for t, r in p.samples:
+                ms = "" if start_t is None else f"{t - start_t:.1f}"
+                f.write(f"{p.name},{t:.1f},{ms},{r / 1024:.1f}\n")
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        log.warning("matplotlib not installed: no rss.png")
+        return
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    t_ref = start_t or 0.0
+    for p in procs:
+        if p.samples:
+            ax.plot([(t - t_ref) / 60.0 for t, _ in p.samples], [r / 1024 for _, r in p.samples],
+                    label=p.name, lw=1)
+    ax.set_xlabel("mission time (min, wall)")
+    ax.set_ylabel("RSS (MiB)")
+    ax.set_title("soak: resident set size per process")
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(out / "rss.png", dpi=110)
+    plt.close(fig)
 
 
 def _print_table(procs, start_t, out: Path, steps: int, args, wall_s: float, rc: int) -> int:
     print(f"\n{'process':>14} {'RSS start MiB':>13} {'RSS end MiB':>11} {'delta MiB':>9} {'delta %':>7} "
-          f"{'peak MiB':>8} {'span s':>7}")
+          f"{'peak MiB':>8} {'span s':>7} {'2nd-half MiB/h':>14}")
     ok = start_t is not None
     for p in procs:
         s = [x for x in p.samples if start_t is not None and x[0] >= start_t]
@@ -173,8 +226,9 @@ def _print_table(procs, start_t, out: Path, steps: int, args, wall_s: float, rc:
             continue
         a, b = s[0], s[-1]
         d = (b[1] - a[1]) / 1024
+        sl = slope_mib_h(s)
         print(f"{p.name:>14} {a[1] / 1024:13.1f} {b[1] / 1024:11.1f} {d:+9.1f} {100 * d * 1024 / a[1]:+7.1f} "
-              f"{max(r for _, r in s) / 1024:8.1f} {b[0] - a[0]:7.0f}")
+              f"{max(r for _, r in s) / 1024:8.1f} {b[0] - a[0]:7.0f} {'-' if sl is None else f'{sl:+.1f}':>14}")
     folders = []
     for i in range(1, args.agents + 1):
         sp = out / "agents" / f"agent{i}" / "summary.json"

@@ -61,6 +61,8 @@ class VehiclesConfig:
     """Prior .npz (default: <field>_prior.npz)."""
     ai: bool = True
     """d2oc-ai (the MLPs) or d2oc (``--no-ai``)."""
+    estimator: str = "samples"
+    """The agents' map: samples, or kernel (d2oc-kernel)."""
     comm_loss: float = 0.0
     """Emulated loss on the agents' received sets (lockstep: drawn per sender and vehicle time)."""
     dt_s: float = 0.2
@@ -107,7 +109,8 @@ def launcher_config(cfg: VehiclesConfig):
     """The ``groundstation mission`` configuration these flags stand for."""
     from groundstation.launch.config import MissionConfig
     return MissionConfig(n=cfg.n, steps=cfg.steps, seed=cfg.seed, field_path=cfg.field_path,
-                         prior_path=cfg.prior_path, ai=cfg.ai, comm_loss=cfg.comm_loss,
+                         prior_path=cfg.prior_path, ai=cfg.ai, estimator=cfg.estimator,
+                         comm_loss=cfg.comm_loss,
                          dt_s=cfg.dt_s, takeoff_alt_m=cfg.takeoff_alt_m)
 
 
@@ -148,7 +151,7 @@ class Vehicles:
             acfg = agent_config(agent_parser().parse_args(flags + list(cfg.agent_extra)))
             acfg = dataclasses.replace(acfg, lockstep=True,
                                        out_dir=None if self.out_dir is None else acfg.out_dir)
-            est, method = make_estimator(acfg.no_ai, acfg.mlp_weights, acfg.seed, acfg.sysid)
+            est, method = make_estimator(acfg.no_ai, acfg.mlp_weights, acfg.seed, acfg.sysid, acfg.estimator)
             self.agents.append(Agent(acfg, est, method, MemoryTransport(self.bus)))
         self.method = self.agents[0].method
         self.period_s = self.agents[0].cfg.lockstep_period_ms / 1000.0
@@ -275,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--field", default=None, help="ground-truth field .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
     p.add_argument("--no-ai", action="store_true", help="fly d2oc without the MLPs")
+    p.add_argument("--estimator", choices=("samples", "kernel"), default="samples",
+                   help="the agents' map: samples (default) or kernel (d2oc-kernel)")
     p.add_argument("--comm-loss", type=prob, default=0.0, help="emulated loss on received sets (default 0)")
     p.add_argument("--out", default="runs/vehicles", help="run folder to write (default runs/vehicles)")
     return p
@@ -283,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     cfg = VehiclesConfig(n=a.n, steps=a.steps, seed=a.seed, field_path=a.field, prior_path=a.prior,
-                         ai=not a.no_ai, comm_loss=a.comm_loss)
+                         ai=not a.no_ai, estimator=a.estimator, comm_loss=a.comm_loss)
     logging.getLogger("onboard").setLevel(logging.WARNING)
     logging.getLogger("sim_vehicle").setLevel(logging.WARNING)
     r = run_vehicles(cfg, a.out)

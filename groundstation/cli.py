@@ -216,6 +216,8 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     p.add_argument("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
+    p.add_argument("--estimator", choices=("samples", "kernel"), default="samples",
+                   help="the agents' map: samples (the paper's, default) or kernel (method d2oc-kernel, no MLP)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="kill agent K at mission time T s (repeatable)")
     p.add_argument("--comm-loss", type=float, default=0.0, metavar="P",
@@ -267,6 +269,7 @@ def mission_config(argv: list[str]) -> tuple[MissionConfig, str]:
                         lockstep_grace_s=a.lockstep_grace_s, exchange_grace_s=a.exchange_grace_s,
                         seed=a.seed, field_path=a.field,
                         prior_path=a.prior, steps=a.steps, dt_s=a.dt, takeoff_alt_m=a.takeoff_alt, ai=not a.no_ai,
+                        estimator=a.estimator,
                         comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
                         zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,
                         report=not a.no_report, auto_resume=not a.no_auto_resume,

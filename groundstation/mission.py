@@ -290,10 +290,10 @@ def _finish(cfg: MissionConfig, mon: Monitor | None, events: list[dict], out_dir
         clock.mark_end(time.time(), mon.state.sim_time_s)
     held = clock.speedup_held
     faults = fault_summary(cfg.faults, cfg.comm_loss)
-    extra = {"method": "d2oc-ai" if cfg.ai else "d2oc", "seed": cfg.seed,
+    extra = {"method": cfg.method, "seed": cfg.seed,
              "scenario": Path(field_path).stem, "n_agents": cfg.n,
              "parameters": {"mission": {"n": cfg.n, "speedup": cfg.speedup, "steps": cfg.steps, "dt_s": cfg.dt_s,
-                                        "takeoff_alt_m": cfg.takeoff_alt_m, "ai": cfg.ai,
+                                        "takeoff_alt_m": cfg.takeoff_alt_m, "ai": cfg.ai, "estimator": cfg.estimator,
                                         "comm_loss": cfg.comm_loss, "lockstep": cfg.lockstep,
                                         "lockstep_grace_s": cfg.lockstep_grace_s,
                                         "exchange_grace_s": cfg.exchange_grace_s}},

@@ -79,6 +79,15 @@ def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return pts, w
 
 
+def _policy(cfg: AgentConfig, estimator: Estimator):
+    """The D²OC policy of ``cfg.estimator``: the paper's sample map driven by ``estimator``, or the
+    kernel map (``onboard.kernel_policy``, its defaults as in-process ``d2oc-kernel``)."""
+    if cfg.estimator == "kernel":
+        from .kernel_policy import KernelD2ocPolicy
+        return KernelD2ocPolicy()
+    return D2ocPolicy(estimator)
+
+
 class Agent:
     """One drone's agent. Build it, then ``run`` it (or drive ``tick`` in tests)."""
 
@@ -129,9 +138,11 @@ class Agent:
             except (AttributeError, NotImplementedError) as exc:
                 log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
         pts, w = load_prior(cfg.prior_path)
-        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, D2ocPolicy(estimator), cfg.steps,
+        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, _policy(cfg, estimator), cfg.steps,
                                self.exchange)
         self._next_step_t: float | None = None
+        self._rate_ref: tuple[float, float] | None = None
+        self._rate = 1.0
         self._last_sp_t = -math.inf
         self._last_status_t = -math.inf
         self._last_status_wall = -math.inf
@@ -327,17 +338,29 @@ class Agent:
 
     # ------------------------------------------------------------------ driving a connection
     def run(self, conn: Connection, stop: threading.Event, clock=time.monotonic,
-            poll_s: float = 0.002) -> int:
-        """Loop until the sequence finishes or ``stop`` is set; save the run folder; exit code."""
+            poll_s: float = 0.02) -> int:
+        """Loop until the sequence finishes or ``stop`` is set; save the run folder; exit code.
+
+        ``poll_s``: longest wait for a datagram before a tick anyway (wall timers). In real time on
+        the wall clock, ticks are also spaced by at least ``1 / (loop_rate_hz x r)`` of wall time,
+        r the vehicle clock's rate over the wall clock (``_vehicle_rate``), so datagrams gather
+        into one tick (a test's own ``clock`` is not rate limited)."""
         code = 1
         try:
             if self.cfg.lockstep:
                 self._run_lockstep(conn, stop, clock, poll_s)
             else:
+                limited = clock is time.monotonic
                 conn.send(self.tick(clock(), []))
+                last = clock()
                 while not stop.is_set():
+                    if limited:
+                        wait = last + 1.0 / (self.cfg.loop_rate_hz * self._vehicle_rate(last)) - clock()
+                        if wait > 0:
+                            stop.wait(wait)
                     msgs = conn.recv(poll_s)
-                    conn.send(self.tick(clock(), msgs))
+                    last = clock()
+                    conn.send(self.tick(last, msgs))
                     if self.flight.finished:
                         break
             if self._lockstep_silent:
@@ -360,6 +383,19 @@ class Agent:
         finally:
             self.save(code)
         return code
+
+    def _vehicle_rate(self, wall_s: float) -> float:
+        """The vehicle clock's rate over the wall clock, over the last second or more (1 until
+        known; clamped to 1..100)."""
+        vt = self.link.state.vehicle_time_s
+        ref = self._rate_ref
+        if ref is None or vt < ref[1]:
+            self._rate_ref = (wall_s, vt)
+            return self._rate
+        if wall_s - ref[0] >= 1.0:
+            self._rate = min(max((vt - ref[1]) / (wall_s - ref[0]), 1.0), 100.0)
+            self._rate_ref = (wall_s, vt)
+        return self._rate
 
     def outcome(self) -> tuple[int, str] | None:
         """(exit code, reason) once the flight sequence has finished; None while it runs."""
@@ -435,7 +471,8 @@ class Agent:
             "operator_commands": self.operator_log,
             "merges": m.merges,
             "trajectory_times_s": m.times_s,
-            "counters": {"mission": dict(m.counters), "setpoints": dict(self.setpoint_counters),
+            "counters": {"mission": dict(m.counters), "policy": m.policy.counters(),
+                         "setpoints": dict(self.setpoint_counters),
                          **self._lockstep_counters(),
                          "link": dict(self.link.counters),
                          "peer_gated_out": self.exchange.gate.gated_out if self.exchange else 0,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from comms.missionargs import ONBOARD as MISSION_KEYS, add_mission_arg, parse_with_mission
 
-from .config import AgentConfig, default_connect_url, default_prior_path
+from .config import ESTIMATORS, AgentConfig, default_connect_url, default_prior_path
 from .errors import AgentConfigError, LinkError, OnboardError
 from .sensors.config import SensorConfig
 
@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     a("--comm-loss", type=float, default=0.0, help="emulated loss probability on received peer sample sets (default 0)")
     a("--out", type=Path, default=None, help="run folder written on exit (summary.json, maps.npz, trajectories.npz)")
     a("--no-ai", action="store_true", help="fly D2OC without the MLPs")
+    a("--estimator", choices=ESTIMATORS, default="samples",
+      help="the map D2OC drives on: samples (the paper's sample map, default) or kernel "
+           "(the fused kernel map, method d2oc-kernel, no MLP)")
     a("--mlp-weights", type=Path, default=None, help="MLP-MeanVar weights file (default: the shipped one)")
     a("--seed", type=int, default=0, help="seed of the agent's random streams (default 0)")
     a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")
@@ -85,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
       help="with --lockstep: wall seconds an exchange step waits for the live peers' sets (default 1.0)")
     a("--lockstep-watchdog-s", type=float, default=15.0,
       help="with --lockstep: no end-of-period marker for this many wall seconds ends the run, exit 3 (default 15)")
+    a("--loop-rate-hz", type=float, default=50.0,
+      help="real time: at most this many loop ticks per second of vehicle time; datagrams gather "
+           "between ticks (default 50)")
     a("--no-fence", action="store_true",
       help="do not upload and enable the autopilot geofence before arming (benches only)")
     a("--autopilot-fence-margin-m", type=float, default=10.0,
@@ -126,7 +132,7 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         dt_s=args.dt, takeoff_alt_m=args.takeoff_alt, end_action=args.end_action,
         zenoh_connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
         zenoh_listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)), swarm=args.swarm,
-        no_ai=args.no_ai, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
+        no_ai=args.no_ai, estimator=args.estimator, mlp_weights=args.mlp_weights, seed=args.seed, dry_run=args.dry_run,
         link_timeout_s=args.link_timeout_s, no_zenoh=args.no_zenoh, comm_loss=args.comm_loss,
         sensor=SensorConfig(url=args.sensor, latency_s=args.sensor_latency_s, time_base=args.sensor_time,
                             value_scale=args.sensor_scale, background=args.sensor_background,
@@ -134,7 +140,7 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
                             require_wait_s=args.require_sensor_wait_s),
         pause_timeout_s=args.pause_timeout_s, lockstep=args.lockstep,
         lockstep_period_s=args.lockstep_period_s, exchange_grace_s=args.exchange_grace_s,
-        lockstep_watchdog_s=args.lockstep_watchdog_s,
+        lockstep_watchdog_s=args.lockstep_watchdog_s, loop_rate_hz=args.loop_rate_hz,
         mission_frame=frame_settings(args.mission, args.mission_origin), fence=not args.no_fence,
         autopilot_fence_margin_m=args.autopilot_fence_margin_m, fence_action=args.fence_action)
 
@@ -180,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         from .agent import Agent
         from .mavconn import MavConnection
         from .estimators import make_estimator
-        estimator, method = make_estimator(cfg.no_ai, cfg.mlp_weights, cfg.seed, cfg.sysid)
+        estimator, method = make_estimator(cfg.no_ai, cfg.mlp_weights, cfg.seed, cfg.sysid, cfg.estimator)
         if not cfg.no_zenoh:
             from comms import ZenohConfig, ZenohTransport
             try:

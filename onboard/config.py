@@ -10,7 +10,7 @@ from .errors import AgentConfigError
 from .framing import FrameSettings
 from .sensors.config import SensorConfig
 
-__all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
+__all__ = ["AgentConfig", "ESTIMATORS", "default_prior_path", "default_connect_url"]
 
 
 def default_connect_url(sysid: int) -> str:
@@ -28,6 +28,10 @@ def default_prior_path() -> Path:
     if not path.is_file():
         raise AgentConfigError(f"no --prior given and the shipped prior {path} is missing")
     return path
+
+
+ESTIMATORS = ("samples", "kernel")
+"""``--estimator``: the paper's sample map, or the kernel map (docs/ALGORITHM.md)."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,9 @@ class AgentConfig:
     """Zenoh key namespace d2oc/<swarm>/."""
     no_ai: bool = False
     """Fly D²OC without the MLPs (empirical statistics)."""
+    estimator: str = "samples"
+    """The map D²OC drives on: "samples" (the paper's sample map; with the MLPs unless ``no_ai``)
+    or "kernel" (the fused kernel map, ``onboard.kernel_policy``: method d2oc-kernel, no MLP)."""
     mlp_weights: Path | None = None
     """MLP-MeanVar weights file (default: the shipped one)."""
     seed: int = 0
@@ -88,6 +95,12 @@ class AgentConfig:
     """Where the gas readings come from, their latency and the no-readings watchdog (onboard.sensors)."""
     pause_timeout_s: float = 180.0
     """Paused, held or link lost this long (wall s) without an operator command: end the run (exit 3)."""
+    loop_rate_hz: float = 50.0
+    """Real time: the most ticks per second of *vehicle* time-rate-scaled wall time: the loop lets
+    datagrams gather for 1 / (rate x the vehicle clock's speed over wall time) between ticks (20 ms
+    at 1x, 3.3 ms at 6x), so one tick takes a burst instead of one per datagram. Control is paced on
+    vehicle time (5 Hz steps, 10 Hz setpoints), so 50 ticks per vehicle second loses nothing; a
+    tick per datagram cost a 10-agent real-time swarm most of its CPU (docs/ONBOARD.md, "Loop")."""
     lockstep: bool = False
     """Lockstep with ``sim_vehicle --lockstep`` (docs/ONBOARD.md, "Lockstep"): tick only at the
     simulator's end-of-period markers, on vehicle time (link and sequence timers too, so the pause
@@ -131,6 +144,8 @@ class AgentConfig:
             raise AgentConfigError(f"--dt must be in 0.01..10 s, got {self.dt_s}")
         if not 0.5 <= self.takeoff_alt_m <= 120.0:
             raise AgentConfigError(f"--takeoff-alt must be in 0.5..120 m, got {self.takeoff_alt_m}")
+        if self.estimator not in ESTIMATORS:
+            raise AgentConfigError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
         if self.end_action not in ("land", "hold", "rtl"):
             raise AgentConfigError(f"--end-action must be land, hold or rtl, got {self.end_action!r}")
         x0, x1, y0, y1 = self.domain_m
@@ -156,6 +171,9 @@ class AgentConfig:
             raise AgentConfigError(f"--pause-timeout-s must be in 1..86400 s, got {self.pause_timeout_s}")
         if not (math.isfinite(self.exchange_grace_s) and 0.0 <= self.exchange_grace_s <= 60.0):
             raise AgentConfigError(f"--exchange-grace-s must be in 0..60 s, got {self.exchange_grace_s}")
+        if not (isinstance(self.loop_rate_hz, (int, float)) and math.isfinite(self.loop_rate_hz)
+                and 10.0 <= self.loop_rate_hz <= 1000.0):
+            raise AgentConfigError(f"--loop-rate-hz must be in 10..1000, got {self.loop_rate_hz}")
         if not (math.isfinite(self.lockstep_watchdog_s) and 1.0 <= self.lockstep_watchdog_s <= 3600.0):
             raise AgentConfigError(f"--lockstep-watchdog-s must be in 1..3600 s, got {self.lockstep_watchdog_s}")
         if self.lockstep_period_s is not None:

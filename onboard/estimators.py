@@ -1,4 +1,6 @@
-"""Which estimator the agent flies with: the MLPs (d2oc-ai) or the empirical statistics (d2oc)."""
+"""Which estimator the agent flies with: the MLPs (d2oc-ai), the empirical statistics (d2oc), or
+the kernel map (d2oc-kernel, ``--estimator kernel``: its policy, ``onboard.kernel_policy``, keeps
+its own statistics and uses no MLP)."""
 from __future__ import annotations
 
 import logging
@@ -13,10 +15,17 @@ from .errors import AgentConfigError
 log = logging.getLogger(__name__)
 
 
-def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int) -> tuple[Estimator, str]:
-    """(estimator, method name). ``--no-ai`` or a missing AI module gives EmpiricalEstimator
-    ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as the in-process harness
-    builds it (``experiments.ai_methods``: torch generator seeded from [seed, 7, sysid])."""
+def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
+                   estimator: str = "samples") -> tuple[Estimator, str]:
+    """(estimator, method name). ``estimator="kernel"`` gives 'd2oc-kernel' (the sample-map
+    estimator returned is unused by its policy; no MLP is built, so torch is never imported).
+    ``--no-ai`` or a missing AI module gives EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar +
+    MLP-AdaptiveStd ('d2oc-ai'), built as the in-process harness builds it
+    (``experiments.ai_methods``: torch generator seeded from [seed, 7, sysid])."""
+    if estimator == "kernel":
+        if weights is not None:
+            log.warning("agent %d: --estimator kernel flies without MLPs; --mlp-weights is not used", sysid)
+        return EmpiricalEstimator(), "d2oc-kernel"
     if no_ai:
         return EmpiricalEstimator(), "d2oc"
     try:

@@ -18,6 +18,7 @@ flying this policy.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from dataclasses import dataclass
 from typing import Sequence
@@ -73,7 +74,11 @@ class KernelD2ocPolicy(Policy):
         self.xcfg = xcfg or KernelExchangeConfig()
         self.exchange = None
         self._inbox: Inbox | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
+        self._heard_t: dict[int, float] = {}
+        """Stamp of the newest kernel message heard from each peer (before the range gate)."""
+        self.waits = {"rounds": 0, "timed_out": 0, "wall_s": 0.0}
+        """``wait_round`` counters (lockstep)."""
         self._fresh: list[KernelStatsMsg] = []
         self.known: dict[int, Block] = {}
         self._others: tuple[KernelStats, np.ndarray] | None = None
@@ -81,6 +86,7 @@ class KernelD2ocPolicy(Policy):
         self._sent_msgs = 0
         self.bytes_sent = 0
         self.msgs_sent = 0
+        self.msgs_taken = 0
         self._g = None
         self._prior: np.ndarray | None = None
         self._own: KernelStats | None = None
@@ -96,13 +102,36 @@ class KernelD2ocPolicy(Policy):
         if exchange is None:
             return
         self._inbox = Inbox(exchange.limits, exchange.keys)
-        self._sub = exchange.gate.subscribe(exchange.keys.all_kernel(), self._on_payload)
+        self._sub = exchange.subscribe(exchange.keys.all_kernel(), self._on_payload)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         msg = self._inbox.receive(key, payload)
         if isinstance(msg, KernelStatsMsg) and msg.sender_sysid != self.exchange.sysid:
             with self._lock:
                 self._fresh.append(msg)
+                s = int(msg.sender_sysid)
+                self._heard_t[s] = max(float(msg.sim_time_s), self._heard_t.get(s, -math.inf))
+                self._lock.notify_all()
+
+    def wait_round(self, t_s: float, peers: list[int], grace_s: float, clock) -> list[int]:
+        """Lockstep: wait until each of ``peers`` (whose sample set of ``t_s`` the exchange has)
+        has its kernel message of ``t_s`` in too. Zenoh keeps order per key, not across keys: a
+        large kernel message can arrive after the same step's sample set, and taking without it
+        would make the merge depend on arrival timing."""
+        if self.exchange is None:
+            return []
+        w0 = clock()
+        with self._lock:
+            while True:
+                missing = [p for p in peers if self._heard_t.get(p, -math.inf) < t_s - 1e-6]
+                left = grace_s - (clock() - w0)
+                if not missing or left <= 0:
+                    break
+                self._lock.wait(min(left, 0.05))
+        self.waits["rounds"] += 1
+        self.waits["wall_s"] += clock() - w0
+        self.waits["timed_out"] += bool(missing)
+        return missing
 
     def _init(self, samples: SampleSet, cfg: D2ocConfig) -> None:
         if self._g is not None:
@@ -150,6 +179,11 @@ class KernelD2ocPolicy(Policy):
             mass = np.ones_like(mass)
         return lloyd(self._points, self._g.centres, mass, self.xcfg.map_lloyd_iters)
 
+    def counters(self) -> dict:
+        return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
+                "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known),
+                "kernel_waits": dict(self.waits)}
+
     # ------------------------------------------------------------------ fusion
     def team_stats(self) -> tuple[KernelStats, np.ndarray]:
         """Own exact statistics + every other origin's newest known block, each counted once."""
@@ -180,6 +214,7 @@ class KernelD2ocPolicy(Policy):
                             me, m.nx, m.ny, m.sender_sysid, g.nx, g.ny)
                 continue
             taken += 1
+            self.msgs_taken += 1
             incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me})
         if incoming:
             new = join(self.known, incoming)

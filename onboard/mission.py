@@ -116,8 +116,16 @@ class Mission:
             return []
         self.share()
         period_s = self.cfg.merge_period_steps * self.cfg.dt_s
+        w0 = clock()
         missed = self.exchange.wait_round(self._now[0], list(range(1, self.cfg.n_agents + 1)),
                                           grace_s, period_s, clock)
+        heard = [p for p in range(1, self.cfg.n_agents + 1)
+                 if p != self.sysid and p not in missed and p not in self.exchange.missed]
+        if heard:   # the policy's own messages of this step (the kernel statistics), same grace
+            late = self.policy.wait_round(self._now[0], heard, max(0.0, grace_s - (clock() - w0)), clock)
+            for p in late:
+                log.info("agent %d: peer %d's set for t=%.2f s came without its policy message "
+                         "within the grace", self.sysid, p, self._now[0])
         for p in missed:
             log.info("agent %d: no set from peer %d for t=%.2f s within %.2f s: not waiting for it "
                      "again until it is heard", self.sysid, p, self._now[0], grace_s)

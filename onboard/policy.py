@@ -61,6 +61,16 @@ class Policy:
     def attach(self, exchange) -> None:
         """Called once by the Mission with its ``PeerExchange`` (None without one)."""
 
+    def counters(self) -> dict:
+        """The policy's own counters for the run folder (the kernel policy's exchange); none here."""
+        return {}
+
+    def wait_round(self, t_s: float, peers: list[int], grace_s: float, clock) -> list[int]:
+        """Lockstep, after the exchange's own wait: wait (up to ``grace_s`` of ``clock``) for what
+        the policy itself exchanges that ``peers`` stamped ``t_s``; returns the peers still missing.
+        Nothing here: the sample sets are the exchange's."""
+        return []
+
 
 class D2ocPolicy(Policy):
     """The D²OC core step (``onboard.core.d2oc_step``): renewal → estimator → Stage B → Stage C

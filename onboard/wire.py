@@ -100,6 +100,7 @@ class PeerExchange:
         self.gate = RangeGate(transport, own_pos_fn, cfg.comm_radius_m)
         self.inbox = Inbox(self.limits, keys)
         self._transport = transport
+        self.gate_on_arrival = gate_on_arrival
         self._fresh: dict[int, SampleSetMsg] = {}
         self._lock = threading.Condition()
         self.seq = 0
@@ -117,8 +118,13 @@ class PeerExchange:
         by the grace, peers that missed a round (then not waited for again), wall time waited."""
         self.missed: dict[int, float] = {}
         """Peers not waited for (sysid -> stamp of the round they missed)."""
-        sub_to = self.gate if gate_on_arrival else transport
-        self._sub = sub_to.subscribe(keys.all_samples(), self._on_payload)
+        self._sub = self.subscribe(keys.all_samples(), self._on_payload)
+
+    def subscribe(self, key_expr: str, handler):
+        """Subscribe to peers' payloads the way this exchange takes its own: through the range gate
+        on arrival, or (``gate_on_arrival=False``, lockstep) straight from the transport, judged
+        only when taken. Other exchanged messages (the kernel policy's) follow the same rule."""
+        return (self.gate if self.gate_on_arrival else self._transport).subscribe(key_expr, handler)
 
     def _on_payload(self, key: str, payload: bytes) -> None:
         msg = self.inbox.receive(key, payload)

@@ -103,6 +103,8 @@ class MissionConfig:
     """Step of vehicle time (s)."""
     ai: bool = True
     """Fly with the MLPs (method d2oc-ai) or without (--no-ai, method d2oc)."""
+    estimator: str = "samples"
+    """The agents' map: samples (the paper's sample map) or kernel (method d2oc-kernel, no MLP)."""
     comm_loss: float = 0.0
     """Packet loss probability on the agents' Zenoh gate (onboard --comm-loss)."""
     faults: tuple[Fault, ...] = ()
@@ -135,11 +137,18 @@ class MissionConfig:
     """Mission file (absolute), passed on as ``--mission`` to the simulator and every agent
     (None: none); the launcher's own values above are passed explicitly and win there too."""
 
+    @property
+    def method(self) -> str:
+        """The agents' method name: d2oc-kernel, d2oc-ai or d2oc (as ``onboard.estimators``)."""
+        return "d2oc-kernel" if self.estimator == "kernel" else ("d2oc-ai" if self.ai else "d2oc")
+
     def __post_init__(self) -> None:
         if self.n < 1:
             raise ConfigError(f"--n must be >= 1, got {self.n}")
         if self.steps < 1:
             raise ConfigError(f"--steps must be >= 1, got {self.steps}")
+        if self.estimator not in ("samples", "kernel"):
+            raise ConfigError(f"--estimator must be samples or kernel, got {self.estimator!r}")
         if not (math.isfinite(self.takeoff_alt_m) and 0.5 <= self.takeoff_alt_m <= 120.0):
             raise ConfigError(f"--takeoff-alt must be in 0.5..120 m, got {self.takeoff_alt_m}")
         if not (math.isfinite(self.dt_s) and self.dt_s > 0):

@@ -94,3 +94,38 @@ def test_hidden_field_prior_misses_the_strong_source():
     # the prior is drawn from the two plumes it knows only (no uniform share)
     near = np.hypot(*(sc.prior.points_m[:, None, :] - bf.sources_m[None, :2, :]).transpose(2, 0, 1))
     assert np.median(near.min(axis=1)) < 40.0
+
+
+@pytest.mark.parametrize("gate_on_arrival", [True, False])
+def test_kernel_messages_follow_the_exchanges_gating_rule(gate_on_arrival):
+    """Real time: a kernel message from out of range is dropped on arrival by the range gate.
+    Lockstep (``gate_on_arrival=False``): it is kept on arrival and judged only when taken, against
+    our position at that vehicle time, so what a merge sees never depends on when a message
+    arrived relative to our own tick (the lockstep mission equals the in-process one to the bit)."""
+    from comms import Keys, MemoryBus, MemoryTransport
+    from comms.schema import KernelStatsMsg
+    from onboard.core import Readings
+    from onboard.core.samples import from_prior
+    from onboard.core.step import initial_agent
+    from onboard.wire import PeerExchange
+
+    cfg = D2ocConfig(n_agents=2)
+    sc = build_field("compact").scenario
+    bus, keys = MemoryBus(), Keys("t")
+    where = {1: np.array([20.0, 20.0]), 2: np.array([180.0, 180.0])}   # far out of range at first
+    pols, agents = {}, {}
+    for i in (1, 2):
+        ex = PeerExchange(MemoryTransport(bus), i, cfg, keys, lambda i=i: where[i],
+                          gate_on_arrival=gate_on_arrival)
+        pols[i] = KernelD2ocPolicy()
+        pols[i].attach(ex)
+        agents[i] = initial_agent(i, where[i], cfg, 0.0)
+    s0 = from_prior(sc.prior.points_m, sc.prior.weights, cfg)
+    frame = Readings(where[2] + np.zeros((4, 2)), np.full(4, 1e-5))
+    pols[2].sense(agents[2], s0, frame, cfg)          # step 0: an exchange step, agent 2 publishes
+    kept = [m for m in pols[1]._fresh if isinstance(m, KernelStatsMsg)]
+    assert len(kept) == (0 if gate_on_arrival else 1)
+    where[1] = np.array([175.0, 175.0])               # agent 1 flies into range before it takes
+    from dataclasses import replace
+    pols[1].act(replace(agents[1], pos_m=where[1]), s0, None, [], cfg)
+    assert set(pols[1].known) == (set() if gate_on_arrival else {2})

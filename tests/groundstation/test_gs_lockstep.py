@@ -268,6 +268,43 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
     assert hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest() == hashes[0]
 
 
+# The kernel estimator over the network (onboard --estimator kernel): each agent publishes its
+# per-origin kernel statistics on agent/<sysid>/kernel at every exchange step and joins what its
+# in-range peers relay; the lockstep mission must equal the in-process reference to the bit (the
+# kernel messages are taken in lockstep as the sample sets are: judged by the range gate when taken,
+# at the exchange step they were sent for). A short mission is too short for this map to beat the
+# prior (measured: 48.77 m against 35.38 m after 60 s, `python -m experiments vehicles --estimator
+# kernel --n 2 --steps 300 --seed 3`: read cells forget the prior before the rest is read), so this
+# test asks for equality and for the fusion to have run, not for an improvement; 30 s of vehicle
+# time (15 exchange steps) keeps it short.
+KSTEPS = 150
+
+
+@pytest.mark.timeout(400)
+def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_path):
+    out = tmp_path / "kernel"
+    rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", str(KSTEPS), "--seed", str(SEED),
+                                   "--estimator", "kernel", "--timeout-s", "200",
+                                   offset=30200, zenoh=17862, http=18096)
+    assert rc == 0, text[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["method"] == "d2oc-kernel" and s["timings"]["clock"] == "lockstep"
+    for i, peer in ((1, 2), (2, 1)):
+        a = json.loads((out / "agents" / f"agent{i}" / "summary.json").read_text())
+        assert a["exit"]["code"] == 0 and a["steps_done"] == KSTEPS
+        pol = a["counters"]["policy"]
+        # one message per exchange step (every merge_period_steps), and the peer's origin is known
+        assert pol["kernel_msgs_sent"] == KSTEPS // 5 and pol["kernel_bytes_sent"] > 0, pol
+        assert pol["kernel_msgs_taken"] > 0 and peer in pol["kernel_origins_known"], pol
+        assert a["counters"]["mission"]["step_errors"] == 0
+    _no_process_left(out, 17862)
+    from experiments.vehicles import VehiclesConfig, run_vehicles
+    ref = run_vehicles(VehiclesConfig(n=2, steps=KSTEPS, seed=SEED, estimator="kernel"), tmp_path / "inprocess")
+    assert ref.w2_map_final == s["w2_map_final"]
+    assert (hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest()
+            == hashlib.sha256((out / "maps.npz").read_bytes()).hexdigest())
+
+
 # The old real-time --no-ai fault mission (test_gs_mission.py) moved here: the same faults, a link
 # outage on vehicle 1 and agent 2 killed, now in lockstep flying d2oc-ai.
 @pytest.mark.timeout(300)
