@@ -6,7 +6,8 @@
 
 Runs the mission launcher, ``python -m groundstation mission`` (the Zenoh seed, ``sim_vehicle --n
 N``, N ``python -m onboard``, and the launcher itself, which is the recording ground station and
-the operator's auto-RESUME after a failsafe), on its own ports. Every process's resident set size
+the operator's auto-RESUME after a failsafe), on its own ports, with a simulated battery sized
+for the whole soak (the default 8000 mAh meets PX4's low-battery failsafe after ~25 min). Every process's resident set size
 (VmRSS from /proc/<pid>/status; psutil when installed) is sampled every ``--sample-every-s``:
 "start" is the first sample once every vehicle is in OFFBOARD (the mission flying), "end" the last
 sample taken while the process was alive (the agents exit when their steps are done). Printed: one
@@ -112,7 +113,10 @@ def run(args) -> int:
     steps = int(round(args.sim_minutes * 60.0 / 0.2))
     nominal_s = steps * 0.2 / args.speedup
     bound_s = 4.0 * nominal_s + 300.0
-    argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.agents),
+    # a battery for the whole soak: 16 A hover (SIM_BAT_HOVER_A) for the mission + 10 min, with the
+    # 15 % low-battery threshold never reached (the default 8000 mAh meets it after ~25 min)
+    battery_mah = max(8000.0, 16000.0 * (args.sim_minutes + 10.0) / 60.0 / 0.8)
+    argv = [sys.executable, "-m", "groundstation", "mission", "--n", str(args.agents), "--battery-mah", f"{battery_mah:.0f}",
             "--realtime", "--speedup", str(args.speedup),     # a real-time soak (lockstep is the default)
             "--steps", str(steps), "--out", str(out), "--port-offset", str(args.port_offset),
             "--zenoh-port", str(args.zenoh_port), "--http-port", "0", "--timeout-s", str(bound_s)]

@@ -229,6 +229,8 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--http-port", type=port_arg, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--timeout-s", type=float, default=0.0, help="wall-time bound (default 3x nominal + 120 s)")
     p.add_argument("--no-report", action="store_true", help="skip the report")
+    p.add_argument("--battery-mah", type=float, default=None,
+                   help="each simulated vehicle's battery in mAh (default: sim_vehicle's 8000, ~30 min of flight)")
     p.add_argument("--no-auto-resume", action="store_true",
                    help="do not RESUME agents paused by a failsafe (default: the launcher does, as an operator would)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -272,7 +274,7 @@ def mission_config(argv: list[str]) -> tuple[MissionConfig, str]:
                         estimator=a.estimator,
                         comm_loss=a.comm_loss, faults=faults, port_offset=a.port_offset,
                         zenoh_port=a.zenoh_port, http_port=a.http_port, timeout_s=a.timeout_s,
-                        report=not a.no_report, auto_resume=not a.no_auto_resume,
+                        report=not a.no_report, auto_resume=not a.no_auto_resume, battery_mah=a.battery_mah,
                         secure_dir=Path(a.secure) if a.secure else None,
                         mission_path=a.mission.path if a.mission is not None else None)
     return cfg, a.log_level

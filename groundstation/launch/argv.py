@@ -35,7 +35,8 @@ def sim_argv(py: str, cfg: MissionConfig, field_path: str, signing: list[str]) -
             "--sensor-noise-rel", str(sens.noise_rel), "--sensor-noise-mult", str(sens.noise_mult),
             "--api-out-base", str(p.api_out), "--api-in-base", str(p.api_in),
             "--gcs-out", str(p.gcs_out), "--gcs-in-base", str(p.gcs_in),
-            "--control-port", str(p.control), "--log-level", "WARNING", *sim_lockstep_argv(cfg), *signing, *_mission(cfg)]
+            "--control-port", str(p.control), "--log-level", "WARNING", *sim_lockstep_argv(cfg), *signing, *_mission(cfg),
+            *(["--battery-mah", str(cfg.battery_mah)] if cfg.battery_mah is not None else [])]
 
 
 def sim_lockstep_argv(cfg: MissionConfig) -> list[str]:

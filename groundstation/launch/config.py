@@ -124,6 +124,9 @@ class MissionConfig:
     progress_every_s: float = 2.0
     """Wall seconds between progress lines."""
     report: bool = True
+    battery_mah: float | None = None
+    """Each simulated vehicle's battery (sim_vehicle --battery-mah); None: the simulator's default
+    (8000 mAh, ~30 min of flight: a longer mission meets the battery failsafes, as on PX4)."""
     """Write the report at the end."""
     auto_resume: bool = True
     """Act as the operator when an agent pauses after a failsafe (vehicle left OFFBOARD) while its
@@ -147,6 +150,8 @@ class MissionConfig:
             raise ConfigError(f"--n must be >= 1, got {self.n}")
         if self.steps < 1:
             raise ConfigError(f"--steps must be >= 1, got {self.steps}")
+        if self.battery_mah is not None and not (math.isfinite(self.battery_mah) and self.battery_mah > 0):
+            raise ConfigError(f"--battery-mah must be a positive number, got {self.battery_mah}")
         if self.estimator not in ("samples", "kernel"):
             raise ConfigError(f"--estimator must be samples or kernel, got {self.estimator!r}")
         if not (math.isfinite(self.takeoff_alt_m) and 0.5 <= self.takeoff_alt_m <= 120.0):

@@ -390,3 +390,14 @@ def test_a_held_lockstep_clock_flags_no_vehicle_stale_but_a_silent_one_still_is(
                 st.on_mavlink(hb(1), 110.0 + 0.1 * k)
         st.tick(115.0)
         assert not st.vehicles[1].stale and st.vehicles[2].stale
+
+
+def test_battery_reaches_the_simulator_only_when_asked_and_is_validated():
+    cfg, _ = mission_config(["--n", "2"])
+    assert "--battery-mah" not in sim_argv("py", cfg, "/f.npz", [])    # the simulator's default
+    cfg, _ = mission_config(["--n", "2", "--battery-mah", "22000"])
+    sim = sim_argv("py", cfg, "/f.npz", [])
+    assert sim[sim.index("--battery-mah") + 1] == "22000.0"
+    for bad in (0.0, -5.0, float("nan")):
+        with pytest.raises(ConfigError, match="battery"):
+            MissionConfig(battery_mah=bad)
