@@ -9,7 +9,8 @@ N``, N ``python -m onboard``, and the launcher itself, which is the recording gr
 the operator's auto-RESUME after a failsafe), on its own ports, with a simulated battery sized
 for the whole soak (the default 8000 mAh meets PX4's low-battery failsafe after ~25 min). Every process's resident set size
 (VmRSS from /proc/<pid>/status; psutil when installed) is sampled every ``--sample-every-s``:
-"start" is the first sample once every vehicle is in OFFBOARD (the mission flying), "end" the last
+"start" is the first sample ``--warmup-s`` (60 s) after every vehicle is in OFFBOARD (the mission flying; at
+OFFBOARD itself some agents are still loading), "end" the last
 sample taken while the process was alive (the agents exit when their steps are done). Printed: one
 row per process (RSS start, end, delta, peak, and the slope of a least-squares line through the
 samples of the mission's second half, MiB per hour: warm-up growth is not a leak, a steady slope
@@ -223,7 +224,7 @@ def _print_table(procs, start_t, out: Path, steps: int, args, wall_s: float, rc:
           f"{'peak MiB':>8} {'span s':>7} {'2nd-half MiB/h':>14}")
     ok = start_t is not None
     for p in procs:
-        s = [x for x in p.samples if start_t is not None and x[0] >= start_t]
+        s = [x for x in p.samples if start_t is not None and x[0] >= start_t + args.warmup_s]
         if not s:
             print(f"{p.name:>14}  no samples in mission")
             ok = False
@@ -270,11 +271,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port-offset", type=port_offset_arg, default=500)
     p.add_argument("--zenoh-port", type=listen_port_arg, default=7947)
     p.add_argument("--sample-every-s", type=float, default=5.0, help="wall seconds between RSS samples")
+    p.add_argument("--warmup-s", type=float, default=60.0,
+                   help="the table's start sample: this many wall s after every vehicle is in OFFBOARD (default 60: "
+                        "processes still loading at OFFBOARD are not counted as growth; rss.csv keeps every sample)")
     p.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
     if not 1 <= args.agents <= 99:
         p.error(f"--agents must be in 1..99, got {args.agents}")
-    if not args.sim_minutes > 0 or not args.sample_every_s > 0:
-        p.error("--sim-minutes and --sample-every-s must be > 0")
+    if not args.sim_minutes > 0 or not args.sample_every_s > 0 or not args.warmup_s >= 0:
+        p.error("--sim-minutes and --sample-every-s must be > 0, --warmup-s >= 0")
     return run(args)
