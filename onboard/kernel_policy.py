@@ -35,6 +35,7 @@ from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold
                           prior_density)
 from .core.kernel_drive import kernel_step, lloyd
 from .policy import Move, Policy
+from .wire import wait_heard
 
 __all__ = ["KernelExchangeConfig", "KernelD2ocPolicy"]
 
@@ -122,12 +123,7 @@ class KernelD2ocPolicy(Policy):
             return []
         w0 = clock()
         with self._lock:
-            while True:
-                missing = [p for p in peers if self._heard_t.get(p, -math.inf) < t_s - 1e-6]
-                left = grace_s - (clock() - w0)
-                if not missing or left <= 0:
-                    break
-                self._lock.wait(min(left, 0.05))
+            missing = wait_heard(self._lock, self._heard_t, peers, t_s, grace_s, clock)
         self.waits["rounds"] += 1
         self.waits["wall_s"] += clock() - w0
         self.waits["timed_out"] += bool(missing)

@@ -27,7 +27,7 @@ from comms import DecodeLimits, Inbox, Keys, RangeGate, SampleSetMsg, Transport,
 
 from .core import D2ocConfig, SampleSet
 
-__all__ = ["to_msg", "from_msg", "PeerSet", "PeerExchange"]
+__all__ = ["to_msg", "from_msg", "PeerSet", "PeerExchange", "wait_heard"]
 
 log = logging.getLogger(__name__)
 
@@ -195,12 +195,7 @@ class PeerExchange:
                 return []
             self.waits["rounds"] += 1
             w0 = clock()
-            while True:
-                missing = [p for p in live if self._heard_t.get(p, -math.inf) < t_s - 1e-6]
-                left = grace_s - (clock() - w0)
-                if not missing or left <= 0:
-                    break
-                self._lock.wait(min(left, 0.05))
+            missing = wait_heard(self._lock, self._heard_t, live, t_s, grace_s, clock)
             self.waits["wall_s"] += clock() - w0
             if missing:
                 self.waits["timed_out"] += 1
@@ -213,6 +208,21 @@ class PeerExchange:
 
     def close(self) -> None:
         self._sub.close()
+
+
+def wait_heard(cond: threading.Condition, heard_t: dict[int, float], peers: list[int], t_s: float,
+               grace_s: float, clock: Callable[[], float]) -> list[int]:
+    """With ``cond`` held: wait until ``heard_t`` (sender -> newest stamp heard, updated under
+    ``cond`` with a notify) holds ``t_s`` for every one of ``peers``, or ``grace_s`` of ``clock``
+    has passed; returns the peers still missing. The lockstep wait of the exchange's sample sets
+    and of a policy's own messages (the kernel statistics)."""
+    w0 = clock()
+    while True:
+        missing = [p for p in peers if heard_t.get(p, -math.inf) < t_s - 1e-6]
+        left = grace_s - (clock() - w0)
+        if not missing or left <= 0:
+            return missing
+        cond.wait(min(left, 0.05))
 
 
 def _on_grid(t_s: float, t0_s: float, period_s: float) -> bool:
