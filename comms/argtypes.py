@@ -4,7 +4,11 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["nonneg_int", "pos_int", "pos_float", "prob"]
+__all__ = ["nonneg_int", "pos_int", "pos_float", "prob", "ESTIMATORS"]
+
+ESTIMATORS = ("samples", "kernel")
+"""``--estimator`` of onboard, the mission launcher and experiments vehicles: the paper's sample
+map, or the kernel map (docs/ALGORITHM.md). One list, since the launcher passes it on."""
 
 
 def nonneg_int(s: str) -> int:

@@ -8,9 +8,10 @@ import sys
 import threading
 from pathlib import Path
 
+from comms.argtypes import ESTIMATORS
 from comms.missionargs import ONBOARD as MISSION_KEYS, add_mission_arg, parse_with_mission
 
-from .config import ESTIMATORS, AgentConfig, default_connect_url, default_prior_path
+from .config import AgentConfig, default_connect_url, default_prior_path
 from .errors import AgentConfigError, LinkError, OnboardError
 from .sensors.config import SensorConfig
 

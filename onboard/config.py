@@ -6,11 +6,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from comms.argtypes import ESTIMATORS
+
 from .errors import AgentConfigError
 from .framing import FrameSettings
 from .sensors.config import SensorConfig
 
-__all__ = ["AgentConfig", "ESTIMATORS", "default_prior_path", "default_connect_url"]
+__all__ = ["AgentConfig", "default_prior_path", "default_connect_url"]
 
 
 def default_connect_url(sysid: int) -> str:
@@ -28,10 +30,6 @@ def default_prior_path() -> Path:
     if not path.is_file():
         raise AgentConfigError(f"no --prior given and the shipped prior {path} is missing")
     return path
-
-
-ESTIMATORS = ("samples", "kernel")
-"""``--estimator``: the paper's sample map, or the kernel map (docs/ALGORITHM.md)."""
 
 
 @dataclass(frozen=True)

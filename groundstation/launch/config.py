@@ -8,6 +8,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from comms.argtypes import ESTIMATORS
 from sim_vehicle.config import check_speedup
 
 from ..errors import ConfigError
@@ -152,8 +153,8 @@ class MissionConfig:
             raise ConfigError(f"--steps must be >= 1, got {self.steps}")
         if self.battery_mah is not None and not (math.isfinite(self.battery_mah) and self.battery_mah > 0):
             raise ConfigError(f"--battery-mah must be a positive number, got {self.battery_mah}")
-        if self.estimator not in ("samples", "kernel"):
-            raise ConfigError(f"--estimator must be samples or kernel, got {self.estimator!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {self.estimator!r}")
         if not (math.isfinite(self.takeoff_alt_m) and 0.5 <= self.takeoff_alt_m <= 120.0):
             raise ConfigError(f"--takeoff-alt must be in 0.5..120 m, got {self.takeoff_alt_m}")
         if not (math.isfinite(self.dt_s) and self.dt_s > 0):
