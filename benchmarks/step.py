@@ -21,6 +21,28 @@ def _mission_wall(method: str, steps: int, seed: int) -> tuple[float, float]:
     return r.wall_s, r.step_wall_s
 
 
+def _bytes_per_agent_s(r) -> dict[str, float]:
+    """Payload bytes each agent published per second of mission time, per topic."""
+    xb = r.extras.get("exchange_bytes", {})
+    mission_s = r.config.steps * r.config.d2oc.dt_s * r.config.n_agents
+    return {k: v / mission_s for k, v in xb.items()}
+
+
+def _final_metrics_share(steps: int, seeds: tuple[int, ...] = (0, 1)) -> list[tuple[float, float]]:
+    """(metrics s, mission wall s) of d2oc missions with only the final 2 m-grid metrics, as
+    ``experiments compare`` runs them (team map, coverage, prior and Lloyd floor; no per-agent
+    W2). The first mission in the process solves the floor and the prior's W2 (cold); later ones
+    on the same field reuse them, as a sweep's workers do (warm)."""
+    from experiments.harness import MissionConfig, run_mission
+    from sim_vehicle.world import load_scenario
+    out = []
+    for seed in seeds:
+        r = run_mission(MissionConfig(method="d2oc", steps=steps, seed=seed, eval_every_steps=0,
+                                      final_cell_m=2.0, agent_w2=False), load_scenario())
+        out.append((r.metrics_wall_s, r.wall_s))
+    return out
+
+
 def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
     """Time d2oc_step per agent inside a mission (the D²OC policy's call, instrumented)."""
     import onboard.core.step as stepmod
@@ -40,22 +62,43 @@ def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
 
     policy.d2oc_step = timed
     try:
-        run_mission(MissionConfig(method="d2oc", steps=steps, seed=seed, evaluate=False), load_scenario())
+        r = run_mission(MissionConfig(method="d2oc", steps=steps, seed=seed, evaluate=False), load_scenario())
     finally:
         policy.d2oc_step = orig
+    times["bytes_per_agent_s"] = [_bytes_per_agent_s(r)]
     return times
 
 
 def _kernel_step_times(steps: int, seed: int) -> dict[str, list[float]]:
     """Time the kernel policy's step per agent inside a ``d2oc-kernel`` mission: ``sense`` (fold
     the frame; every 5th step also quantize and encode the message) + ``act`` (join the received
-    blocks, estimate, Lloyd move, Stages B and A). "with_merge": steps that joined peer blocks."""
+    blocks, estimate, Lloyd move, Stages B and A). "with_merge": steps that joined peer blocks.
+    Those are also the steps that publish and make the drive's Lloyd move (all three every 5th
+    step), and in-process the peers' messages are decoded inside the publisher's ``sense`` (the
+    bus delivers synchronously), so "join" times the merge itself: taking the blocks through the
+    gate into the CRDT state and re-summing the origins (``_take`` + the first ``team_stats``)."""
     from onboard.kernel_policy import KernelD2ocPolicy
     from experiments.harness import MissionConfig, run_mission
     from sim_vehicle.world import load_scenario
-    times: dict[str, list[float]] = {"all": [], "with_merge": [], "no_merge": []}
+    times: dict[str, list[float]] = {"all": [], "with_merge": [], "no_merge": [], "join": []}
     o_sense, o_act = KernelD2ocPolicy.sense, KernelD2ocPolicy.act
+    o_take, o_stats = KernelD2ocPolicy._take, KernelD2ocPolicy.team_stats
     pending: dict[int, float] = {}
+    joining: dict[int, float] = {}
+
+    def take(self, *a, **kw):
+        t0 = time.perf_counter()
+        n = o_take(self, *a, **kw)
+        if n:
+            joining[id(self)] = time.perf_counter() - t0
+        return n
+
+    def team_stats(self, *a, **kw):
+        t0 = time.perf_counter()
+        r = o_stats(self, *a, **kw)
+        if id(self) in joining:
+            times["join"].append(joining.pop(id(self)) + time.perf_counter() - t0)
+        return r
 
     def sense(self, *a, **kw):
         t0 = time.perf_counter()
@@ -72,10 +115,13 @@ def _kernel_step_times(steps: int, seed: int) -> dict[str, list[float]]:
         return mv
 
     KernelD2ocPolicy.sense, KernelD2ocPolicy.act = sense, act
+    KernelD2ocPolicy._take, KernelD2ocPolicy.team_stats = take, team_stats
     try:
-        run_mission(MissionConfig(method="d2oc-kernel", steps=steps, seed=seed, evaluate=False), load_scenario())
+        r = run_mission(MissionConfig(method="d2oc-kernel", steps=steps, seed=seed, evaluate=False), load_scenario())
+        times["bytes_per_agent_s"] = [_bytes_per_agent_s(r)]
     finally:
         KernelD2ocPolicy.sense, KernelD2ocPolicy.act = o_sense, o_act
+        KernelD2ocPolicy._take, KernelD2ocPolicy.team_stats = o_take, o_stats
     return times
 
 
@@ -124,9 +170,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {k:28s} {statistics.median(t[k]) * 1e3:8.3f} ms   (mean {statistics.mean(t[k]) * 1e3:.3f} ms, n={len(t[k])})")
     k = _kernel_step_times(min(a.steps, 1500), 0)
     print(f"kernel estimator's agent step inside a d2oc-kernel mission (median of {len(k['all'])}):")
-    for name in ("all", "no_merge", "with_merge"):
+    for name in ("all", "no_merge", "with_merge", "join"):
         if k[name]:
             print(f"  {name:28s} {statistics.median(k[name]) * 1e3:8.3f} ms   (mean {statistics.mean(k[name]) * 1e3:.3f} ms, n={len(k[name])})")
+    for label, src in (("d2oc (sample sets)", t), ("d2oc-kernel", k)):
+        b = src.pop("bytes_per_agent_s")[0]
+        print(f"  exchanged, {label:18s} " + ", ".join(f"{topic} {v:,.0f}" for topic, v in b.items())
+              + f" B per agent per s (total {sum(b.values()):,.0f})")
     med = {n: statistics.median(v) for src in (("d2oc", t), ("kernel", k)) for n, v in
            ((f"{src[0]}:{x}", src[1][x]) for x in src[1]) if v}
     print("ratios (same run, same machine):")
@@ -134,7 +184,13 @@ def main(argv: list[str] | None = None) -> int:
     if "d2oc:with_merge" in med and "d2oc:no_merge" in med:
         print(f"  today: step with merge / without           {med['d2oc:with_merge'] / med['d2oc:no_merge']:6.2f}x")
     if "kernel:with_merge" in med and "kernel:no_merge" in med:
-        print(f"  kernel: step with merge / without          {med['kernel:with_merge'] / med['kernel:no_merge']:6.2f}x")
+        print(f"  kernel: step with merge / without          {med['kernel:with_merge'] / med['kernel:no_merge']:6.2f}x"
+              "   (those steps also publish and make the Lloyd move)")
+    if "kernel:join" in med and "kernel:no_merge" in med:
+        print(f"  kernel: (step + its join) / step           {(med['kernel:no_merge'] + med['kernel:join']) / med['kernel:no_merge']:6.2f}x")
+    for label, (m_s, w_s) in zip(("cold (floor and prior solved)", "warm (as in a sweep)"),
+                                 _final_metrics_share(a.steps)):
+        print(f"  2 m final metrics / mission wall, {label:30s} {m_s / w_s:6.1%}   ({m_s:.2f} of {w_s:.2f} s)")
     walls, steps_s = [], []
     for rep in range(a.repeats):
         w, s = _mission_wall("d2oc", a.steps, rep)

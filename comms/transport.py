@@ -113,6 +113,8 @@ class MemoryBus:
         self._lock = threading.Lock()
         self.delivered = 0  # handler calls made
         self.handler_errors = 0  # handlers that raised
+        self.bytes_put: dict[str, int] = {}
+        """Payload bytes published, per topic (the key's last chunk: ``samples``, ``kernel``, ...)."""
 
     def _add(self, sub: _MemorySub) -> None:
         with self._lock:
@@ -128,8 +130,10 @@ class MemoryBus:
             return sorted((k, p) for k, p in self._latest.items() if key_matches(key_expr, k))
 
     def _publish(self, key: str, payload: bytes) -> None:
+        topic = key.rsplit("/", 1)[-1]
         with self._lock:
-            if key.rsplit("/", 1)[-1] in self.cached_topics:
+            self.bytes_put[topic] = self.bytes_put.get(topic, 0) + len(payload)
+            if topic in self.cached_topics:
                 self._latest[key] = payload
             targets = [s for s in self._subs if key_matches(s.key_expr, key)]
         for sub in targets:

@@ -34,13 +34,13 @@ from runfolder import team_map
 from .harness import MissionConfig, run_mission
 from .team import method_names
 
-__all__ = ["main", "run_one", "make_tasks", "summarize", "CSV_FIELDS"]
+__all__ = ["main", "run_one", "make_tasks", "summarize", "win_counts", "CSV_FIELDS"]
 
 log = logging.getLogger(__name__)
 
 CSV_FIELDS = ["field", "method", "seed", "steps", "agents", "w2_map_final", "w2_floor", "w2_over_floor",
               "w2_coverage_final", "w2_prior", "sources_found", "n_sources", "ms_per_agent_step",
-              "wall_s", "error"]
+              "bytes_per_agent_s", "wall_s", "error"]
 DEFAULT_FIELDS = ["plumes", "ring", "weak", "compact"]
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -106,12 +106,15 @@ def _run_one(task: dict) -> dict:
         d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
         mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
                            eval_every_steps=task["eval_every"], final_cell_m=task["final_cell_m"],
-                           d2oc=d)
+                           d2oc=d, agent_w2=False)
         r = run_mission(mc, bf.scenario)
         pts, w = team_map(r.maps)
         off = float(r.extras.get("offstep_wall_s", 0.0)) if isinstance(r.extras, dict) else 0.0
         floor = r.w2_floor
-        row.update(w2_map_final=r.w2_map_final, w2_floor=floor,
+        xb = r.extras.get("exchange_bytes", {}) if isinstance(r.extras, dict) else {}
+        mission_s = max(steps, 1) * d.dt_s
+        row.update(bytes_per_agent_s=sum(xb.values()) / (n * mission_s), w2_map_final=r.w2_map_final,
+                   w2_floor=floor,
                    w2_over_floor=(r.w2_map_final / floor) if floor and floor > 0.5 else None,
                    w2_coverage_final=r.w2_coverage_final, w2_prior=r.w2_prior,
                    sources_found=sources_found(pts, w, bf), n_sources=len(bf.sources_m),
@@ -187,8 +190,8 @@ def _fmt_pm(vals: list[float]) -> str:
 
 def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> str:
     """The Markdown table: per field, one line per method over its seeds."""
-    out = ["| field | method | runs | team-map W2 (m) | W2 / floor | coverage W2 (m) | sources found | ms / agent-step |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| field | method | runs | team-map W2 (m) | W2 / floor | coverage W2 (m) | sources found | ms / agent-step | exchange B / agent / s |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for f in fields:
         fr = [r for r in rows if r["field"] == f and not r.get("error")]
         for m in methods:
@@ -199,19 +202,50 @@ def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> str:
             ns = mr[0]["n_sources"]
             found = f"{np.mean([r['sources_found'] for r in mr]):.1f} / {ns}" if ns else "–"
             ms = f"{np.median([r['ms_per_agent_step'] for r in mr]):.2f}"
+            xb = [r.get("bytes_per_agent_s") for r in mr if r.get("bytes_per_agent_s") is not None]
+            bps = f"{np.mean(xb):.0f}" if xb else "–"
             out.append(f"| {f} | {m} | {len(mr)} | {_fmt_pm([r['w2_map_final'] for r in mr])} | "
-                       f"{_fmt_pm(ratio)} | {_fmt_pm([r['w2_coverage_final'] for r in mr])} | {found} | {ms} |")
+                       f"{_fmt_pm(ratio)} | {_fmt_pm([r['w2_coverage_final'] for r in mr])} | {found} | {ms} | {bps} |")
         if fr:
             fl = fr[0]["w2_floor"]
             ratio_p = f"{fr[0]['w2_prior'] / fl:.2f}" if fl > 0.5 else "–"
-            out.append(f"| {f} | (prior) | | {fr[0]['w2_prior']:.2f} | {ratio_p} | | | |")
-            out.append(f"| {f} | (Lloyd floor, N_s points) | | {fl:.2f} | {'1.00' if fl > 0.5 else '–'} | | | |")
+            out.append(f"| {f} | (prior) | | {fr[0]['w2_prior']:.2f} | {ratio_p} | | | | |")
+            out.append(f"| {f} | (Lloyd floor, N_s points) | | {fl:.2f} | {'1.00' if fl > 0.5 else '–'} | | | | |")
+    out += win_counts(rows, fields, methods)
     failed = [r for r in rows if r.get("error")]
     if failed:
         out.append("")
         out.append(f"{len(failed)} run(s) failed: " + "; ".join(
             f"{r['field']}/{r['method']}/seed {r['seed']}: {r['error']}" for r in failed[:10]))
     return "\n".join(out) + "\n"
+
+
+def win_counts(rows: list[dict], fields: list[str], methods: list[str]) -> list[str]:
+    """Per-seed win counts of each D²OC variant (``d2oc*`` but ``d2oc-known``, which is given
+    the truth) against every other method: "w/n" = lower final team-map W2 on w of the n seeds
+    both ran. Empty when fewer than two methods ran."""
+    focus = [m for m in methods if m.startswith("d2oc") and m != "d2oc-known"]
+    if len(methods) < 2 or not focus:
+        return []
+    ok = {(r["field"], r["method"], r["seed"]): r["w2_map_final"] for r in rows
+          if not r.get("error") and r.get("w2_map_final") is not None}
+    out = ["", "Per-seed wins (lower final team-map W2 on the same seed; w/n over the seeds both ran):", "",
+           "| field | method | " + " | ".join(f"vs {m}" for m in methods) + " |",
+           "|---|---|" + "---|" * len(methods)]
+    for f in fields:
+        for a in focus:
+            cells = []
+            for b in methods:
+                if b == a:
+                    cells.append("")
+                    continue
+                seeds = sorted({s for (ff, m, s) in ok if ff == f and m == a} &
+                               {s for (ff, m, s) in ok if ff == f and m == b})
+                w = sum(ok[(f, a, s)] < ok[(f, b, s)] for s in seeds)
+                cells.append(f"{w}/{len(seeds)}" if seeds else "–")
+            if any(cells):
+                out.append(f"| {f} | {a} | " + " | ".join(cells) + " |")
+    return out
 
 
 def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str]) -> list[Path]:
@@ -390,7 +424,7 @@ def load_rows(dirs: list[str]) -> list[dict]:
                 for k in ("seed", "steps", "agents", "sources_found", "n_sources"):
                     row[k] = int(row[k]) if row.get(k) not in (None, "") else 0
                 for k in ("w2_map_final", "w2_floor", "w2_over_floor", "w2_coverage_final", "w2_prior",
-                          "ms_per_agent_step", "wall_s"):
+                          "ms_per_agent_step", "bytes_per_agent_s", "wall_s"):
                     row[k] = float(row[k]) if row.get(k) not in (None, "") else None
                 row.update(extra.get((row["field"], row["method"], row["seed"]), {}))
                 rows.append(row)

@@ -49,6 +49,8 @@ class MissionConfig:
     """Grid of the final W2 figures (m)."""
     evaluate: bool = True
     """Compute metrics (off for pure speed benchmarks)."""
+    agent_w2: bool = True
+    """Also each agent's own final W2 (one exact solve per agent; ``compare`` turns it off)."""
     gps_noise_m: float = 0.0
     """Std of the agents' position-estimate error (m)."""
     comm_loss: float = 0.0
@@ -95,6 +97,22 @@ def coverage_points(traj: np.ndarray, upto: int, max_points: int = 1500) -> np.n
         idx = np.linspace(0, len(pts) - 1, max_points).round().astype(int)
         pts = pts[idx]
     return pts
+
+
+_PRIOR_W2: dict[tuple, float] = {}
+
+
+def _prior_w2(points_m: np.ndarray, weights: np.ndarray, fld, cell_m: float) -> float:
+    """The prior's W2 on the final grid, solved once per (prior, field, grid) in a process: it is
+    the same for every method and seed of a sweep."""
+    key = (np.asarray(points_m, float).tobytes(), np.asarray(weights, float).tobytes(),
+           fld.density.tobytes(), tuple(fld.extent), float(cell_m))
+    v = _PRIOR_W2.get(key)
+    if v is None:
+        if len(_PRIOR_W2) >= 16:
+            _PRIOR_W2.clear()
+        v = _PRIOR_W2[key] = w2(points_m, weights, grid_measure(fld, cell_m))
+    return v
 
 
 Observer = Callable[[int, list, Team], None]
@@ -183,8 +201,9 @@ def run_mission(mc: MissionConfig, scenario: Scenario, progress: bool = False,
         w2_final = w2(p, w, truth2)
         cov = coverage_points(traj, mc.steps)
         w2_cov = w2(cov, np.ones(len(cov)), truth2)
-        w2_agents = [w2(m[0], m[1], truth2) for m in maps]
-        w2_prior = w2(scenario.prior.points_m, scenario.prior.weights, truth2)
+        if mc.agent_w2:
+            w2_agents = [w2(m[0], m[1], truth2) for m in maps]
+        w2_prior = _prior_w2(scenario.prior.points_m, scenario.prior.weights, fld, mc.final_cell_m)
         floor = lloyd_floor(fld, cfg.n_samples, mc.final_cell_m).w2_m
         metrics_s += time.perf_counter() - tm
     wall = time.perf_counter() - t0

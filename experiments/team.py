@@ -73,6 +73,7 @@ class Team:
         pts, w = plan.prior if plan.prior is not None else (ctx.prior_points_m, ctx.prior_weights)
         self._pos = np.array(ctx.start_positions_m, float)
         bus = MemoryBus()
+        self.bus = bus
         keys = Keys("sim")
         self.missions: list[Mission] = []
         for i in range(n):
@@ -126,6 +127,7 @@ class Team:
             c["dropped_payloads"] = sum(m.exchange.inbox.drops.total for m in ms)
             c["gated_out"] = sum(m.exchange.gate.gated_out for m in ms)
             out["counters"] = c
+            out["exchange_bytes"] = dict(sorted(self.bus.bytes_put.items()))
         elif c["step_errors"]:
             out["counters"] = {"step_errors": c["step_errors"]}
         if any(m.mlp_loss for m in ms):

@@ -19,6 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from . import cells as _cells
 from .config import D2ocConfig
@@ -27,15 +28,32 @@ from .samples import SampleSet, concat, derive, drop_to, take
 __all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices"]
 
 
+_FULL_MATRIX_MAX_POINTS = 800
+"""Up to this many points the squared distances are computed all at once (one C pass, then two
+numpy calls per pick); above it row by row (the n × n matrix would cost more than it saves)."""
+
+
 def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np.ndarray:
-    """Indices of k points chosen by greedy farthest-point selection starting at ``seed_index``."""
+    """Indices of k points chosen by greedy farthest-point selection starting at ``seed_index``.
+
+    Both code paths compute each squared distance as (x_i − x_j)² + (y_i − y_j)² in float64, so
+    they choose the same points (ties go to the lowest index, ``argmax``'s rule)."""
     n = len(pos_m)
     if k >= n:
         return np.arange(n)
-    x = np.ascontiguousarray(pos_m[:, 0], dtype=float)
-    y = np.ascontiguousarray(pos_m[:, 1], dtype=float)
     chosen = np.empty(k, np.intp)
     chosen[0] = seed_index
+    if n <= _FULL_MATRIX_MAX_POINTS:
+        p = np.ascontiguousarray(pos_m, dtype=float)
+        dmat = cdist(p, p, "sqeuclidean")
+        d = dmat[seed_index].copy()
+        for i in range(1, k):
+            j = int(d.argmax())
+            chosen[i] = j
+            np.minimum(d, dmat[j], out=d)
+        return np.sort(chosen)
+    x = np.ascontiguousarray(pos_m[:, 0], dtype=float)
+    y = np.ascontiguousarray(pos_m[:, 1], dtype=float)
     d = (x - x[seed_index]) ** 2 + (y - y[seed_index]) ** 2
     tx, ty = np.empty_like(d), np.empty_like(d)
     for i in range(1, k):

@@ -47,13 +47,23 @@ def w2_points(a_pts: np.ndarray, a_w: np.ndarray, b_pts: np.ndarray, b_w: np.nda
         raise ValueError("W2 needs two non-empty measures with positive mass")
     keep_a = a_w > 0
     keep_b = b_w > 0
-    a_pts, a_w = np.asarray(a_pts, float)[keep_a], a_w[keep_a] / a_w[keep_a].sum()
-    b_pts, b_w = np.asarray(b_pts, float)[keep_b], b_w[keep_b] / b_w[keep_b].sum()
+    a_pts, a_w = _merge_coincident(np.asarray(a_pts, float)[keep_a], a_w[keep_a] / a_w[keep_a].sum())
+    b_pts, b_w = _merge_coincident(np.asarray(b_pts, float)[keep_b], b_w[keep_b] / b_w[keep_b].sum())
     import ot  # POT loads torch through its backends (~3 s): only when a W2 is computed
 
     cost = ot.dist(a_pts, b_pts, metric="sqeuclidean")
     val = ot.emd2(a_w, b_w, cost, numItermax=20_000_000)
     return float(np.sqrt(max(float(val), 0.0)))
+
+
+def _merge_coincident(pts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One point per distinct position, carrying the summed mass: the same transport problem
+    (any plan of the split masses is a plan of the merged one at the same cost), smaller. A team
+    map repeats every sample its agents share through Stage C (1 500 points, ~470 distinct)."""
+    u, inv = np.unique(pts, axis=0, return_inverse=True)
+    if len(u) == len(pts):
+        return pts, w
+    return u, np.bincount(inv.ravel(), weights=w, minlength=len(u))
 
 
 def w2(points_m: np.ndarray, weights: np.ndarray, truth: GridMeasure) -> float:

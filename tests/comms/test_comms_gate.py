@@ -213,3 +213,13 @@ def test_inbox_hears_a_restarted_sender_after_presence_leave():
     pres.announce(1)                                          # ... and restarted
     assert inbox.receive(K.status(1), status(1, 1)) is not None
     assert mon.sysids() == [1]
+
+
+def test_memory_bus_counts_the_bytes_published_per_topic_whoever_receives_them():
+    bus = MemoryBus()
+    tx = MemoryTransport(bus)
+    payload = encode(make_sample_set(n=4, pos=(100.0, 100.0)))
+    tx.put(K.samples(1), payload)  # nobody subscribed: still published, still counted
+    tx.put(K.samples(2), payload)
+    tx.put(K.status(1), b"x" * 7)
+    assert bus.bytes_put == {"samples": 2 * len(payload), "status": 7}

@@ -86,6 +86,30 @@ def test_farthest_point_selection_spreads_points():
     assert {50, 51} <= set(idx.tolist())
 
 
+
+def _fps_reference(pts: np.ndarray, k: int, seed: int) -> np.ndarray:
+    """Greedy farthest-point selection written out plainly (first index wins a tie)."""
+    chosen = [seed]
+    d = [float((pts[i, 0] - pts[seed, 0]) ** 2 + (pts[i, 1] - pts[seed, 1]) ** 2) for i in range(len(pts))]
+    for _ in range(1, k):
+        j = max(range(len(pts)), key=lambda i: (d[i], -i))
+        chosen.append(j)
+        d = [min(d[i], float((pts[i, 0] - pts[j, 0]) ** 2 + (pts[i, 1] - pts[j, 1]) ** 2))
+             for i in range(len(pts))]
+    return np.sort(np.array(chosen))
+
+
+@pytest.mark.parametrize("n", [120, 900])  # the full-matrix path (n <= 800) and the row path
+def test_farthest_point_selection_matches_the_plain_greedy_rule_on_both_paths(n):
+    from onboard.core.stage_c import _FULL_MATRIX_MAX_POINTS
+    assert (n <= _FULL_MATRIX_MAX_POINTS) == (n == 120)
+    rng = np.random.default_rng(n)
+    pts = np.round(rng.uniform(0, 50, (n, 2)), 0)  # a coarse lattice: many exact ties
+    pts[: n // 4] = pts[n // 4: 2 * (n // 4)]  # and duplicates
+    k = 40
+    got = farthest_point_indices(pts, k, 3)
+    assert np.array_equal(got, _fps_reference(pts, k, 3))
+
 def test_incremental_cell_map_equals_a_rebuild():
     from onboard.core import cells as C
     cfg = D2ocConfig()

@@ -86,6 +86,8 @@ def test_compare_end_to_end_over_the_process_pool(tmp_path):
     for r in rows:
         assert 0 < float(r["w2_map_final"]) < 200 and float(r["ms_per_agent_step"]) > 0
         assert int(r["n_sources"]) == (1 if r["field"] == "compact" else 8)
+        # one 300-sample set (~30.6 kB) per agent per second over the in-memory exchange
+        assert 20_000 < float(r["bytes_per_agent_s"]) < 40_000
     table = (out / "table.md").read_text()
     assert "| compact | random | 2 |" in table and "| ring2 | lawnmower | 2 |" in table
     assert (out / "w2_vs_time.png").stat().st_size > 5000
@@ -97,6 +99,20 @@ def test_compare_end_to_end_over_the_process_pool(tmp_path):
     assert main(["--tabulate", str(out), "--out", str(joined)]) == 0
     assert len(_rows(joined / "results.csv")) == 8
     assert "| compact | random | 2 |" in (joined / "table.md").read_text()
+
+
+def test_win_counts_count_lower_w2_per_seed_over_the_seeds_both_ran():
+    from experiments.compare import win_counts
+    w2 = {("f", "d2oc-kernel"): [1.0, 5.0, 2.0], ("f", "lawnmower-gp"): [2.0, 4.0, 3.0],
+          ("f", "d2oc-known"): [0.5, 0.5]}
+    rows = [dict(field=f, method=m, seed=s, w2_map_final=v, error="")
+            for (f, m), vals in w2.items() for s, v in enumerate(vals)]
+    rows.append(dict(field="f", method="lawnmower-gp", seed=3, w2_map_final=None, error="boom"))
+    lines = win_counts(rows, ["f"], ["d2oc-kernel", "lawnmower-gp", "d2oc-known"])
+    body = [x for x in lines if x.startswith("| f |")]
+    # d2oc-known (given the truth) is a reference, not a contender: only d2oc-kernel gets a row
+    assert body == ["| f | d2oc-kernel |  | 2/3 | 0/2 |"]
+    assert win_counts(rows, ["f"], ["lawnmower-gp"]) == []
 
 
 def test_compare_runs_are_deterministic_in_process(tmp_path):

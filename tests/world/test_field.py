@@ -104,3 +104,19 @@ def test_lloyd_floor_beats_random_samples():
     rng = np.random.default_rng(0)
     idx = rng.choice(len(g.masses), 100, p=g.masses)
     assert floor < w2(g.points_m[idx], np.ones(100), g)
+
+
+def test_w2_merges_coincident_points_without_changing_the_distance():
+    import ot
+    rng = np.random.default_rng(5)
+    base = rng.uniform(0, 50, (40, 2))
+    pts = np.vstack([base, base[:25], base[:10]])  # 75 points, 40 distinct (a team map's repeats)
+    w = rng.random(75)
+    b = rng.uniform(0, 50, (60, 2))
+    bw = rng.random(60)
+    # the problem as given, solved without merging
+    direct = float(np.sqrt(ot.emd2(w / w.sum(), bw / bw.sum(), ot.dist(pts, b), numItermax=10**7)))
+    assert w2_points(pts, w, b, bw) == pytest.approx(direct, rel=1e-9, abs=1e-9)
+    from sim_vehicle.world.metrics import _merge_coincident
+    u, uw = _merge_coincident(pts, w)
+    assert len(u) == 40 and uw.sum() == pytest.approx(w.sum())
