@@ -21,13 +21,6 @@ def _mission_wall(method: str, steps: int, seed: int) -> tuple[float, float]:
     return r.wall_s, r.step_wall_s
 
 
-def _bytes_per_agent_s(r) -> dict[str, float]:
-    """Payload bytes each agent published per second of mission time, per topic."""
-    xb = r.extras.get("exchange_bytes", {})
-    mission_s = r.config.steps * r.config.d2oc.dt_s * r.config.n_agents
-    return {k: v / mission_s for k, v in xb.items()}
-
-
 def _final_metrics_share(steps: int, seeds: tuple[int, ...] = (0, 1)) -> list[tuple[float, float]]:
     """(metrics s, mission wall s) of d2oc missions with only the final 2 m-grid metrics, as
     ``experiments compare`` runs them (team map, coverage, prior and Lloyd floor; no per-agent
@@ -43,7 +36,7 @@ def _final_metrics_share(steps: int, seeds: tuple[int, ...] = (0, 1)) -> list[tu
     return out
 
 
-def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
+def _step_times(steps: int, seed: int) -> tuple[dict[str, list[float]], dict[str, float]]:
     """Time d2oc_step per agent inside a mission (the D²OC policy's call, instrumented)."""
     import onboard.core.step as stepmod
     from onboard import policy
@@ -65,11 +58,10 @@ def _step_times(steps: int, seed: int) -> dict[str, list[float]]:
         r = run_mission(MissionConfig(method="d2oc", steps=steps, seed=seed, evaluate=False), load_scenario())
     finally:
         policy.d2oc_step = orig
-    times["bytes_per_agent_s"] = [_bytes_per_agent_s(r)]
-    return times
+    return times, r.bytes_per_agent_s()
 
 
-def _kernel_step_times(steps: int, seed: int) -> dict[str, list[float]]:
+def _kernel_step_times(steps: int, seed: int) -> tuple[dict[str, list[float]], dict[str, float]]:
     """Time the kernel policy's step per agent inside a ``d2oc-kernel`` mission: ``sense`` (fold
     the frame; every 5th step also quantize and encode the message) + ``act`` (join the received
     blocks, estimate, Lloyd move, Stages B and A). "with_merge": steps that joined peer blocks.
@@ -118,11 +110,10 @@ def _kernel_step_times(steps: int, seed: int) -> dict[str, list[float]]:
     KernelD2ocPolicy._take, KernelD2ocPolicy.team_stats = take, team_stats
     try:
         r = run_mission(MissionConfig(method="d2oc-kernel", steps=steps, seed=seed, evaluate=False), load_scenario())
-        times["bytes_per_agent_s"] = [_bytes_per_agent_s(r)]
     finally:
         KernelD2ocPolicy.sense, KernelD2ocPolicy.act = o_sense, o_act
         KernelD2ocPolicy._take, KernelD2ocPolicy.team_stats = o_take, o_stats
-    return times
+    return times, r.bytes_per_agent_s()
 
 
 def _pieces(repeats: int) -> dict[str, float]:
@@ -163,18 +154,17 @@ def main(argv: list[str] | None = None) -> int:
     print("isolated pieces (median of 200):")
     for k, v in pieces.items():
         print(f"  {k:28s} {v * 1e3:8.3f} ms")
-    t = _step_times(min(a.steps, 1500), 0)
+    t, t_bytes = _step_times(min(a.steps, 1500), 0)
     print(f"full agent step inside a mission (median of {len(t['all'])}):")
     for k in ("all", "no_merge", "with_merge"):
         if t[k]:
             print(f"  {k:28s} {statistics.median(t[k]) * 1e3:8.3f} ms   (mean {statistics.mean(t[k]) * 1e3:.3f} ms, n={len(t[k])})")
-    k = _kernel_step_times(min(a.steps, 1500), 0)
+    k, k_bytes = _kernel_step_times(min(a.steps, 1500), 0)
     print(f"kernel estimator's agent step inside a d2oc-kernel mission (median of {len(k['all'])}):")
     for name in ("all", "no_merge", "with_merge", "join"):
         if k[name]:
             print(f"  {name:28s} {statistics.median(k[name]) * 1e3:8.3f} ms   (mean {statistics.mean(k[name]) * 1e3:.3f} ms, n={len(k[name])})")
-    for label, src in (("d2oc (sample sets)", t), ("d2oc-kernel", k)):
-        b = src.pop("bytes_per_agent_s")[0]
+    for label, b in (("d2oc (sample sets)", t_bytes), ("d2oc-kernel", k_bytes)):
         print(f"  exchanged, {label:18s} " + ", ".join(f"{topic} {v:,.0f}" for topic, v in b.items())
               + f" B per agent per s (total {sum(b.values()):,.0f})")
     med = {n: statistics.median(v) for src in (("d2oc", t), ("kernel", k)) for n, v in

@@ -111,9 +111,7 @@ def _run_one(task: dict) -> dict:
         pts, w = team_map(r.maps)
         off = float(r.extras.get("offstep_wall_s", 0.0)) if isinstance(r.extras, dict) else 0.0
         floor = r.w2_floor
-        xb = r.extras.get("exchange_bytes", {}) if isinstance(r.extras, dict) else {}
-        mission_s = max(steps, 1) * d.dt_s
-        row.update(bytes_per_agent_s=sum(xb.values()) / (n * mission_s), w2_map_final=r.w2_map_final,
+        row.update(bytes_per_agent_s=sum(r.bytes_per_agent_s().values()), w2_map_final=r.w2_map_final,
                    w2_floor=floor,
                    w2_over_floor=(r.w2_map_final / floor) if floor and floor > 0.5 else None,
                    w2_coverage_final=r.w2_coverage_final, w2_prior=r.w2_prior,

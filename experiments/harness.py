@@ -88,6 +88,13 @@ class MissionResult:
     step_errors: int = 0
     """Agent steps whose policy raised (held with a zero command); 0 in a sound mission."""
 
+    def bytes_per_agent_s(self) -> dict[str, float]:
+        """Payload bytes each agent published on the in-memory exchange per second of mission
+        time, per topic (the team's ``exchange_bytes``; empty for a method without an exchange)."""
+        xb = self.extras.get("exchange_bytes", {}) if isinstance(self.extras, dict) else {}
+        agent_s = max(self.config.steps, 1) * self.config.d2oc.dt_s * self.config.n_agents
+        return {k: v / agent_s for k, v in xb.items()}
+
 
 def coverage_points(traj: np.ndarray, upto: int, max_points: int = 1500) -> np.ndarray:
     """The team's time-averaged trajectory measure up to step ``upto`` (steps 1..upto), evenly
@@ -104,7 +111,9 @@ _PRIOR_W2: dict[tuple, float] = {}
 
 def _prior_w2(points_m: np.ndarray, weights: np.ndarray, fld, cell_m: float) -> float:
     """The prior's W2 on the final grid, solved once per (prior, field, grid) in a process: it is
-    the same for every method and seed of a sweep."""
+    the same for every method and seed of a sweep. (Not an ``lru_cache`` on bytes like
+    ``metrics.lloyd_floor``: rebuilding the field from its bytes renormalizes it, and the value
+    then differs in the last digit from the uncached solve.)"""
     key = (np.asarray(points_m, float).tobytes(), np.asarray(weights, float).tobytes(),
            fld.density.tobytes(), tuple(fld.extent), float(cell_m))
     v = _PRIOR_W2.get(key)

@@ -125,10 +125,10 @@ class MissionConfig:
     progress_every_s: float = 2.0
     """Wall seconds between progress lines."""
     report: bool = True
+    """Write the report at the end."""
     battery_mah: float | None = None
     """Each simulated vehicle's battery (sim_vehicle --battery-mah); None: the simulator's default
     (8000 mAh, ~30 min of flight: a longer mission meets the battery failsafes, as on PX4)."""
-    """Write the report at the end."""
     auto_resume: bool = True
     """Act as the operator when an agent pauses after a failsafe (vehicle left OFFBOARD) while its
     vehicle and agent are up: send it RESUME (at most every ``resume_every_s`` of sim time)."""
