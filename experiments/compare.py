@@ -28,7 +28,7 @@ from comms.argtypes import nonneg_int, pos_float, pos_int
 from onboard.core import D2ocConfig
 
 from .errors import ExperimentError
-from .fields import resolve_field, sources_found
+from .fields import parse_case, resolve_field, robustness_specs, sources_found
 from runfolder import team_map
 
 from .harness import MissionConfig, run_mission
@@ -106,7 +106,7 @@ def _run_one(task: dict) -> dict:
         d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
         mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
                            eval_every_steps=task["eval_every"], final_cell_m=task["final_cell_m"],
-                           d2oc=d, agent_w2=False)
+                           d2oc=d, agent_w2=False, sensor=bf.sensor)
         r = run_mission(mc, bf.scenario)
         pts, w = team_map(r.maps)
         off = float(r.extras.get("offstep_wall_s", 0.0)) if isinstance(r.extras, dict) else 0.0
@@ -210,12 +210,41 @@ def summarize(rows: list[dict], fields: list[str], methods: list[str]) -> str:
             out.append(f"| {f} | (prior) | | {fr[0]['w2_prior']:.2f} | {ratio_p} | | | | |")
             out.append(f"| {f} | (Lloyd floor, N_s points) | | {fl:.2f} | {'1.00' if fl > 0.5 else '–'} | | | | |")
     out += win_counts(rows, fields, methods)
+    out += case_table(rows, fields, methods)
     failed = [r for r in rows if r.get("error")]
     if failed:
         out.append("")
         out.append(f"{len(failed)} run(s) failed: " + "; ".join(
             f"{r['field']}/{r['method']}/seed {r['seed']}: {r['error']}" for r in failed[:10]))
     return "\n".join(out) + "\n"
+
+
+def case_table(rows: list[dict], fields: list[str], methods: list[str]) -> list[str]:
+    """Robustness: mean W2 / floor (W2 − floor where the floor is near zero) per case (rows) and
+    base field × method (columns). Empty unless some field is a case ``NAME@KEY=VALUE``."""
+    split = {f: parse_case(f) for f in fields}
+    if not any(k for _, k, _ in split.values()):
+        return []
+    bases = list(dict.fromkeys(b for b, _, _ in split.values()))
+    cases = list(dict.fromkeys("as is" if k is None else f"{k}={v}" for _, k, v in split.values()))
+    cols = [(b, m) for b in bases for m in methods]
+    ok = [r for r in rows if not r.get("error") and r.get("w2_map_final") is not None]
+    out = ["", "Robustness: mean W2 / floor per case (where the floor is below 0.5 m: W2 − floor, in m); "
+           "the agents' configuration is the same in every case:", "",
+           "| case | " + " | ".join(f"{b} {m}" for b, m in cols) + " |", "|---|" + "---|" * len(cols)]
+    for c in cases:
+        cells = []
+        for b, m in cols:
+            name = b if c == "as is" else f"{b}@{c}"
+            rs = [r for r in ok if r["field"] == name and r["method"] == m]
+            if not rs:
+                cells.append("–")
+                continue
+            fl = rs[0]["w2_floor"]
+            vals = [r["w2_map_final"] / fl if fl > 0.5 else r["w2_map_final"] - fl for r in rs]
+            cells.append(f"{np.mean(vals):.2f}" + ("" if fl > 0.5 else " m") + f" ({len(rs)})")
+        out.append(f"| {c} | " + " | ".join(cells) + " |")
+    return out
 
 
 def win_counts(rows: list[dict], fields: list[str], methods: list[str]) -> list[str]:
@@ -320,6 +349,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fields", nargs="+", default=DEFAULT_FIELDS,
                    help="benchmark names (plumes ring weak compact landfill) or paths X.npz "
                         "(prior X_prior.npz beside it when present)")
+    p.add_argument("--robustness", action="store_true",
+                   help="run each --fields entry as it is and under every robustness case "
+                        "(noise 0.5, 1.0; uniform, near and empty priors; gas x0.1, x10: "
+                        "experiments.fields) and add the table of W2 / floor per case")
     p.add_argument("--methods", nargs="+", default=None, help="methods (default: d2oc, d2oc-ai if "
                    "available, d2oc-known and every baseline)")
     p.add_argument("--seeds", type=pos_int, default=3, help="seeds 0..K-1 per method and field")
@@ -347,8 +380,9 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         if m not in known:
             raise CompareError(f"unknown method {m!r}; choose from {', '.join(known)}")
+    field_list = robustness_specs(list(a.fields)) if a.robustness else list(a.fields)
     specs = {}
-    for f in a.fields:  # fail before any run with a one-line error naming the entry
+    for f in field_list:  # fail before any run with a one-line error naming the entry
         name = resolve_field(f).name
         if name in specs and specs[name] != f:
             raise CompareError(f"--fields: two entries are both named {name!r} ({specs[name]}, {f})")
@@ -359,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(a.seed_offset, a.seed_offset + a.seeds))
-    tasks = make_tasks(list(a.fields), methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell)
+    tasks = make_tasks(field_list, methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell)
     for v in _THREAD_VARS:
         os.environ.setdefault(v, "1")
     it = _iter_ray(tasks, a.ray, a.workers) if a.ray else _iter_pool(tasks, a.workers)

@@ -12,6 +12,18 @@ and the positions of its sources, built deterministically by name.
 
 ``hidden`` is not in ``FIELD_NAMES`` (the default set of ``compare``); name it in ``--fields``.
 
+**Robustness cases.** ``NAME@KEY=VALUE`` (``parse_case``) is field NAME with one thing changed,
+the agents' configuration untouched:
+
+| case | what changes |
+|---|---|
+| ``noise=X`` | the sensor's additive noise std, X × the uniform density (default 0.15) |
+| ``scale=X`` | the gas is X times stronger (``SensorConfig.field_scale``); the noise stays |
+| ``prior=biased`` | the benchmark's own prior (the default) |
+| ``prior=uniform`` | 300 points drawn uniformly over the area |
+| ``prior=near`` | no uniform share: 300 points drawn from the truth within 25 m of the first ⌈S/2⌉ sources |
+| ``prior=empty`` | 300 points drawn uniformly from where the truth is below 2 % of its peak |
+
 ``--fields`` also takes a path ``X.npz`` (a field file, optionally with ``sources_m`` (S, 2));
 its prior is ``X_prior.npz`` beside it when present, else a biased prior made from the field
 itself (the field shifted by (+14, −12) m and blurred, sampled by ``biased_prior``).
@@ -23,14 +35,14 @@ the ground truth holds there — so a map spread uniformly does not find a sourc
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import gaussian_filter, shift
 
-from sim_vehicle.world import (Field, PlumeConfig, PlumeSource, Scenario, biased_prior,
+from sim_vehicle.world import (Field, PlumeConfig, PlumeSource, Scenario, SensorConfig, biased_prior,
                                build_landfill_scenario, default_start_positions, generate_gmm_field,
                                generate_plume_field, generate_ring_field, load_field, load_scenario,
                                make_field, prior_path_for, save_prior)
@@ -38,8 +50,8 @@ from sim_vehicle.world.scenario import LANDFILL_SOURCES
 
 from .errors import ExperimentError
 
-__all__ = ["BenchmarkField", "FIELD_NAMES", "build_field", "resolve_field", "save_benchmark",
-           "sources_found", "source_masses"]
+__all__ = ["BenchmarkField", "FIELD_NAMES", "PRIOR_CASES", "build_field", "parse_case", "resolve_field",
+           "robustness_specs", "save_benchmark", "sources_found", "source_masses"]
 
 FIELD_NAMES = ("plumes", "ring", "weak", "compact", "landfill")
 
@@ -58,6 +70,8 @@ class BenchmarkField:
     """(S, 2) source positions (m); S may be 0 for a field file without them."""
     spec: str
     """How it was asked for (a name or a path), so a worker process can rebuild it."""
+    sensor: SensorConfig = SensorConfig()
+    """The world's sensor on this field (a robustness case may change its noise or gain)."""
 
 
 def _scenario(name: str, field: Field, wrong: Field, seed: int) -> Scenario:
@@ -159,9 +173,80 @@ def _from_path(spec: str) -> BenchmarkField:
     return BenchmarkField(p.stem, sc, src, str(p))
 
 
+PRIOR_CASES = ("biased", "uniform", "near", "empty")
+ROBUSTNESS_CASES = ("noise=0.5", "noise=1.0", "prior=uniform", "prior=near", "prior=empty", "scale=0.1", "scale=10")
+"""The cases of the robustness sweep besides the field as it is (``robustness_specs``)."""
+_PRIOR_SEED = 7
+_NEAR_RADIUS_M = 25.0
+_EMPTY_FRAC = 0.02
+
+
+def parse_case(spec: str) -> tuple[str, str | None, str | None]:
+    """``NAME@KEY=VALUE`` → (NAME, KEY, VALUE); a plain spec → (spec, None, None)."""
+    if "@" not in spec:
+        return spec, None, None
+    base, case = spec.rsplit("@", 1)
+    key, eq, value = case.partition("=")
+    if not eq or key not in ("noise", "scale", "prior") or not value:
+        raise FieldSpecError(f"--fields {spec!r}: a case is @noise=X, @scale=X or @prior={'|'.join(PRIOR_CASES)}")
+    if key == "prior":
+        if value not in PRIOR_CASES:
+            raise FieldSpecError(f"--fields {spec!r}: prior must be one of {', '.join(PRIOR_CASES)}")
+    else:
+        try:
+            x = float(value)
+        except ValueError:
+            raise FieldSpecError(f"--fields {spec!r}: {key} must be a number, got {value!r}") from None
+        if not (np.isfinite(x) and (x > 0 if key == "scale" else x >= 0)):
+            raise FieldSpecError(f"--fields {spec!r}: {key} must be a {'positive' if key == 'scale' else 'non-negative'} number")
+    return base, key, value
+
+
+def robustness_specs(fields: list[str]) -> list[str]:
+    """Each field as it is, then each of ``ROBUSTNESS_CASES`` on it."""
+    return [s for f in fields for s in [f, *(f"{f}@{c}" for c in ROBUSTNESS_CASES)]]
+
+
+def _case_prior(bf: BenchmarkField, kind: str):
+    fld = bf.scenario.field
+    rng = np.random.default_rng(_PRIOR_SEED)
+    d = np.asarray(fld.density, float)
+    if kind == "uniform":
+        return biased_prior(fld, rng, uniform_fraction=1.0)
+    if kind == "near":
+        if not len(bf.sources_m):
+            raise FieldSpecError(f"{bf.name}: prior=near needs the field's sources")
+        c = fld.cell_centers()
+        keep = bf.sources_m[: (len(bf.sources_m) + 1) // 2]
+        near = (((c[:, None, :] - keep[None, :, :]) ** 2).sum(-1) <= _NEAR_RADIUS_M ** 2).any(axis=1)
+        m = np.where(near.reshape(d.shape), d, 0.0)
+    else:  # empty
+        m = (d < _EMPTY_FRAC * d.max()).astype(float)
+    if not m.sum() > 0:
+        raise FieldSpecError(f"{bf.name}: prior={kind} has no mass on this field")
+    return biased_prior(make_field(m, fld.extent), rng, uniform_fraction=0.0)
+
+
+@lru_cache(maxsize=64)
+def _with_case(spec: str) -> BenchmarkField:
+    base, key, value = parse_case(spec)
+    bf = resolve_field(base)
+    sc, sensor = bf.scenario, bf.sensor
+    if key == "noise":
+        sensor = replace(sensor, noise_rel=float(value))
+    elif key == "scale":
+        sensor = replace(sensor, field_scale=float(value))
+    elif value != "biased":
+        sc = replace(sc, prior=_case_prior(bf, value))
+    return BenchmarkField(f"{bf.name}@{key}={value}", sc, bf.sources_m, spec, sensor)
+
+
 def resolve_field(spec: str | os.PathLike) -> BenchmarkField:
-    """A benchmark name or a path to a field file (see the module docstring)."""
+    """A benchmark name or a path to a field file, optionally with a robustness case
+    ``@KEY=VALUE`` (see the module docstring)."""
     s = str(spec)
+    if "@" in s:
+        return _with_case(s)
     if s in _BUILDERS:
         return build_field(s)
     if s.endswith(".npz") or os.sep in s or Path(s).exists():

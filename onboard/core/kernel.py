@@ -12,10 +12,11 @@ the weighted mean r_c = S1/Ω, the weighted variance v_c = S2/Ω − r_c², the 
 
     mean_c = α_c · r̃_c + (1 − α_c) · p_c,     var_c = α_c · se_c² + (1 − α_c) · prior_var
 
-where se_c² = max(v_c, σ_noise²) / max(Ω_c, 1) is the standard error of r_c and
-r̃_c = max(r_c − noise_z · se_c, 0) is the measured mean shrunk by its own noise level, so a cell
-of noise around zero gives zero mass (readings are never clipped; clipping noise at zero and
-averaging is what biases a running mean upward). Unread cells (Ω = 0, α = 0) keep the prior;
+where se_c² = max(v_c, σ_noise²) / max(Ω_c, 1) is the standard error of r_c and r̃_c is the
+measured mean where it is a detection, r_c > detect_z · se_c (then shrunk by noise_z · se_c,
+0 by default), and 0 elsewhere: a cell of noise around zero gives zero mass (readings are never
+clipped; clipping noise at zero and averaging is what biases a running mean upward), and a cell
+that holds gas keeps its unbiased mean. Unread cells (Ω = 0, α = 0) keep the prior;
 read cells forget it. Values are in relative units (density / uniform density), as in the core.
 """
 from __future__ import annotations
@@ -42,10 +43,13 @@ class KernelConfig:
     """σ_k: standard deviation of the Gaussian kernel a reading spreads with (m)."""
     cutoff_sigmas: float = 3.0
     """Cells farther than this many σ_k from a reading get no weight."""
-    sigma_omega: float = 10.0
+    sigma_omega: float = 3.0
     """σ_Ω: confidence scale, α = 1 − exp(−Ω²/σ_Ω²)."""
-    noise_z: float = 1.0
-    """The measured mean is shrunk by this many standard errors before it counts as mass."""
+    detect_z: float = 3.0
+    """A cell's measured mean counts as mass only when it exceeds this many standard errors
+    (a detection); below, the cell holds no gas."""
+    noise_z: float = 0.0
+    """A detected mean is shrunk by this many standard errors (0: kept as measured)."""
     sensor_noise_rel: float = 0.15
     """Noise std of one reading (relative units): the floor of a cell's variance."""
     prior_var_rel: float = 1.0
@@ -62,7 +66,7 @@ class KernelConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
-        for name in ("noise_z", "explore_weight"):
+        for name in ("detect_z", "noise_z", "explore_weight"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")
@@ -202,7 +206,8 @@ def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig) -> Kerne
     r = np.where(read, st.s1 / safe, 0.0)
     v = np.where(read, np.maximum(st.s2 / safe - r * r, 0.0), 0.0)
     se2 = np.maximum(v, cfg.sensor_noise_rel ** 2) / np.maximum(om, 1.0)
-    shrunk = np.maximum(r - cfg.noise_z * np.sqrt(se2), 0.0)
+    se = np.sqrt(se2)
+    shrunk = np.where(r > cfg.detect_z * se, np.maximum(r - cfg.noise_z * se, 0.0), 0.0)
     alpha = 1.0 - np.exp(-(om * om) / cfg.sigma_omega ** 2)
     mean = alpha * shrunk + (1.0 - alpha) * prior_rel
     var = alpha * se2 + (1.0 - alpha) * cfg.prior_var_rel

@@ -3,7 +3,8 @@
 Each frame samples ``points_per_frame`` locations uniformly in the disc of radius r_s around the
 vehicle's true horizontal position and returns offsets from the vehicle plus noisy values. The
 noise is N(0, σ²) with σ = ``noise_rel`` × the field's uniform density (so the noise level means
-the same thing on any domain size), plus an optional multiplicative part.
+the same thing on any domain size), plus an optional multiplicative part. ``field_scale`` makes
+the gas stronger or weaker than the field's density without touching the additive noise.
 """
 from __future__ import annotations
 
@@ -28,6 +29,18 @@ class SensorConfig:
     """Additive noise std as a multiple of the uniform density (σ_sensor / ρ_uniform)."""
     noise_mult: float = 0.1
     """Multiplicative noise std (fraction of the true value)."""
+    field_scale: float = 1.0
+    """The gas is this many times the field's density (a source of the same shape, ten times
+    stronger or weaker); the additive noise does not scale with it (it is the sensor's)."""
+
+    def __post_init__(self) -> None:
+        import math
+        for name in ("radius_m", "noise_rel", "noise_mult", "field_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"SensorConfig.{name} must be a non-negative finite number, got {v!r}")
+        if not self.field_scale > 0:
+            raise ValueError(f"SensorConfig.field_scale must be positive, got {self.field_scale!r}")
 
 
 @dataclass(frozen=True)
@@ -55,7 +68,7 @@ class FootprintSensor:
         th = 2 * np.pi * rng.random(k)
         offsets = np.column_stack([r * np.cos(th), r * np.sin(th)])
         pts = np.asarray(true_pos_m, float)[:2] + offsets
-        truth = field.value_at(pts)
+        truth = field.value_at(pts) * c.field_scale
         sigma = c.noise_rel * field.uniform_density
         vals = truth * (1.0 + c.noise_mult * rng.standard_normal(k)) + sigma * rng.standard_normal(k)
         return SensorFrame(offsets_m=offsets, values=vals)

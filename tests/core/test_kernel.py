@@ -131,3 +131,21 @@ def test_exploration_pulls_the_agent_to_unread_cells():
         agent, pts, cmd = r.agent, r.points_m, r.cmd_vel_m_s
         assert r.centroid_m[0] > 100.0
     assert cmd[0] > 0.5 and abs(cmd[1]) < cmd[0]
+
+
+def test_a_cell_counts_as_gas_only_when_detected_and_then_keeps_its_mean():
+    """detect_z: a cell whose mean is within detect_z standard errors of zero holds no mass; a
+    detected one keeps its measured mean (noise_z = 0), so a source's mass is not shaved."""
+    st = empty_stats(G)
+    rng = np.random.default_rng(3)
+    quiet, gas = G.centres[1000], G.centres[2000]
+    fold(st, G, KC, np.tile(quiet, (400, 1)), 0.15 * rng.normal(size=400) + 0.01)  # 1.3 se: noise
+    fold(st, G, KC, np.tile(gas, (400, 1)), 0.15 * rng.normal(size=400) + 0.2)     # 27 se: gas
+    m = estimate(st, np.zeros(G.n_cells), KC)
+    assert m.mean[1000] == 0.0
+    assert m.mean[2000] == pytest.approx(m.raw_mean[2000] * m.alpha[2000])
+    assert m.raw_mean[2000] == pytest.approx(0.2, abs=0.03)
+    shaved = estimate(st, np.zeros(G.n_cells), KernelConfig(noise_z=1.0))
+    assert shaved.mean[2000] < m.mean[2000]
+    loose = estimate(st, np.zeros(G.n_cells), KernelConfig(detect_z=0.0))
+    assert loose.mean[1000] > 0.0  # without the detection rule the noise cell would hold mass

@@ -158,3 +158,46 @@ def test_compare_on_a_local_ray_instance(tmp_path):
     rows = _rows(out / "results.csv")
     assert len(rows) == 2 and not any(r["error"] for r in rows)
     assert {r["method"] for r in rows} == {"random", "lloyd"}
+
+
+def test_robustness_cases_change_one_thing_each():
+    base = F.resolve_field("plumes")
+    specs = F.robustness_specs(["plumes"])
+    assert specs[0] == "plumes" and len(specs) == 1 + len(F.ROBUSTNESS_CASES)
+    got = {s: F.resolve_field(s) for s in specs}
+    assert got["plumes@noise=0.5"].sensor.noise_rel == 0.5
+    assert got["plumes@scale=10"].sensor.field_scale == 10.0
+    for s in ("plumes@noise=0.5", "plumes@scale=10", "plumes@scale=0.1", "plumes@prior=biased"):
+        assert np.array_equal(got.get(s, F.resolve_field(s)).scenario.prior.points_m, base.scenario.prior.points_m)
+    fld = base.scenario.field
+    for kind in ("uniform", "near", "empty"):
+        bf = got[f"plumes@prior={kind}"]
+        assert bf.name == f"plumes@prior={kind}" and bf.sensor == base.sensor
+        assert np.array_equal(bf.scenario.field.density, fld.density)
+        assert bf.scenario.prior.points_m.shape == (300, 2)
+    near = got["plumes@prior=near"].scenario.prior.points_m
+    keep = base.sources_m[:2]  # the first half of the 4 sources
+    dmin = np.sqrt(((near[:, None] - keep[None]) ** 2).sum(-1)).min(axis=1)
+    assert dmin.max() <= 25.0 + 3.0  # every point near one of them (3 m: a cell's jitter)
+    far = np.sqrt(((near[:, None] - base.sources_m[2:][None]) ** 2).sum(-1)).min(axis=1)
+    assert far.min() > 20.0        # none near the other two
+    empty = got["plumes@prior=empty"].scenario.prior.points_m
+    vals = fld.value_at(empty)
+    assert np.all(vals < 0.05 * np.asarray(fld.density).max())  # where the truth is (near) empty
+    uni = got["plumes@prior=uniform"].scenario.prior.points_m
+    assert abs(uni[:, 0].mean() - 100.0) < 10.0 and abs(uni[:, 1].mean() - 100.0) < 10.0
+    for bad in ("plumes@prior=nope", "plumes@noise=-1", "plumes@scale=0", "plumes@wind=3", "plumes@noise"):
+        with pytest.raises(F.FieldSpecError):
+            F.resolve_field(bad)
+
+
+def test_case_table_pivots_w2_over_floor_per_case():
+    from experiments.compare import case_table
+    rows = [dict(field=f, method="m", seed=s, w2_map_final=v, w2_floor=fl, error="")
+            for f, fl, vals in (("a", 2.0, [4.0, 6.0]), ("a@noise=0.5", 2.0, [8.0]), ("c", 0.01, [1.01]))
+            for s, v in enumerate(vals)]
+    lines = case_table(rows, ["a", "a@noise=0.5", "c"], ["m"])
+    assert lines[3] == "| case | a m | c m |"
+    assert "| as is | 2.50 (2) | 1.00 m (1) |" in lines
+    assert "| noise=0.5 | 4.00 (1) | – |" in lines
+    assert case_table(rows, ["a", "c"], ["m"]) == []  # no cases: no table

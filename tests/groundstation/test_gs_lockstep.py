@@ -273,10 +273,10 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
 # in-range peers relay; the lockstep mission must equal the in-process reference to the bit (the
 # kernel messages are taken in lockstep as the sample sets are: judged by the range gate when taken,
 # at the exchange step they were sent for). A short mission is too short for this map to beat the
-# prior (measured: 48.77 m against 35.38 m after 60 s, `python -m experiments vehicles --estimator
-# kernel --n 2 --steps 300 --seed 3`: read cells forget the prior before the rest is read), so this
-# test asks for equality and for the fusion to have run, not for an improvement; 30 s of vehicle
-# time (15 exchange steps) keeps it short.
+# prior (measured: 43.99 m against 35.38 m after 60 s with the session-7 defaults, `python -m
+# experiments vehicles --estimator kernel --n 2 --steps 300 --seed 3`: read cells forget the prior
+# before the rest is read), so this test asks for equality and for the fusion to have run, not for
+# an improvement; 30 s of vehicle time (15 exchange steps) keeps it short.
 KSTEPS = 150
 
 

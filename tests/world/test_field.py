@@ -120,3 +120,19 @@ def test_w2_merges_coincident_points_without_changing_the_distance():
     from sim_vehicle.world.metrics import _merge_coincident
     u, uw = _merge_coincident(pts, w)
     assert len(u) == 40 and uw.sum() == pytest.approx(w.sum())
+
+
+def test_sensor_gain_scales_the_gas_not_the_noise():
+    sc = load_scenario()
+    at = np.array([62.0, 118.0])
+    quiet = SensorConfig(points_per_frame=400, noise_rel=0.0, noise_mult=0.0, field_scale=10.0)
+    fr = FootprintSensor(quiet).read(at, sc.field, np.random.default_rng(0))
+    assert np.allclose(fr.values, 10.0 * sc.field.value_at(at + fr.offsets_m))
+    # far from every vent the readings are noise only, of the same std at any gain
+    far = np.array([195.0, 5.0])
+    stds = [np.std(FootprintSensor(SensorConfig(points_per_frame=4000, noise_mult=0.0, field_scale=k))
+                   .read(far, sc.field, np.random.default_rng(1)).values) for k in (0.1, 10.0)]
+    assert stds[0] == pytest.approx(0.15 * sc.field.uniform_density, rel=0.1)
+    assert stds[1] == pytest.approx(stds[0], rel=0.2)
+    with pytest.raises(ValueError, match="field_scale"):
+        SensorConfig(field_scale=0.0)
