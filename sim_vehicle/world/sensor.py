@@ -8,6 +8,7 @@ the gas stronger or weaker than the field's density without touching the additiv
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +35,6 @@ class SensorConfig:
     stronger or weaker); the additive noise does not scale with it (it is the sensor's)."""
 
     def __post_init__(self) -> None:
-        import math
         for name in ("radius_m", "noise_rel", "noise_mult", "field_scale"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
