@@ -194,11 +194,9 @@ def parse_case(spec: str) -> tuple[str, str | None, str | None]:
             raise FieldSpecError(f"--fields {spec!r}: prior must be one of {', '.join(PRIOR_CASES)}")
     else:
         try:
-            x = float(value)
+            float(value)
         except ValueError:
             raise FieldSpecError(f"--fields {spec!r}: {key} must be a number, got {value!r}") from None
-        if not (np.isfinite(x) and (x > 0 if key == "scale" else x >= 0)):
-            raise FieldSpecError(f"--fields {spec!r}: {key} must be a {'positive' if key == 'scale' else 'non-negative'} number")
     return base, key, value
 
 
@@ -232,11 +230,14 @@ def _with_case(spec: str) -> BenchmarkField:
     base, key, value = parse_case(spec)
     bf = resolve_field(base)
     sc, sensor = bf.scenario, bf.sensor
-    if key == "noise":
-        sensor = replace(sensor, noise_rel=float(value))
-    elif key == "scale":
-        sensor = replace(sensor, field_scale=float(value))
-    elif value != "biased":
+    try:  # the range of a value is SensorConfig's to judge
+        if key == "noise":
+            sensor = replace(sensor, noise_rel=float(value))
+        elif key == "scale":
+            sensor = replace(sensor, field_scale=float(value))
+    except ValueError as exc:
+        raise FieldSpecError(f"--fields {spec!r}: {exc}") from None
+    if key == "prior" and value != "biased":
         sc = replace(sc, prior=_case_prior(bf, value))
     return BenchmarkField(f"{bf.name}@{key}={value}", sc, bf.sources_m, spec, sensor)
 
