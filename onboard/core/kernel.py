@@ -148,7 +148,13 @@ def _stencil(g: KernelGrid, cfg: KernelConfig) -> tuple[np.ndarray, np.ndarray]:
     if out is None:
         kx, ky = int(math.ceil(r / g.dx)) + 1, int(math.ceil(r / g.dy)) + 1
         ox, oy = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1))
-        out = _STENCILS[key] = (ox.ravel(), oy.ravel())
+        ox, oy = ox.ravel(), oy.ravel()
+        # a reading anywhere in its cell [0, dx) x [0, dy) lies at least this far from the centre
+        # of the cell (ox, oy) away; offsets beyond the cutoff (with a margin) never get weight
+        gap_x = np.maximum(np.maximum((ox + 0.5) * g.dx - g.dx, -(ox + 0.5) * g.dx), 0.0)
+        gap_y = np.maximum(np.maximum((oy + 0.5) * g.dy - g.dy, -(oy + 0.5) * g.dy), 0.0)
+        near = gap_x * gap_x + gap_y * gap_y <= r * r * (1.0 + 1e-9) + 1e-9
+        out = _STENCILS[key] = (ox[near], oy[near])
     return out
 
 
@@ -159,14 +165,16 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     p = np.asarray(positions_m, float).reshape(-1, 2)
     v = np.asarray(values_rel, float).ravel()
     x0, x1, y0, y1 = g.domain_m
-    ok = np.isfinite(v) & np.all(np.isfinite(p), axis=1)
-    ok &= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
-    p, v = p[ok], v[ok]
+    # a NaN fails every comparison and an infinity the domain's: the range test also drops them
+    ok = np.isfinite(v) & (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    if not ok.all():
+        p, v = p[ok], v[ok]
     if len(v) == 0:
         return 0
     ox, oy = _stencil(g, cfg)
-    cx = np.clip(np.floor((p[:, 0] - x0) / g.dx).astype(int), 0, g.nx - 1)
-    cy = np.clip(np.floor((p[:, 1] - y0) / g.dy).astype(int), 0, g.ny - 1)
+    # inside the domain the cell index is >= 0; only a reading on the far edge needs the clip
+    cx = np.minimum(np.floor((p[:, 0] - x0) / g.dx).astype(int), g.nx - 1)
+    cy = np.minimum(np.floor((p[:, 1] - y0) / g.dy).astype(int), g.ny - 1)
     ix = cx[:, None] + ox[None, :]
     iy = cy[:, None] + oy[None, :]
     inside = (ix >= 0) & (ix < g.nx) & (iy >= 0) & (iy < g.ny)

@@ -33,7 +33,7 @@ from .stage_b import coverage_update
 from .step import AgentState
 
 __all__ = ["DriveResult", "target_density", "drive_variance", "lloyd_step", "lloyd", "drive_set", "kernel_step",
-           "map_scale"]
+           "map_scale", "percentile_linear"]
 
 
 def map_scale(km: KernelMap, kcfg: KernelConfig) -> float:
@@ -42,20 +42,39 @@ def map_scale(km: KernelMap, kcfg: KernelConfig) -> float:
     return max(float(km.mean.mean()), 0.1 * kcfg.sensor_noise_rel)
 
 
-def drive_variance(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
+def percentile_linear(a: np.ndarray, q: float) -> float:
+    """``np.percentile(a, q)`` (its default "linear" rule, to the last bit; tested) from one
+    partition of a copy: the drive asks for one percentile of 2 500 cells every step."""
+    x = np.asarray(a, float).ravel()
+    n = len(x)
+    qq = q / 100.0
+    vi = (n - 1) * qq
+    lo = int(np.floor(vi))
+    lo = min(max(lo, 0), n - 1)
+    hi = min(lo + 1, n - 1)
+    gamma = vi - np.floor(vi)
+    part = np.partition(x, [lo, hi]) if hi > lo else np.partition(x, lo)
+    a_lo, a_hi = float(part[lo]), float(part[hi])
+    diff = a_hi - a_lo
+    return a_hi - diff * (1.0 - gamma) if gamma >= 0.5 else a_lo + diff * gamma
+
+
+def drive_variance(km: KernelMap, kcfg: KernelConfig, scale: float | None = None) -> np.ndarray:
     """σ_c² in the target's units: a read cell's standard error² over the map's scale², an unread
     cell's prior_var_rel times the map's peak² (the 99th percentile of mean / scale, at least 1),
     so an unread point scores as high as the strongest gas the agent knows of, whatever the
-    field's strength (the rule that replaces an absolute σ_max)."""
-    scale = map_scale(km, kcfg)
-    peak = max(float(np.percentile(km.mean, 99.0)) / scale, 1.0)
+    field's strength (the rule that replaces an absolute σ_max). ``scale``: ``map_scale(km)``
+    when the caller has it."""
+    scale = map_scale(km, kcfg) if scale is None else scale
+    peak = max(percentile_linear(km.mean, 99.0) / scale, 1.0)
     read_part = np.maximum(km.var - (1.0 - km.alpha) * kcfg.prior_var_rel, 0.0) / (scale * scale)
     return read_part + (1.0 - km.alpha) * kcfg.prior_var_rel * peak * peak
 
 
-def target_density(km: KernelMap, kcfg: KernelConfig) -> np.ndarray:
+def target_density(km: KernelMap, kcfg: KernelConfig, scale: float | None = None) -> np.ndarray:
     """t_c = mean_c / mean(mean) + κ (1 − α_c)."""
-    return km.mean / map_scale(km, kcfg) + kcfg.explore_weight * (1.0 - km.alpha)
+    scale = map_scale(km, kcfg) if scale is None else scale
+    return km.mean / scale + kcfg.explore_weight * (1.0 - km.alpha)
 
 
 def lloyd_step(points_m: np.ndarray, cells_m: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,12 +125,14 @@ class DriveResult:
 
 
 def drive_set(points_m: np.ndarray, labels: np.ndarray, target: np.ndarray, var_rel: np.ndarray,
-              coverage: np.ndarray, g: KernelGrid, cfg: D2ocConfig, sigma_v: np.ndarray | None = None) -> SampleSet:
+              coverage: np.ndarray, g: KernelGrid, cfg: D2ocConfig, sigma_v: np.ndarray | None = None,
+              cnt: np.ndarray | None = None, tm: np.ndarray | None = None) -> SampleSet:
     """The N_s-point sample set of the partition ``labels`` (cell → point): map weights, ledger,
-    consumed (this agent's knowledge of the team's coverage, all in column 0) and statistics."""
+    consumed (this agent's knowledge of the team's coverage, all in column 0) and statistics.
+    ``cnt`` / ``tm``: each point's cell count and target mass, when the caller has them."""
     n = len(points_m)
-    cnt = np.bincount(labels, minlength=n).astype(float)
-    tm = np.bincount(labels, weights=target, minlength=n)
+    cnt = np.bincount(labels, minlength=n).astype(float) if cnt is None else cnt
+    tm = np.bincount(labels, weights=target, minlength=n) if tm is None else tm
     tot = tm.sum()
     map_w = tm / tot if tot > 0 else np.full(n, 1.0 / n)
     area = np.maximum(cnt, 0.25) * g.cell_area_m2
@@ -138,13 +159,17 @@ def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage
     """One D²OC step on the kernel map: Lloyd move, Stage B on the cells' ledger, Stage A.
     With ``labels`` (the partition of ``points_m`` from an earlier step) the points stay put this
     step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``)."""
-    target = target_density(km, kcfg)
-    var_rel = drive_variance(km, kcfg)
+    scale = map_scale(km, kcfg)
+    target = target_density(km, kcfg, scale)
+    var_rel = drive_variance(km, kcfg, scale)
     if labels is None:
         new_pts, lab = lloyd_step(points_m, g.centres, target)
     else:
         new_pts, lab = points_m, labels
-    s = drive_set(points_m, lab, target, var_rel, coverage, g, cfg, sigma_v)
+    n = len(points_m)
+    cnt = np.bincount(lab, minlength=n).astype(float)
+    tm = np.bincount(lab, weights=target, minlength=n)
+    s = drive_set(points_m, lab, target, var_rel, coverage, g, cfg, sigma_v, cnt, tm)
     # Stage B with this agent as column 0 of the drive set's ledger
     before = s.consumed[:, 0].copy()
     s_b, removed = coverage_update(s, agent.pos_m, s.var, 1, cfg)
@@ -152,8 +177,6 @@ def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage
     add = np.zeros(g.n_cells)
     hit = np.flatnonzero(took > 0)
     if len(hit):
-        tm = np.bincount(lab, weights=target, minlength=len(points_m))
-        cnt = np.bincount(lab, minlength=len(points_m)).astype(float)
         share = np.where(tm[lab] > 0, target / np.where(tm[lab] > 0, tm[lab], 1.0),
                          1.0 / np.maximum(cnt[lab], 1.0))
         add = took[lab] * share

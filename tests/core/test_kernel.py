@@ -60,6 +60,37 @@ def test_weighted_mean_and_variance_per_cell():
     assert fold(st, G, KC, np.array([[-5.0, 10.0], [10.0, 10.0]]), np.array([1.0, np.nan])) == 0
 
 
+@pytest.mark.parametrize("cell_m, kernel_m, cutoff", [(4.0, 3.0, 3.0), (2.0, 1.5, 3.0), (5.0, 2.0, 2.5),
+                                                    (3.0, 4.0, 1.0)])
+def test_fold_gives_every_cell_within_the_cutoff_its_weight_and_no_other(cell_m, kernel_m, cutoff):
+    """fold visits only the stencil offsets that can reach the cutoff; against a brute-force sum
+    over every cell of the grid (readings on the domain's edges and corners included)."""
+    kc = KernelConfig(cell_m=cell_m, kernel_m=kernel_m, cutoff_sigmas=cutoff)
+    g = grid_for(CFG.domain_m, cell_m)
+    rng = np.random.default_rng(int(cell_m * 10 + kernel_m))
+    pos = np.vstack([rng.uniform(0.0, 200.0, (40, 2)), [[0.0, 0.0], [200.0, 200.0], [200.0, 0.0],
+                                                      [0.0, 117.3], [99.999, 200.0]]])
+    vals = rng.normal(0.0, 1.0, len(pos))
+    st = empty_stats(g)
+    assert fold(st, g, kc, pos, vals) == len(pos)
+    d2 = ((g.centres[None, :, :] - pos[:, None, :]) ** 2).sum(-1)
+    w = np.where(d2 <= (cutoff * kernel_m) ** 2, np.exp(-d2 / (2 * kernel_m ** 2)), 0.0)
+    np.testing.assert_allclose(st.omega, w.sum(0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.s1, (w * vals[:, None]).sum(0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.s2, (w * vals[:, None] ** 2).sum(0), rtol=1e-12, atol=1e-15)
+
+
+def test_the_drives_percentile_is_numpys_to_the_last_bit():
+    from onboard.core.kernel_drive import percentile_linear
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(1, 3000))
+        a = rng.random(n) * 10.0 ** float(rng.integers(-6, 6))
+        a[rng.random(n) < rng.random()] = 0.0   # maps are mostly empty: many ties at zero
+        for q in (0.0, 50.0, 99.0, 100.0, float(rng.uniform(0, 100))):
+            assert percentile_linear(a, q) == float(np.percentile(a, q))
+
+
 def test_unread_cells_keep_the_prior_and_read_cells_forget_it():
     prior = prior_density(np.array([[50.0, 50.0], [150.0, 150.0]]), np.array([0.5, 0.5]), G, KC,
                           CFG.uniform_density)
