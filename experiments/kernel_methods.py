@@ -1,13 +1,17 @@
 """D²OC on the kernel estimator (``--estimator kernel``), registered with :mod:`experiments.team`.
 
 - ``d2oc-kernel``: every agent flies ``onboard.kernel_policy.KernelD2ocPolicy`` (kernel map of its
-  own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP).
+  own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP);
+- ``d2oc-ai-kernel``: the same with MLP-AdaptiveStd giving the drive's points their virtual std
+  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it). MLP-MeanVar
+  does not fly on the kernel map.
 
 Options (``MissionConfig.options``): ``kernel`` (dict of :class:`onboard.core.kernel.KernelConfig`
-fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields).
-The summary's extras carry ``kernel_bytes_per_agent_s``: kernel payload bytes each agent
-published per second of mission time (the drive's sample set the Mission still publishes is not
-counted there).
+fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields),
+``adaptive`` (d2oc-ai-kernel: dict of :class:`onboard.mlp.AdaptiveStdConfig` fields over the kernel
+drive's defaults).
+The summary's extras carry ``kernel_bytes_sent`` and ``kernel_msgs_sent`` per agent. The kernel
+message is the agent's only exchange message (no sample set goes out).
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from .team import MissionContext, TeamPlan, register
 
 __all__ = ["kernel_plan", "KERNEL_METHODS"]
 
-KERNEL_METHODS = {"d2oc": "d2oc-kernel"}
+KERNEL_METHODS = {"d2oc": "d2oc-kernel", "d2oc-ai": "d2oc-ai-kernel"}
 """The kernel-estimator variant of each sample-map method (``--estimator kernel``)."""
 
 
@@ -33,12 +37,18 @@ def _typed(cls, opts: dict | None, what: str):
     return cls(**opts)
 
 
-def kernel_plan(ctx: MissionContext) -> TeamPlan:
+def kernel_plan(ctx: MissionContext, ai: bool = False) -> TeamPlan:
     kopts = dict(ctx.options.get("kernel") or {})
     kopts.setdefault("sensor_noise_rel", ctx.cfg.sensor_noise_rel)  # the agent's sensor knowledge
     kcfg = _typed(KernelConfig, kopts, "kernel")
     xcfg = _typed(KernelExchangeConfig, ctx.options.get("kernel_exchange"), "kernel_exchange")
-    pols = [KernelD2ocPolicy(kcfg, xcfg) for _ in range(len(ctx.start_positions_m))]
+    aopts = dict(ctx.options.get("adaptive") or {})
+    if ai:
+        from onboard.estimators import kernel_virtual
+        from onboard.mlp import AdaptiveStdConfig
+        _typed(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
+    pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts) if ai else None)
+            for i in range(len(ctx.start_positions_m))]
 
     def extras() -> dict:
         return {"kernel_bytes_sent": [p.bytes_sent for p in pols],
@@ -48,3 +58,4 @@ def kernel_plan(ctx: MissionContext) -> TeamPlan:
 
 
 register("d2oc-kernel", kernel_plan)
+register("d2oc-ai-kernel", lambda ctx: kernel_plan(ctx, ai=True))

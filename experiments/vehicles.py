@@ -62,7 +62,7 @@ class VehiclesConfig:
     ai: bool = True
     """d2oc-ai (the MLPs) or d2oc (``--no-ai``)."""
     estimator: str = "samples"
-    """The agents' map: samples, or kernel (d2oc-kernel)."""
+    """The agents' map: samples, or kernel (d2oc-ai-kernel; d2oc-kernel without ``ai``)."""
     comm_loss: float = 0.0
     """Emulated loss on the agents' received sets (lockstep: drawn per sender and vehicle time)."""
     dt_s: float = 0.2
@@ -279,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
     p.add_argument("--no-ai", action="store_true", help="fly d2oc without the MLPs")
     p.add_argument("--estimator", choices=ESTIMATORS, default="samples",
-                   help="the agents' map: samples (default) or kernel (d2oc-kernel)")
+                   help="the agents' map: samples (default) or kernel (d2oc-ai-kernel; d2oc-kernel with --no-ai)")
     p.add_argument("--comm-loss", type=prob, default=0.0, help="emulated loss on received sets (default 0)")
     p.add_argument("--out", default="runs/vehicles", help="run folder to write (default runs/vehicles)")
     return p

@@ -217,7 +217,8 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
     p.add_argument("--estimator", choices=ESTIMATORS, default="samples",
-                   help="the agents' map: samples (the paper's, default) or kernel (method d2oc-kernel, no MLP)")
+                   help="the agents' map: samples (the paper's, default) or kernel (method d2oc-ai-kernel; "
+                        "d2oc-kernel with --no-ai)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="kill agent K at mission time T s (repeatable)")
     p.add_argument("--comm-loss", type=float, default=0.0, metavar="P",

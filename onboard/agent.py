@@ -79,12 +79,13 @@ def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return pts, w
 
 
-def _policy(cfg: AgentConfig, estimator: Estimator):
+def _policy(cfg: AgentConfig, estimator: Estimator, method: str):
     """The D²OC policy of ``cfg.estimator``: the paper's sample map driven by ``estimator``, or the
-    kernel map (``onboard.kernel_policy``, its defaults as in-process ``d2oc-kernel``)."""
+    kernel map (``onboard.kernel_policy``, its defaults as in-process ``d2oc-kernel``), with
+    ``estimator`` as its MLP-AdaptiveStd when the method is ``d2oc-ai-kernel``."""
     if cfg.estimator == "kernel":
         from .kernel_policy import KernelD2ocPolicy
-        return KernelD2ocPolicy()
+        return KernelD2ocPolicy(virtual=estimator if method == "d2oc-ai-kernel" else None)
     return D2ocPolicy(estimator)
 
 
@@ -138,7 +139,7 @@ class Agent:
             except (AttributeError, NotImplementedError) as exc:
                 log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
         pts, w = load_prior(cfg.prior_path)
-        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, _policy(cfg, estimator), cfg.steps,
+        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, _policy(cfg, estimator, method), cfg.steps,
                                self.exchange)
         self._next_step_t: float | None = None
         self._rate_ref: tuple[float, float] | None = None

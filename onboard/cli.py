@@ -60,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--no-ai", action="store_true", help="fly D2OC without the MLPs")
     a("--estimator", choices=ESTIMATORS, default="samples",
       help="the map D2OC drives on: samples (the paper's sample map, default) or kernel "
-           "(the fused kernel map, method d2oc-kernel, no MLP)")
+           "(the fused kernel map: method d2oc-ai-kernel, MLP-AdaptiveStd on its drive; "
+           "d2oc-kernel with --no-ai)")
     a("--mlp-weights", type=Path, default=None, help="MLP-MeanVar weights file (default: the shipped one)")
     a("--seed", type=int, default=0, help="seed of the agent's random streams (default 0)")
     a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")

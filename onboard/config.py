@@ -68,7 +68,8 @@ class AgentConfig:
     """Fly D²OC without the MLPs (empirical statistics)."""
     estimator: str = "samples"
     """The map D²OC drives on: "samples" (the paper's sample map; with the MLPs unless ``no_ai``)
-    or "kernel" (the fused kernel map, ``onboard.kernel_policy``: method d2oc-kernel, no MLP)."""
+    or "kernel" (the fused kernel map, ``onboard.kernel_policy``: method d2oc-ai-kernel with
+    MLP-AdaptiveStd on its drive, d2oc-kernel with ``no_ai``)."""
     mlp_weights: Path | None = None
     """MLP-MeanVar weights file (default: the shipped one)."""
     seed: int = 0

@@ -1,6 +1,11 @@
-"""Which estimator the agent flies with: the MLPs (d2oc-ai), the empirical statistics (d2oc), or
-the kernel map (d2oc-kernel, ``--estimator kernel``: its policy, ``onboard.kernel_policy``, keeps
-its own statistics and uses no MLP)."""
+"""Which estimator the agent flies with.
+
+- ``--estimator samples`` (the paper's sample map): MLP-MeanVar + MLP-AdaptiveStd (d2oc-ai), or
+  the empirical statistics with ``--no-ai`` (d2oc).
+- ``--estimator kernel`` (the kernel map; its policy, ``onboard.kernel_policy``, keeps its own
+  statistics): MLP-AdaptiveStd on the drive's points (d2oc-ai-kernel, :func:`kernel_virtual`), or no
+  MLP with ``--no-ai`` (d2oc-kernel). MLP-MeanVar does not fly on the kernel map.
+"""
 from __future__ import annotations
 
 import logging
@@ -8,24 +13,50 @@ from pathlib import Path
 
 from .core import EmpiricalEstimator, Estimator
 
-__all__ = ["make_estimator"]
+__all__ = ["make_estimator", "kernel_virtual", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP"]
 
 from .errors import AgentConfigError
 
 log = logging.getLogger(__name__)
 
 
+KERNEL_SIGMA_MAX = 1.0
+"""MLP-AdaptiveStd on the kernel drive works in units of its bound: σ_v ∈ [0, 1] is a share of
+σ_max, and the drive turns it into its own units (``KernelConfig.virtual_peak_ratio`` × the map's
+peak), so the same network serves a field of any strength."""
+KERNEL_GROWTH_PER_STEP = 0.4 / 80.0
+"""g in those units: the sample map's growth 0.4 per step over its σ_max = 80 (the same time to
+saturate)."""
+
+
+def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None):
+    """MLP-AdaptiveStd for the kernel drive (``d2oc-ai-kernel``): torch generator seeded from
+    [seed, 7, sysid] as the sample map's; ``adaptive_options`` override
+    ``onboard.mlp.AdaptiveStdConfig`` fields (defaults: σ_max and g in units of the bound)."""
+    from onboard import mlp
+    opts = {"sigma_max": KERNEL_SIGMA_MAX, "growth_per_step": KERNEL_GROWTH_PER_STEP, **(adaptive_options or {})}
+    return mlp.AiEstimator([int(seed), 7, int(sysid)], None, mlp.AdaptiveStdConfig(**opts), meanvar=False)
+
+
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
                    estimator: str = "samples") -> tuple[Estimator, str]:
-    """(estimator, method name). ``estimator="kernel"`` gives 'd2oc-kernel' (the sample-map
-    estimator returned is unused by its policy; no MLP is built, so torch is never imported).
-    ``--no-ai`` or a missing AI module gives EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar +
-    MLP-AdaptiveStd ('d2oc-ai'), built as the in-process harness builds it
-    (``experiments.ai_methods``: torch generator seeded from [seed, 7, sysid])."""
+    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd
+    (:func:`kernel_virtual`; no MeanVar, so ``weights`` is not used), or 'd2oc-kernel' with
+    ``--no-ai`` or without the AI module (the empirical estimator returned is unused by the
+    kernel policy; torch is never imported). ``--no-ai`` or a missing AI module gives
+    EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as
+    the in-process harness builds it (``experiments.ai_methods``: torch generator seeded from
+    [seed, 7, sysid])."""
     if estimator == "kernel":
         if weights is not None:
-            log.warning("agent %d: --estimator kernel flies without MLPs; --mlp-weights is not used", sysid)
-        return EmpiricalEstimator(), "d2oc-kernel"
+            log.warning("agent %d: --estimator kernel flies without MLP-MeanVar; --mlp-weights is not used", sysid)
+        if no_ai:
+            return EmpiricalEstimator(), "d2oc-kernel"
+        try:
+            return kernel_virtual(seed, sysid), "d2oc-ai-kernel"
+        except (ImportError, ValueError) as exc:
+            log.warning("agent %d: cannot build MLP-AdaptiveStd (%s); flying d2oc-kernel", sysid, exc)
+            return EmpiricalEstimator(), "d2oc-kernel"
     if no_ai:
         return EmpiricalEstimator(), "d2oc"
     try:

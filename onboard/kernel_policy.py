@@ -11,14 +11,14 @@ kernel map instead of the paper's sample map.
 - ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
   the drive's points).
 
-The exchange uses the mission's ``PeerExchange`` only for its range gate and keys; the sample
-set the Mission still publishes on ``agent/<sysid>/samples`` is the drive's set, unused by peers
-flying this policy.
+This is the agent's one exchange message (``shares_sample_sets`` False: the Mission publishes
+no sample set). The mission's ``PeerExchange`` gives the range gate and keys, and each message
+heard is recorded with ``PeerExchange.heard``: lockstep waits for these, and the emulated loss
+drops them as it would a sample set.
 """
 from __future__ import annotations
 
 import logging
-import math
 import threading
 from dataclasses import dataclass
 from typing import Sequence
@@ -28,14 +28,13 @@ import numpy as np
 from comms import DecodeLimits, Inbox
 from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
 
-from .core import AgentState, D2ocConfig, Readings, RenewalStats, SampleSet
+from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet
 from .core.errors import ConfigError
 from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold, grid_for,
                           prior_density)
-from .core.kernel_drive import kernel_step, lloyd
+from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
-from .wire import wait_heard
 
 __all__ = ["KernelExchangeConfig", "KernelD2ocPolicy"]
 
@@ -70,16 +69,23 @@ def _from_msg(m: KernelBlockMsg) -> Block:
 class KernelD2ocPolicy(Policy):
     """D²OC driven by the fused kernel map of this agent's own and its peers' readings."""
 
-    def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None):
+    shares_sample_sets = False
+
+    def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None,
+                 virtual: Estimator | None = None):
+        """``virtual``: MLP-AdaptiveStd (an estimator whose ``update_virtual`` gives each drive
+        point's virtual std as a share of its bound, ``onboard.estimators.kernel_virtual``):
+        ``d2oc-ai-kernel``. None: no virtual std (``d2oc-kernel``)."""
         self.kcfg = kcfg or KernelConfig()
         self.xcfg = xcfg or KernelExchangeConfig()
+        self.virtual = virtual
+        self._sigma_v_rel: np.ndarray | None = None
+        self._last_read_s: np.ndarray | None = None
+        """(G,) vehicle time each cell's team weight Ω last grew (−1: never read)."""
+        self._omega_seen: np.ndarray | None = None
         self.exchange = None
         self._inbox: Inbox | None = None
-        self._lock = threading.Condition()
-        self._heard_t: dict[int, float] = {}
-        """Stamp of the newest kernel message heard from each peer (before the range gate)."""
-        self.waits = {"rounds": 0, "timed_out": 0, "wall_s": 0.0}
-        """``wait_round`` counters (lockstep)."""
+        self._lock = threading.Lock()
         self._fresh: list[KernelStatsMsg] = []
         self.known: dict[int, Block] = {}
         self._others: tuple[KernelStats, np.ndarray] | None = None
@@ -108,26 +114,12 @@ class KernelD2ocPolicy(Policy):
     def _on_payload(self, key: str, payload: bytes) -> None:
         msg = self._inbox.receive(key, payload)
         if isinstance(msg, KernelStatsMsg) and msg.sender_sysid != self.exchange.sysid:
-            with self._lock:
-                self._fresh.append(msg)
-                s = int(msg.sender_sysid)
-                self._heard_t[s] = max(float(msg.sim_time_s), self._heard_t.get(s, -math.inf))
-                self._lock.notify_all()
+            self.exchange.heard(int(msg.sender_sysid), float(msg.sim_time_s), msg.sender_pos_m,
+                                lambda: self._keep(msg))
 
-    def wait_round(self, t_s: float, peers: list[int], grace_s: float, clock) -> list[int]:
-        """Lockstep: wait until each of ``peers`` (whose sample set of ``t_s`` the exchange has)
-        has its kernel message of ``t_s`` in too. Zenoh keeps order per key, not across keys: a
-        large kernel message can arrive after the same step's sample set, and taking without it
-        would make the merge depend on arrival timing."""
-        if self.exchange is None:
-            return []
-        w0 = clock()
+    def _keep(self, msg: KernelStatsMsg) -> None:
         with self._lock:
-            missing = wait_heard(self._lock, self._heard_t, peers, t_s, grace_s, clock)
-        self.waits["rounds"] += 1
-        self.waits["wall_s"] += clock() - w0
-        self.waits["timed_out"] += bool(missing)
-        return missing
+            self._fresh.append(msg)
 
     def _init(self, samples: SampleSet, cfg: D2ocConfig) -> None:
         if self._g is not None:
@@ -138,6 +130,9 @@ class KernelD2ocPolicy(Policy):
         self._own = empty_stats(g)
         self._own_cov = np.zeros(g.n_cells)
         self._points = samples.pos_m.copy()
+        self._sigma_v_rel = np.zeros(len(self._points))
+        self._last_read_s = np.full(g.n_cells, -1.0)
+        self._omega_seen = np.zeros(g.n_cells)
 
     # ------------------------------------------------------------------ the two calls
     def sense(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
@@ -153,17 +148,28 @@ class KernelD2ocPolicy(Policy):
     def act(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
             peers: Sequence[SampleSet], cfg: D2ocConfig) -> Move:
         self._init(samples, cfg)
-        merged = self._take(agent.pos_m) if self.exchange is not None else 0
+        taken = self._take(agent.pos_m) if self.exchange is not None else []
         st, cov = self.team_stats()
+        grew = st.omega > self._omega_seen
+        self._last_read_s[grew] = agent.t_s
+        self._omega_seen = st.omega
         km = estimate(st, self._prior, self.kcfg)
+        loss = None
+        if self.virtual is not None:
+            view = point_view(self._points, km, st.omega, self._last_read_s, self._g, cfg, self._sigma_v_rel)
+            vu = self.virtual.update_virtual(view, AgentView(agent.sysid, agent.pos_m, agent.vel_m_s,
+                                                             agent.t_s, agent.step), cfg)
+            self._sigma_v_rel = np.clip(np.asarray(vu.sigma_v, float), 0.0, 1.0)
+            loss = vu.loss
         relabel = self._labels is None or agent.step % self.xcfg.lloyd_every_steps == 0
         r = kernel_step(agent, self._points, km, cov, self._g, cfg, self.kcfg,
+                        sigma_v_rel=None if self.virtual is None else self._sigma_v_rel,
                         labels=None if relabel else self._labels)
         self._own_cov += r.coverage_added
         # between moves the points keep the partition they are the centroids of
         self._labels = r.labels
         self._points = r.points_m
-        return Move(r.cmd_vel_m_s, r.agent, r.samples, RenewalStats(), None, merged)
+        return Move(r.cmd_vel_m_s, r.agent, r.samples, RenewalStats(), loss, len(taken), tuple(taken))
 
     def map(self, samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
         if self._g is None:
@@ -177,8 +183,7 @@ class KernelD2ocPolicy(Policy):
 
     def counters(self) -> dict:
         return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
-                "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known),
-                "kernel_waits": dict(self.waits)}
+                "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known)}
 
     # ------------------------------------------------------------------ fusion
     def team_stats(self) -> tuple[KernelStats, np.ndarray]:
@@ -195,13 +200,15 @@ class KernelD2ocPolicy(Policy):
         st += o
         return st, self._own_cov + c
 
-    def _take(self, own_pos_m) -> int:
+    def _take(self, own_pos_m) -> list[tuple[int, float, tuple[float, float]]]:
+        """Join the messages heard since the last call that are in range of ``own_pos_m`` now;
+        returns (sender, its vehicle time, its tagged position) of each one taken."""
         with self._lock:
             msgs, self._fresh = self._fresh, []
         me = self.exchange.sysid
         g = self._g
         incoming: dict[int, Block] = {}
-        taken = 0
+        taken = []
         for m in msgs:
             if not self.exchange.gate.in_range(m.sender_pos_m, own_pos_m):
                 continue
@@ -209,7 +216,8 @@ class KernelD2ocPolicy(Policy):
                 log.warning("agent %d: kernel grid %dx%d from %d does not match ours %dx%d",
                             me, m.nx, m.ny, m.sender_sysid, g.nx, g.ny)
                 continue
-            taken += 1
+            taken.append((int(m.sender_sysid), float(m.sim_time_s),
+                          (float(m.sender_pos_m[0]), float(m.sender_pos_m[1]))))
             self.msgs_taken += 1
             incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me})
         if incoming:

@@ -57,6 +57,7 @@ class Mission:
         self._now: tuple | None = None  # (t_s, pos, vel, frame) of the step begun, until act
         self._shared = False
         self._wall0 = 0.0
+        self._shares_sample_sets = getattr(policy, "shares_sample_sets", True)
         policy.attach(exchange)
 
     @property
@@ -99,33 +100,27 @@ class Mission:
             self.counters["deaths"] += st.deaths
 
     def share(self) -> None:
-        """Phase 2: every ``merge_period_steps``, publish our set tagged with our position."""
+        """Phase 2: every ``merge_period_steps``, publish our set tagged with our position (a
+        policy that exchanges its own message instead published it in ``sense``)."""
         if self._shared or self._now is None:
             return
         self._shared = True
-        if self.merge_now and self.exchange is not None:
+        if self.merge_now and self.exchange is not None and self._shares_sample_sets:
             t_s, pos, _ = self._now
             self.exchange.publish(self.samples, t_s, pos)
             self.counters["published"] += 1
 
     def wait_peers(self, grace_s: float, clock=time.monotonic) -> list[int]:
         """Between share and act at an exchange step: wait up to ``grace_s`` of wall time for the
-        sets every live team peer (sysids 1..n_agents) stamped with this step's vehicle time;
-        returns the peers that missed it (``onboard.wire.PeerExchange.wait_round``)."""
+        message (sample set, or the policy's own) every live team peer (sysids 1..n_agents)
+        stamped with this step's vehicle time; returns the peers that missed it
+        (``onboard.wire.PeerExchange.wait_round``)."""
         if self._now is None or self.exchange is None or not self.merge_now:
             return []
         self.share()
         period_s = self.cfg.merge_period_steps * self.cfg.dt_s
-        w0 = clock()
         missed = self.exchange.wait_round(self._now[0], list(range(1, self.cfg.n_agents + 1)),
                                           grace_s, period_s, clock)
-        heard = [p for p in range(1, self.cfg.n_agents + 1)
-                 if p != self.sysid and p not in missed and p not in self.exchange.missed]
-        if heard:   # the policy's own messages of this step (the kernel statistics), same grace
-            late = self.policy.wait_round(self._now[0], heard, max(0.0, grace_s - (clock() - w0)), clock)
-            for p in late:
-                log.info("agent %d: peer %d's set for t=%.2f s came without its policy message "
-                         "within the grace", self.sysid, p, self._now[0])
         for p in missed:
             log.info("agent %d: no set from peer %d for t=%.2f s within %.2f s: not waiting for it "
                      "again until it is heard", self.sysid, p, self._now[0], grace_s)
@@ -150,7 +145,9 @@ class Mission:
             self.last_cmd_m_s = mv.cmd_vel_m_s
             self.counters["births"] += mv.renewal.births
             self.counters["deaths"] += mv.renewal.deaths
-            if peers:
+            if not self._shares_sample_sets:
+                self._took(t_s, pos, mv.peers_taken)
+            if peers or mv.peers_taken:
                 self.counters["merge_steps"] += 1
             if mv.mlp_loss is not None:
                 self.mlp_loss.append((self.k, mv.mlp_loss))
@@ -175,14 +172,19 @@ class Mission:
         before = self.exchange.out_of_range
         taken = self.exchange.take_fresh(pos)
         self.counters["stale_out_of_range"] += self.exchange.out_of_range - before
-        now = time.monotonic()
-        for p in taken:
-            self.counters["merged_sets"] += 1
-            self.last_peer_wall_s[p.sender] = now
-            self.merges.append({"t_s": t_s, "step": self.k, "peer": p.sender, "peer_t_s": p.t_s,
-                                "own_pos_m": [float(pos[0]), float(pos[1])],
-                                "peer_pos_m": list(p.pos_m), "distance_m": p.distance_m})
+        self._took(t_s, pos, [(p.sender, p.t_s, p.pos_m) for p in taken])
         return taken
+
+    def _took(self, t_s: float, pos: np.ndarray, taken) -> None:
+        """Record the peer messages (sender, its vehicle time, its tagged position) merged now."""
+        now = time.monotonic()
+        for sender, peer_t_s, peer_pos in taken:
+            self.counters["merged_sets"] += 1
+            self.last_peer_wall_s[sender] = now
+            d = self.exchange.gate.distance_m(peer_pos, pos)
+            self.merges.append({"t_s": t_s, "step": self.k, "peer": int(sender), "peer_t_s": float(peer_t_s),
+                                "own_pos_m": [float(pos[0]), float(pos[1])],
+                                "peer_pos_m": [float(peer_pos[0]), float(peer_pos[1])], "distance_m": d})
 
     # ------------------------------------------------------------------ records
     def peers_in_range(self, window_s: float = 3.0) -> int:

@@ -39,10 +39,18 @@ class Move:
     """Online MLP loss when the estimator trained this step."""
     merged_peers: int = 0
     """Peer sets merged this step (Stage C)."""
+    peers_taken: tuple = ()
+    """(sender, its vehicle time, its tagged position) of each peer message the policy took this
+    step, for a policy that exchanges its own messages instead of sample sets."""
 
 
 class Policy:
     """Base class: no renewal in ``sense``; the map reported is the sample set."""
+
+    shares_sample_sets = True
+    """The Mission publishes the sample set every exchange step and hands the peers' sets to
+    ``act``. False: the policy exchanges its own messages (one per exchange step) and records
+    each one it hears with ``PeerExchange.heard``, so lockstep waits for those."""
 
     def sense(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
               cfg: D2ocConfig) -> tuple[SampleSet, RenewalStats]:
@@ -65,11 +73,6 @@ class Policy:
         """The policy's own counters for the run folder (the kernel policy's exchange); none here."""
         return {}
 
-    def wait_round(self, t_s: float, peers: list[int], grace_s: float, clock) -> list[int]:
-        """Lockstep, after the exchange's own wait: wait (up to ``grace_s`` of ``clock``) for what
-        the policy itself exchanges that ``peers`` stamped ``t_s``; returns the peers still missing.
-        Nothing here: the sample sets are the exchange's."""
-        return []
 
 
 class D2ocPolicy(Policy):

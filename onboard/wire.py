@@ -130,17 +130,27 @@ class PeerExchange:
         msg = self.inbox.receive(key, payload)
         if not isinstance(msg, SampleSetMsg) or msg.sender_sysid == self.sysid:
             return
-        sender, t_s = int(msg.sender_sysid), float(msg.sim_time_s)
+        self.heard(int(msg.sender_sysid), float(msg.sim_time_s), msg.sender_pos_m,
+                   lambda: self._fresh.__setitem__(int(msg.sender_sysid), msg))
+
+    def heard(self, sender: int, t_s: float, pos_m, keep: Callable[[], None]) -> bool:
+        """A peer's exchange message stamped ``t_s``, tagged with ``pos_m``, was heard: a sample
+        set, or the message of a policy that exchanges its own (``Policy.shares_sample_sets``
+        False: the kernel statistics). Recorded for ``wait_round``; the emulated loss
+        (``lost_fn``) drops it the same way whatever its topic. ``keep`` (store the message) runs
+        under the exchange's lock before any waiter wakes, so a round never counts as complete
+        before its messages are in. Returns whether it was kept."""
         lost = self._lost_fn is not None and self._lost_fn(sender, t_s)
         with self._lock:
             self._heard_t[sender] = max(t_s, self._heard_t.get(sender, -math.inf))
             if lost:
                 self.lost += 1
             else:
-                self._fresh[sender] = msg
+                keep()
                 self.received += 1
-                self._peer_pos[sender] = (t_s, np.array(msg.sender_pos_m, float))
+                self._peer_pos[sender] = (t_s, np.array(pos_m, float))
             self._lock.notify_all()
+        return not lost
 
     def known_peer_positions(self) -> dict[int, np.ndarray]:
         """Last tagged position of every peer heard through the gate (all a decentralized agent
@@ -214,8 +224,7 @@ def wait_heard(cond: threading.Condition, heard_t: dict[int, float], peers: list
                grace_s: float, clock: Callable[[], float]) -> list[int]:
     """With ``cond`` held: wait until ``heard_t`` (sender -> newest stamp heard, updated under
     ``cond`` with a notify) holds ``t_s`` for every one of ``peers``, or ``grace_s`` of ``clock``
-    has passed; returns the peers still missing. The lockstep wait of the exchange's sample sets
-    and of a policy's own messages (the kernel statistics)."""
+    has passed; returns the peers still missing (``PeerExchange.wait_round``'s wait)."""
     w0 = clock()
     while True:
         missing = [p for p in peers if heard_t.get(p, -math.inf) < t_s - 1e-6]

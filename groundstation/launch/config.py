@@ -105,7 +105,8 @@ class MissionConfig:
     ai: bool = True
     """Fly with the MLPs (method d2oc-ai) or without (--no-ai, method d2oc)."""
     estimator: str = "samples"
-    """The agents' map: samples (the paper's sample map) or kernel (method d2oc-kernel, no MLP)."""
+    """The agents' map: samples (the paper's sample map) or kernel (method d2oc-ai-kernel:
+    MLP-AdaptiveStd on the kernel drive; d2oc-kernel with ``ai`` False)."""
     comm_loss: float = 0.0
     """Packet loss probability on the agents' Zenoh gate (onboard --comm-loss)."""
     faults: tuple[Fault, ...] = ()
@@ -143,8 +144,11 @@ class MissionConfig:
 
     @property
     def method(self) -> str:
-        """The agents' method name: d2oc-kernel, d2oc-ai or d2oc (as ``onboard.estimators``)."""
-        return "d2oc-kernel" if self.estimator == "kernel" else ("d2oc-ai" if self.ai else "d2oc")
+        """The agents' method name: d2oc-ai-kernel or d2oc-kernel (``--no-ai``), d2oc-ai or d2oc
+        (as ``onboard.estimators``)."""
+        if self.estimator == "kernel":
+            return "d2oc-ai-kernel" if self.ai else "d2oc-kernel"
+        return "d2oc-ai" if self.ai else "d2oc"
 
     def __post_init__(self) -> None:
         if self.n < 1:

@@ -59,6 +59,11 @@ class KernelConfig:
     explore_weight: float = 1.0
     """κ: an unread cell's exploration density in units of the map's mean density (the drive's
     target is mean / mean(mean) + κ·(1 − α); 0 turns exploration off)."""
+    virtual_peak_ratio: float = 0.5
+    """σ_max of the virtual std (MLP-AdaptiveStd, ``d2oc-ai-kernel``) in the drive's units, as a
+    share of the map's peak (the 99th percentile of mean / mean(mean), at least 1): a point long
+    unread scores up to c2 · (ratio · peak)², whatever the field's strength (the rule that
+    replaces the absolute σ_max = 80 of the sample map)."""
 
     def __post_init__(self) -> None:
         for name in ("cell_m", "kernel_m", "cutoff_sigmas", "sigma_omega", "sensor_noise_rel",
@@ -66,7 +71,7 @@ class KernelConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
-        for name in ("detect_z", "noise_z", "explore_weight"):
+        for name in ("detect_z", "noise_z", "explore_weight", "virtual_peak_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")

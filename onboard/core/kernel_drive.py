@@ -33,7 +33,7 @@ from .stage_b import coverage_update
 from .step import AgentState
 
 __all__ = ["DriveResult", "target_density", "drive_variance", "lloyd_step", "lloyd", "drive_set", "kernel_step",
-           "map_scale", "percentile_linear"]
+           "map_scale", "map_peak", "percentile_linear", "point_view"]
 
 
 def map_scale(km: KernelMap, kcfg: KernelConfig) -> float:
@@ -59,14 +59,19 @@ def percentile_linear(a: np.ndarray, q: float) -> float:
     return a_hi - diff * (1.0 - gamma) if gamma >= 0.5 else a_lo + diff * gamma
 
 
-def drive_variance(km: KernelMap, kcfg: KernelConfig, scale: float | None = None) -> np.ndarray:
+def map_peak(km: KernelMap, scale: float) -> float:
+    """The map's peak in the drive's units: the 99th percentile of mean / scale, at least 1."""
+    return max(percentile_linear(km.mean, 99.0) / scale, 1.0)
+
+
+def drive_variance(km: KernelMap, kcfg: KernelConfig, scale: float | None = None,
+                   peak: float | None = None) -> np.ndarray:
     """σ_c² in the target's units: a read cell's standard error² over the map's scale², an unread
-    cell's prior_var_rel times the map's peak² (the 99th percentile of mean / scale, at least 1),
-    so an unread point scores as high as the strongest gas the agent knows of, whatever the
-    field's strength (the rule that replaces an absolute σ_max). ``scale``: ``map_scale(km)``
-    when the caller has it."""
+    cell's prior_var_rel times the map's peak² (:func:`map_peak`), so an unread point scores as
+    high as the strongest gas the agent knows of, whatever the field's strength (the rule that
+    replaces an absolute σ_max). ``scale`` / ``peak``: as the caller has them."""
     scale = map_scale(km, kcfg) if scale is None else scale
-    peak = max(percentile_linear(km.mean, 99.0) / scale, 1.0)
+    peak = map_peak(km, scale) if peak is None else peak
     read_part = np.maximum(km.var - (1.0 - km.alpha) * kcfg.prior_var_rel, 0.0) / (scale * scale)
     return read_part + (1.0 - km.alpha) * kcfg.prior_var_rel * peak * peak
 
@@ -153,15 +158,40 @@ def drive_set(points_m: np.ndarray, labels: np.ndarray, target: np.ndarray, var_
                      consumed=consumed, area_m2=area, map_w=map_w, ledger=ledger)
 
 
+def point_view(points_m: np.ndarray, km: KernelMap, omega: np.ndarray, last_read_s: np.ndarray,
+               g: KernelGrid, cfg: D2ocConfig, sigma_v_rel: np.ndarray) -> SampleSet:
+    """The drive's points as the sample set MLP-AdaptiveStd reads its features from: each point
+    takes the statistics of the cell it lies in (kernel mean and variance in relative units, Ω
+    rounded as its reading count, the cell's last read as its last visit, "prior" while the cell
+    is unread), the cell area as its support, and ``sigma_v_rel`` as its virtual std."""
+    n = len(points_m)
+    x0, _, y0, _ = g.domain_m
+    cx = np.clip(np.floor((points_m[:, 0] - x0) / g.dx).astype(int), 0, g.nx - 1)
+    cy = np.clip(np.floor((points_m[:, 1] - y0) / g.dy).astype(int), 0, g.ny - 1)
+    c = cy * g.nx + cx
+    om = omega[c]
+    read = om > 0
+    return SampleSet(pos_m=points_m, mu=km.mean[c], var=km.var[c],
+                     n_obs=np.where(read, np.maximum(np.rint(om), 1.0), 0.0).astype(np.int64),
+                     sigma_v=np.asarray(sigma_v_rel, float), last_visit_s=last_read_s[c],
+                     provenance=read.astype(np.int64), consumed=np.zeros((n, cfg.n_agents)),
+                     area_m2=np.full(n, g.cell_area_m2), map_w=np.full(n, 1.0 / max(n, 1)),
+                     ledger=np.zeros(n))
+
+
 def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage: np.ndarray,
                 g: KernelGrid, cfg: D2ocConfig, kcfg: KernelConfig,
-                sigma_v: np.ndarray | None = None, labels: np.ndarray | None = None) -> DriveResult:
+                sigma_v_rel: np.ndarray | None = None, labels: np.ndarray | None = None) -> DriveResult:
     """One D²OC step on the kernel map: Lloyd move, Stage B on the cells' ledger, Stage A.
     With ``labels`` (the partition of ``points_m`` from an earlier step) the points stay put this
-    step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``)."""
+    step (the Lloyd move runs every few steps; ``DriveResult.labels`` is then ``labels``).
+    ``sigma_v_rel``: each point's virtual std as a share of its bound σ_max =
+    ``virtual_peak_ratio`` × :func:`map_peak` (MLP-AdaptiveStd; None: no virtual std)."""
     scale = map_scale(km, kcfg)
+    peak = map_peak(km, scale)
     target = target_density(km, kcfg, scale)
-    var_rel = drive_variance(km, kcfg, scale)
+    var_rel = drive_variance(km, kcfg, scale, peak)
+    sigma_v = None if sigma_v_rel is None else np.asarray(sigma_v_rel, float) * (kcfg.virtual_peak_ratio * peak)
     if labels is None:
         new_pts, lab = lloyd_step(points_m, g.centres, target)
     else:

@@ -180,3 +180,45 @@ def test_a_cell_counts_as_gas_only_when_detected_and_then_keeps_its_mean():
     assert shaved.mean[2000] < m.mean[2000]
     loose = estimate(st, np.zeros(G.n_cells), KernelConfig(detect_z=0.0))
     assert loose.mean[1000] > 0.0  # without the detection rule the noise cell would hold mass
+
+
+def test_the_virtual_std_is_scaled_by_the_maps_peak_so_gas_ten_times_stronger_drives_the_same():
+    """d2oc-ai-kernel's σ_v comes as a share of its bound σ_max = virtual_peak_ratio × the map's
+    peak: the same shares on a map of gas ×10 (readings ×10, noise floor ×10) give the same drive
+    set in the drive's units, φ and command alike."""
+    from dataclasses import replace as dc_replace
+    from onboard.core import initial_agent
+    from onboard.core.kernel_drive import kernel_step, map_peak, map_scale
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(0, 200, (300, 2))
+    shares = rng.uniform(0, 1, 300)
+    out = []
+    for gain in (1.0, 10.0):
+        kc = dc_replace(KC, sensor_noise_rel=KC.sensor_noise_rel * gain)
+        st = empty_stats(G)
+        for _, frame, vals in _frames(np.random.default_rng(2)):
+            fold(st, G, kc, frame, gain * vals)
+        m = estimate(st, gain * prior_density(pts[:20], np.ones(20), G, kc, CFG.uniform_density), kc)
+        agent = initial_agent(1, [60.0, 100.0], CFG)
+        r = kernel_step(agent, pts, m, np.zeros(G.n_cells), G, CFG, kc, sigma_v_rel=shares)
+        peak = map_peak(m, map_scale(m, kc))
+        np.testing.assert_allclose(r.samples.sigma_v, shares * kc.virtual_peak_ratio * peak)
+        out.append((r.samples.mu, r.samples.sigma_v, r.cmd_vel_m_s))
+    for a, b in zip(*out):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+
+
+def test_point_view_gives_each_drive_point_its_cells_reading_statistics():
+    from onboard.core.kernel_drive import point_view
+    st = empty_stats(G)
+    where = np.array([[50.0, 50.0], [150.0, 150.0]])
+    fold(st, G, KC, np.tile(where[0], (30, 1)), np.full(30, 2.0))
+    m = estimate(st, np.full(G.n_cells, 0.5), KC)
+    last = np.full(G.n_cells, -1.0)
+    last[st.omega > 0] = 7.0
+    v = point_view(where, m, st.omega, last, G, CFG, np.array([0.25, 0.75]))
+    assert v.n_obs[0] >= 25 and v.n_obs[1] == 0           # read (Ω ≈ 30 at a reading's own cell)
+    assert v.last_visit_s.tolist() == [7.0, -1.0]
+    assert v.provenance.tolist() == [1, 0]                 # "prior" while the cell is unread
+    assert v.mu[0] == pytest.approx(2.0) and v.mu[1] == pytest.approx(0.5)
+    assert v.sigma_v.tolist() == [0.25, 0.75]

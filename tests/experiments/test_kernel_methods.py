@@ -129,3 +129,82 @@ def test_kernel_messages_follow_the_exchanges_gating_rule(gate_on_arrival):
     from dataclasses import replace
     pols[1].act(replace(agents[1], pos_m=where[1]), s0, None, [], cfg)
     assert set(pols[1].known) == (set() if gate_on_arrival else {2})
+
+
+def test_kernel_messages_are_the_round_lockstep_waits_for_and_the_emulated_loss_drops():
+    """The kernel policy's message is its agent's only exchange message: the Mission publishes no
+    sample set, ``PeerExchange.wait_round`` completes on kernel messages, and a message that the
+    lockstep loss draws as lost is dropped (heard, so not waited for) as a sample set would be."""
+    from comms import Keys, MemoryBus, MemoryTransport
+    from onboard.mission import Mission
+    from onboard.wire import PeerExchange
+
+    cfg = D2ocConfig(n_agents=2)
+    sc = build_field("compact").scenario
+    bus, keys = MemoryBus(), Keys("t")
+    samples_seen = []
+    MemoryTransport(bus).subscribe(keys.all_samples(), lambda k, p: samples_seen.append(k))
+    where = {1: np.array([100.0, 100.0]), 2: np.array([105.0, 100.0])}
+    lose = {(1, 2, 0.0)}    # agent 1 loses agent 2's message of t = 0 s, nothing else
+    ms = {}
+    for i in (1, 2):
+        ex = PeerExchange(MemoryTransport(bus), i, cfg, keys, lambda i=i: where[i], gate_on_arrival=False,
+                          lost_fn=lambda sender, t_s, i=i: (i, sender, round(t_s, 3)) in lose)
+        ms[i] = Mission(cfg, i, sc.prior.points_m, sc.prior.weights, KernelD2ocPolicy(), 20, ex)
+    for k in range(11):
+        t_s = k * cfg.dt_s
+        for i in (1, 2):
+            ms[i].sense(t_s, where[i], np.zeros(2), None)
+        for i in (1, 2):
+            ms[i].share()
+        if k % cfg.merge_period_steps == 0:
+            for i in (1, 2):
+                assert ms[i].wait_peers(0.5) == []     # every round complete on kernel messages
+        for i in (1, 2):
+            ms[i].act()
+    assert samples_seen == []
+    assert [m.counters["published"] for m in ms.values()] == [0, 0]
+    assert ms[1].exchange.lost == 1 and ms[2].exchange.lost == 0
+    assert [ms[1].exchange.waits["complete"], ms[2].exchange.waits["complete"]] == [3, 3]
+    # agent 1 took agent 2's messages of t = 1 s and 2 s (t = 0 s was lost); agent 2 took all three
+    assert [m["peer_t_s"] for m in ms[1].merges] == [1.0, 2.0]
+    assert [m["peer_t_s"] for m in ms[2].merges] == [0.0, 1.0, 2.0]
+    assert ms[1].counters["merged_sets"] == 2 and ms[2].peers_in_range() == 1
+
+
+def test_d2oc_ai_kernel_grows_the_virtual_std_where_read_long_ago_and_resets_it_where_read_now():
+    """d2oc-ai-kernel: MLP-AdaptiveStd trains online on the drive's points (a loss every T_MLP
+    steps); after 80 s a point whose cell was read more than τ_visit ago or never has grown
+    σ_v, and a point in a cell read this step has σ_v = 0."""
+    from onboard.core.kernel import estimate
+    from onboard.core.kernel_drive import point_view
+    assert "d2oc-ai-kernel" in method_names()
+    bf = build_field("plumes")
+    teams = []
+    import experiments.harness as harness
+    orig = harness.make_team
+
+    def keep(*a, **kw):
+        teams.append(orig(*a, **kw))
+        return teams[-1]
+
+    harness.make_team = keep
+    try:
+        r = run_mission(MissionConfig(method="d2oc-ai-kernel", n_agents=3, steps=400, seed=102,
+                                      eval_every_steps=0, final_cell_m=4.0), bf.scenario)
+    finally:
+        harness.make_team = orig
+    assert r.step_errors == 0
+    losses = r.extras["mlp_loss"]["agent1"]
+    assert len(losses) == 399 // 10 and all(np.isfinite(l) for _, l in losses)
+    p = teams[0].plan.policies[0]
+    share = p._sigma_v_rel
+    assert share.min() >= 0.0 and share.max() <= 1.0
+    t_now = 399 * 0.2
+    st, _ = p.team_stats()
+    km = estimate(st, p._prior, p.kcfg)
+    view = point_view(p._points, km, st.omega, p._last_read_s, p._g, D2ocConfig(n_agents=3), share)
+    stale = (view.last_visit_s < t_now - 40.0 - 1e-9)
+    now = view.last_visit_s >= t_now - 1e-9
+    assert stale.sum() > 50 and share[stale].mean() > 0.3, (stale.sum(), share[stale].mean())
+    assert now.any() and np.all(share[now] == 0.0)

@@ -268,15 +268,17 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
     assert hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest() == hashes[0]
 
 
-# The kernel estimator over the network (onboard --estimator kernel): each agent publishes its
-# per-origin kernel statistics on agent/<sysid>/kernel at every exchange step and joins what its
-# in-range peers relay; the lockstep mission must equal the in-process reference to the bit (the
-# kernel messages are taken in lockstep as the sample sets are: judged by the range gate when taken,
-# at the exchange step they were sent for). A short mission is too short for this map to beat the
-# prior (measured: 43.99 m against 35.38 m after 60 s with the session-7 defaults, `python -m
-# experiments vehicles --estimator kernel --n 2 --steps 300 --seed 3`: read cells forget the prior
-# before the rest is read), so this test asks for equality and for the fusion to have run, not for
-# an improvement; 30 s of vehicle time (15 exchange steps) keeps it short.
+# The kernel estimator over the network (onboard --estimator kernel, with the MLPs: method
+# d2oc-ai-kernel, MLP-AdaptiveStd on the kernel drive): each agent publishes its per-origin kernel
+# statistics on agent/<sysid>/kernel at every exchange step (its only exchange message: no sample
+# set) and joins what its in-range peers relay; the lockstep mission must equal the in-process
+# reference to the bit (the kernel messages are taken in lockstep as the sample sets are: judged by
+# the range gate when taken, at the exchange step they were sent for). A short mission is too short
+# for this map to beat the prior (measured with `python -m experiments vehicles --estimator kernel
+# --n 2 --seed 3`, session 8: 43.99 m after 300 steps and 34.90 m after 600 against the prior's
+# 35.38 m; read cells forget the prior before the rest is read), so this test asks for equality,
+# for the fusion to have run and for the MLP to have trained, not for an improvement; 30 s of
+# vehicle time (15 exchange steps) keeps it short.
 KSTEPS = 150
 
 
@@ -288,7 +290,7 @@ def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_pat
                                    offset=30200, zenoh=17862, http=18096)
     assert rc == 0, text[-3000:]
     s = json.loads((out / "summary.json").read_text())
-    assert s["method"] == "d2oc-kernel" and s["timings"]["clock"] == "lockstep"
+    assert s["method"] == "d2oc-ai-kernel" and s["timings"]["clock"] == "lockstep"
     for i, peer in ((1, 2), (2, 1)):
         a = json.loads((out / "agents" / f"agent{i}" / "summary.json").read_text())
         assert a["exit"]["code"] == 0 and a["steps_done"] == KSTEPS
@@ -297,6 +299,12 @@ def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_pat
         assert pol["kernel_msgs_sent"] == KSTEPS // 5 and pol["kernel_bytes_sent"] > 0, pol
         assert pol["kernel_msgs_taken"] > 0 and peer in pol["kernel_origins_known"], pol
         assert a["counters"]["mission"]["step_errors"] == 0
+        assert len(a["mlp_loss"]) == (KSTEPS - 1) // 10, a["mlp_loss"]   # AdaptiveStd trained
+        # the kernel message is the agent's one exchange message: no sample set went out, and
+        # lockstep's every round completed on the peer's kernel messages
+        assert a["counters"]["mission"]["published"] == 0, a["counters"]["mission"]
+        waits = a["counters"]["exchange_waits"]
+        assert waits["rounds"] == KSTEPS // 5 and waits["complete"] == waits["rounds"], waits
     _no_process_left(out, 17862)
     from experiments.vehicles import VehiclesConfig, run_vehicles
     ref = run_vehicles(VehiclesConfig(n=2, steps=KSTEPS, seed=SEED, estimator="kernel"), tmp_path / "inprocess")

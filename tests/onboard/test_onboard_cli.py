@@ -1,6 +1,8 @@
 """The CLI rejects bad input with one clear line and a non-zero exit (no traceback, no sockets)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from onboard.cli import main
@@ -39,3 +41,34 @@ def test_url_forms_and_defaults():
     assert default_prior_path().name == "landfill_prior.npz"
     with pytest.raises(AgentConfigError):
         AgentConfig(sysid=1, connect_url="udpin://h:99999", prior_path=default_prior_path())
+
+
+def test_estimator_flag_and_no_ai_choose_the_method_and_its_models():
+    """--estimator x --no-ai: d2oc-ai (MeanVar + AdaptiveStd), d2oc, d2oc-ai-kernel (AdaptiveStd
+    on the kernel drive, in units of its bound), d2oc-kernel (no MLP)."""
+    from onboard.agent import _policy
+    from onboard.config import AgentConfig
+    from onboard.estimators import KERNEL_SIGMA_MAX, make_estimator
+    from onboard.kernel_policy import KernelD2ocPolicy
+    from onboard.mlp import AiEstimator
+    from onboard.policy import D2ocPolicy
+
+    got = {}
+    for estimator in ("samples", "kernel"):
+        for no_ai in (False, True):
+            est, method = make_estimator(no_ai, None, 4, 2, estimator)
+            pol = _policy(AgentConfig(sysid=2, connect_url="udpin://127.0.0.1:14540", prior_path=Path("p.npz"),
+                                      estimator=estimator), est, method)
+            got[(estimator, no_ai)] = method
+            if estimator == "kernel":
+                assert isinstance(pol, KernelD2ocPolicy)
+                assert (pol.virtual is est) == (not no_ai)
+            else:
+                assert isinstance(pol, D2ocPolicy) and pol.estimator is est
+            if method in ("d2oc-ai", "d2oc-ai-kernel"):
+                assert isinstance(est, AiEstimator)
+                assert (est.meanvar is None) == (method == "d2oc-ai-kernel")
+            if method == "d2oc-ai-kernel":
+                assert est.adaptive.sigma_max == KERNEL_SIGMA_MAX
+    assert got == {("samples", False): "d2oc-ai", ("samples", True): "d2oc",
+                   ("kernel", False): "d2oc-ai-kernel", ("kernel", True): "d2oc-kernel"}
