@@ -56,11 +56,12 @@ def default_methods() -> list[str]:
 
 
 def make_tasks(fields: list[str], methods: list[str], seeds: list[int], steps: int, agents: int,
-               eval_every: int, final_cell_m: float) -> list[dict]:
+               eval_every: int, final_cell_m: float, options: dict | None = None) -> list[dict]:
     """Seed-major order, so a sweep cut short still holds every method and field for the first
-    seeds; the final maps are kept for the first seed only (figures)."""
+    seeds; the final maps are kept for the first seed only (figures). ``options``: every
+    mission's ``MissionConfig.options`` (e.g. ``{"kernel": {"virtual_peak_ratio": 0.25}}``)."""
     return [dict(field=f, method=m, seed=s, steps=steps, agents=agents, eval_every=eval_every,
-                 final_cell_m=final_cell_m, keep_map=(s == seeds[0]))
+                 final_cell_m=final_cell_m, keep_map=(s == seeds[0]), options=dict(options or {}))
             for s in seeds for f in fields for m in methods]
 
 
@@ -106,7 +107,7 @@ def _run_one(task: dict) -> dict:
         d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
         mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
                            eval_every_steps=task["eval_every"], final_cell_m=task["final_cell_m"],
-                           d2oc=d, agent_w2=False, sensor=bf.sensor)
+                           d2oc=d, agent_w2=False, sensor=bf.sensor, options=task.get("options") or {})
         r = run_mission(mc, bf.scenario)
         pts, w = team_map(r.maps)
         off = float(r.extras.get("offstep_wall_s", 0.0)) if isinstance(r.extras, dict) else 0.0
@@ -367,7 +368,20 @@ def _parser() -> argparse.ArgumentParser:
                    help="run on Ray: 'auto' joins a running instance or starts a local one, "
                         "'local' always starts a private local one, else a cluster address")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--options", type=_json_object, default={}, metavar="JSON",
+                   help="options for every mission, as experiments.harness.MissionConfig.options, e.g. "
+                        "'{\"kernel\": {\"virtual_peak_ratio\": 0.25}}' (a method ignores the keys it does not read)")
     return p
+
+
+def _json_object(text: str) -> dict:
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not JSON: {exc}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {type(v).__name__}")
+    return v
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -393,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(a.seed_offset, a.seed_offset + a.seeds))
-    tasks = make_tasks(field_list, methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell)
+    tasks = make_tasks(field_list, methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell, a.options)
     for v in _THREAD_VARS:
         os.environ.setdefault(v, "1")
     it = _iter_ray(tasks, a.ray, a.workers) if a.ray else _iter_pool(tasks, a.workers)
@@ -416,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
     bar.close()
     head = (f"Compare: {len(seeds)} seed(s) ({seeds[0]}..{seeds[-1]}), {a.steps} steps "
             f"({a.steps * 0.2:.0f} s), {a.agents} agents, final W2 on a {a.final_cell:g} m grid; "
-            f"wall {time.perf_counter() - t0:.0f} s.\n\n")
+            f"wall {time.perf_counter() - t0:.0f} s."
+            + (f" Options: `{json.dumps(a.options, sort_keys=True)}`." if a.options else "") + "\n\n")
     _report(out, rows, list(specs), methods, head)
     return 1 if rows and all(r.get("error") for r in rows) else 0
 

@@ -201,3 +201,22 @@ def test_case_table_pivots_w2_over_floor_per_case():
     assert "| as is | 2.50 (2) | 1.00 m (1) |" in lines
     assert "| noise=0.5 | 4.00 (1) | – |" in lines
     assert case_table(rows, ["a", "c"], ["m"]) == []  # no cases: no table
+
+
+def test_options_reach_every_mission_and_bad_json_is_one_line(tmp_path, capsys):
+    """--options is each mission's MissionConfig.options: a kernel option changes the flight
+    (and the table says which options ran); malformed JSON stops before any run."""
+    args = ["--fields", "compact", "--methods", "d2oc-kernel", "--seeds", "1", "--steps", "40", "--agents", "2",
+            "--eval-every", "40", "--final-cell", "4", "--workers", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--options", '{"kernel": {"explore_weight": 0.0}}']) == 0
+    ra, rb = _rows(tmp_path / "a" / "results.csv"), _rows(tmp_path / "b" / "results.csv")
+    assert ra[0]["w2_map_final"] != rb[0]["w2_map_final"]
+    assert '"explore_weight": 0.0' in (tmp_path / "b" / "table.md").read_text()
+    capsys.readouterr()
+    for bad in ("{not json", "[1, 2]"):
+        with pytest.raises(SystemExit) as e:
+            main(args + ["--out", str(tmp_path / "c"), "--options", bad])
+        assert e.value.code == 2
+        assert "--options" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
