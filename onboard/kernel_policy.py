@@ -7,7 +7,10 @@ kernel map instead of the paper's sample map.
   ``budget_bytes`` (``onboard.core.fusion.pack``);
 - ``act`` joins the blocks received through the range gate (re-judged against our position now)
   into the per-origin CRDT state, sums the origins into the team statistics, and runs
-  ``onboard.core.kernel_drive.kernel_step``;
+  ``onboard.core.kernel_drive.kernel_step``. With the MLPs (``d2oc-ai-kernel``) it first builds
+  the drive points' view (``kernel_drive.point_view``: each point's cell statistics, the time the
+  team last read that cell): MLP-MeanVar's μ of each unread point becomes the prior value of its
+  cells in the blend, and MLP-AdaptiveStd gives each point's virtual std as a share of its bound;
 - ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
   the drive's points).
 
@@ -24,6 +27,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from comms import DecodeLimits, Inbox
 from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
@@ -72,13 +76,18 @@ class KernelD2ocPolicy(Policy):
     shares_sample_sets = False
 
     def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None,
-                 virtual: Estimator | None = None):
-        """``virtual``: MLP-AdaptiveStd (an estimator whose ``update_virtual`` gives each drive
-        point's virtual std as a share of its bound, ``onboard.estimators.kernel_virtual``):
-        ``d2oc-ai-kernel``. None: no virtual std (``d2oc-kernel``)."""
+                 virtual: Estimator | None = None, meanvar_prior: bool = True):
+        """``virtual``: the MLPs on the drive's points (``onboard.estimators.kernel_virtual``):
+        ``update_virtual`` gives each point's virtual std as a share of its bound
+        (MLP-AdaptiveStd) and, with ``meanvar_prior``, ``estimate`` gives an unread point's μ
+        (MLP-MeanVar), which replaces the prior value of its cells in the blend: ``d2oc-ai-kernel``.
+        None: neither (``d2oc-kernel``)."""
         self.kcfg = kcfg or KernelConfig()
         self.xcfg = xcfg or KernelExchangeConfig()
         self.virtual = virtual
+        self.meanvar_prior = bool(meanvar_prior) and getattr(virtual, "meanvar", None) is not None
+        self._blend_prior: np.ndarray | None = None
+        """The prior values the map blends with (MeanVar's where a point is unread), last step."""
         self._sigma_v_rel: np.ndarray | None = None
         self._last_read_s: np.ndarray | None = None
         """(G,) vehicle time each cell's team weight Ω last grew (−1: never read)."""
@@ -156,9 +165,21 @@ class KernelD2ocPolicy(Policy):
         km = estimate(st, self._prior, self.kcfg)
         loss = None
         if self.virtual is not None:
-            view = point_view(self._points, km, st.omega, self._last_read_s, self._g, cfg, self._sigma_v_rel)
-            vu = self.virtual.update_virtual(view, AgentView(agent.sysid, agent.pos_m, agent.vel_m_s,
-                                                             agent.t_s, agent.step), cfg)
+            g = self._g
+            labels = self._labels if self._labels is not None else cKDTree(self._points).query(g.centres)[1]
+            cnt = np.bincount(labels, minlength=len(self._points))
+            view = point_view(self._points, km, st.omega, self._last_read_s, g, cfg, self._sigma_v_rel,
+                              area_m2=np.maximum(cnt, 0.25) * g.cell_area_m2)
+            av = AgentView(agent.sysid, agent.pos_m, agent.vel_m_s, agent.t_s, agent.step)
+            if self.meanvar_prior:
+                # MLP-MeanVar's μ of each unread point becomes the prior value of its cells
+                mu = np.maximum(np.asarray(self.virtual.estimate(view, av, cfg).mu, float), 0.0)
+                prior = self._prior.copy()
+                from_mlp = (view.n_obs == 0)[labels]
+                prior[from_mlp] = mu[labels[from_mlp]]
+                self._blend_prior = prior
+                km = estimate(st, prior, self.kcfg)
+            vu = self.virtual.update_virtual(view, av, cfg)
             self._sigma_v_rel = np.clip(np.asarray(vu.sigma_v, float), 0.0, 1.0)
             loss = vu.loss
         relabel = self._labels is None or agent.step % self.xcfg.lloyd_every_steps == 0
@@ -175,7 +196,7 @@ class KernelD2ocPolicy(Policy):
         if self._g is None:
             return samples.pos_m.copy(), samples.map_w.copy()
         st, _ = self.team_stats()
-        km = estimate(st, self._prior, self.kcfg)
+        km = estimate(st, self._prior if self._blend_prior is None else self._blend_prior, self.kcfg)
         mass = km.mean
         if not mass.sum() > 0:
             mass = np.ones_like(mass)

@@ -159,11 +159,13 @@ def drive_set(points_m: np.ndarray, labels: np.ndarray, target: np.ndarray, var_
 
 
 def point_view(points_m: np.ndarray, km: KernelMap, omega: np.ndarray, last_read_s: np.ndarray,
-               g: KernelGrid, cfg: D2ocConfig, sigma_v_rel: np.ndarray) -> SampleSet:
-    """The drive's points as the sample set MLP-AdaptiveStd reads its features from: each point
-    takes the statistics of the cell it lies in (kernel mean and variance in relative units, Ω
-    rounded as its reading count, the cell's last read as its last visit, "prior" while the cell
-    is unread), the cell area as its support, and ``sigma_v_rel`` as its virtual std."""
+               g: KernelGrid, cfg: D2ocConfig, sigma_v_rel: np.ndarray,
+               area_m2: np.ndarray | None = None) -> SampleSet:
+    """The drive's points as the sample set the MLPs read their features from: each point takes
+    the statistics of the cell it lies in (kernel mean and variance in relative units, Ω rounded
+    as its reading count, the cell's last read as its last visit, "prior" while the cell is
+    unread), ``area_m2`` as its support (its cells' area; default one cell), and ``sigma_v_rel``
+    as its virtual std."""
     n = len(points_m)
     x0, _, y0, _ = g.domain_m
     cx = np.clip(np.floor((points_m[:, 0] - x0) / g.dx).astype(int), 0, g.nx - 1)
@@ -175,7 +177,8 @@ def point_view(points_m: np.ndarray, km: KernelMap, omega: np.ndarray, last_read
                      n_obs=np.where(read, np.maximum(np.rint(om), 1.0), 0.0).astype(np.int64),
                      sigma_v=np.asarray(sigma_v_rel, float), last_visit_s=last_read_s[c],
                      provenance=read.astype(np.int64), consumed=np.zeros((n, cfg.n_agents)),
-                     area_m2=np.full(n, g.cell_area_m2), map_w=np.full(n, 1.0 / max(n, 1)),
+                     area_m2=np.full(n, g.cell_area_m2) if area_m2 is None else np.asarray(area_m2, float),
+                     map_w=np.full(n, 1.0 / max(n, 1)),
                      ledger=np.zeros(n))
 
 

@@ -208,3 +208,55 @@ def test_d2oc_ai_kernel_grows_the_virtual_std_where_read_long_ago_and_resets_it_
     now = view.last_visit_s >= t_now - 1e-9
     assert stale.sum() > 50 and share[stale].mean() > 0.3, (stale.sum(), share[stale].mean())
     assert now.any() and np.all(share[now] == 0.0)
+
+
+def test_meanvar_gives_the_prior_value_of_an_unread_points_cells_and_nothing_else():
+    """d2oc-ai-kernel's blend: where a drive point's own cell is unread, MLP-MeanVar's μ of that
+    point replaces the prior value of the cells it owns; cells of read points keep the prior.
+    (A stand-in estimator gives μ = 7 everywhere and no virtual std: no torch needed.)"""
+    from onboard.core import AgentView, Estimates, Readings, VirtualUpdate
+    from onboard.core.kernel import estimate
+    from onboard.core.samples import from_prior
+    from onboard.core.step import initial_agent
+
+    class Seven:
+        meanvar = object()
+        calls = 0
+
+        def estimate(self, s, agent: AgentView, cfg):
+            Seven.calls += 1
+            return Estimates(mu=np.full(s.n, 7.0), var=np.ones(s.n))
+
+        def update_virtual(self, s, agent, cfg):
+            return VirtualUpdate(sigma_v=np.zeros(s.n))
+
+    cfg = D2ocConfig(n_agents=1)
+    sc = build_field("compact").scenario
+    s0 = from_prior(sc.prior.points_m, sc.prior.weights, cfg)
+    pol = KernelD2ocPolicy(virtual=Seven())
+    agent = initial_agent(1, [100.0, 100.0], cfg, 0.0)
+    frame = Readings(np.array([100.0, 100.0]) + np.random.default_rng(0).uniform(-5, 5, (16, 2)), np.full(16, 1e-4))
+    pol.sense(agent, s0, frame, cfg)
+    pts = pol._points.copy()            # the points of this step (its Lloyd move comes after)
+    pol.act(agent, s0, frame, [], cfg)
+    assert Seven.calls == 1
+    g = pol._g
+    labels = pol._labels                # the partition this step used
+    x0, _, y0, _ = g.domain_m
+    own = (np.floor((pts[:, 1] - y0) / g.dy).astype(int) * g.nx
+           + np.floor((pts[:, 0] - x0) / g.dx).astype(int))
+    st, _ = pol.team_stats()
+    unread_pt = st.omega[own] == 0
+    assert unread_pt.any() and (~unread_pt).any()
+    from_mlp = unread_pt[labels]
+    assert np.all(pol._blend_prior[from_mlp] == 7.0)
+    assert np.array_equal(pol._blend_prior[~from_mlp], pol._prior[~from_mlp])
+    # the reported map blends with it: an unread cell of an unread point holds 7
+    km = estimate(st, pol._blend_prior, pol.kcfg)
+    far = from_mlp & (st.omega == 0)
+    assert np.allclose(km.mean[far], 7.0)
+    # without MeanVar (meanvar_prior False) the prior stays the prior map's
+    pol2 = KernelD2ocPolicy(virtual=Seven(), meanvar_prior=False)
+    pol2.sense(agent, s0, frame, cfg)
+    pol2.act(agent, s0, frame, [], cfg)
+    assert pol2._blend_prior is None and Seven.calls == 1
