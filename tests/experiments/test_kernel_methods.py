@@ -260,3 +260,12 @@ def test_meanvar_gives_the_prior_value_of_an_unread_points_cells_and_nothing_els
     pol2.sense(agent, s0, frame, cfg)
     pol2.act(agent, s0, frame, [], cfg)
     assert pol2._blend_prior is None and Seven.calls == 1
+
+
+def test_meanvar_probe_scores_unread_samples_against_the_truth():
+    from experiments.meanvar_probe import probe
+    snaps = probe("compact", 3, (10, 20))
+    assert [s.step for s in snaps] == [10, 20]
+    for s in snaps:
+        assert s.n_unread > 0 and np.isfinite(s.mae_prior) and np.isfinite(s.mae_meanvar)
+        assert s.mae_prior > 0 and s.mae_meanvar > 0
