@@ -2,14 +2,15 @@
 
 - ``d2oc-kernel``: every agent flies ``onboard.kernel_policy.KernelD2ocPolicy`` (kernel map of its
   own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP);
-- ``d2oc-ai-kernel``: the same with the MLPs on the drive's points (``onboard.estimators.kernel_virtual``,
-  built as the networked agent builds it): MLP-AdaptiveStd gives their virtual std and MLP-MeanVar
-  an unread point's μ, the prior value of its cells in the blend.
+- ``d2oc-ai-kernel``: the same with MLP-AdaptiveStd giving the drive's points their virtual std
+  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it); MLP-MeanVar as
+  the blend's prior value of unread points' cells is the option ``kernel_meanvar``.
 
 Options (``MissionConfig.options``): ``kernel`` (dict of :class:`onboard.core.kernel.KernelConfig`
 fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields),
 ``adaptive`` (d2oc-ai-kernel: dict of :class:`onboard.mlp.AdaptiveStdConfig` fields over the kernel
-drive's defaults), ``mlp_weights`` (path), ``kernel_meanvar`` (False: MeanVar off, the ablation).
+drive's defaults), ``kernel_meanvar`` (True: MLP-MeanVar's μ of unread points as the blend's prior
+value, off by default: docs/COMPARISON.md, "Session 8"), ``mlp_weights`` (its weights file).
 The summary's extras carry ``kernel_bytes_sent`` and ``kernel_msgs_sent`` per agent. The kernel
 message is the agent's only exchange message (no sample set goes out).
 """
@@ -47,7 +48,7 @@ def kernel_plan(ctx: MissionContext, ai: bool = False) -> TeamPlan:
         from onboard.estimators import kernel_virtual
         from onboard.mlp import AdaptiveStdConfig
         _typed(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
-    mv = bool(ctx.options.get("kernel_meanvar", True))
+    mv = bool(ctx.options.get("kernel_meanvar", False))
     weights = ctx.options.get("mlp_weights")
     pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts, weights, mv) if ai else None)
             for i in range(len(ctx.start_positions_m))]

@@ -3,9 +3,9 @@
 - ``--estimator samples`` (the paper's sample map): MLP-MeanVar + MLP-AdaptiveStd (d2oc-ai), or
   the empirical statistics with ``--no-ai`` (d2oc).
 - ``--estimator kernel`` (the kernel map; its policy, ``onboard.kernel_policy``, keeps its own
-  statistics): MLP-AdaptiveStd and MLP-MeanVar on the drive's points (d2oc-ai-kernel,
-  :func:`kernel_virtual`: MeanVar's μ of an unread point is the prior value of its cells in the
-  blend), or no MLP with ``--no-ai`` (d2oc-kernel).
+  statistics): MLP-AdaptiveStd on the drive's points (d2oc-ai-kernel, :func:`kernel_virtual`;
+  MLP-MeanVar as the blend's prior value is an option, off: it flew worse on tuning seeds), or no
+  MLP with ``--no-ai`` (d2oc-kernel).
 """
 from __future__ import annotations
 
@@ -31,11 +31,13 @@ saturate)."""
 
 
 def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
-                   weights: Path | None = None, meanvar: bool = True):
+                   weights: Path | None = None, meanvar: bool = False):
     """The MLPs of the kernel drive (``d2oc-ai-kernel``): MLP-AdaptiveStd (torch generator seeded
     from [seed, 7, sysid] as the sample map's; ``adaptive_options`` override
     ``onboard.mlp.AdaptiveStdConfig`` fields, defaults σ_max and g in units of the bound) and,
-    unless ``meanvar`` is False, MLP-MeanVar (``weights``, default the shipped file)."""
+    with ``meanvar``, MLP-MeanVar (``weights``, default the shipped file) as the blend's prior
+    value of unread points' cells. Off by default: flown on tuning seeds 100-101 it mapped worse
+    than AdaptiveStd alone on 7 of 10 missions (docs/COMPARISON.md, "Session 8")."""
     from onboard import mlp
     opts = {"sigma_max": KERNEL_SIGMA_MAX, "growth_per_step": KERNEL_GROWTH_PER_STEP, **(adaptive_options or {})}
     w = mlp.load_weights(weights or mlp.default_weights_path()) if meanvar else None
@@ -44,23 +46,23 @@ def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
 
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
                    estimator: str = "samples") -> tuple[Estimator, str]:
-    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd and
-    MLP-MeanVar (``weights``) on the kernel drive (:func:`kernel_virtual`), or 'd2oc-kernel' with
+    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd on
+    the kernel drive (:func:`kernel_virtual`; MeanVar off, so ``weights`` is not used), or 'd2oc-kernel' with
     ``--no-ai`` or without the AI module (the empirical estimator returned is unused by the
     kernel policy; torch is never imported). ``--no-ai`` or a missing AI module gives
     EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as
     the in-process harness builds it (``experiments.ai_methods``: torch generator seeded from
     [seed, 7, sysid])."""
     if estimator == "kernel":
+        if weights is not None:
+            log.warning("agent %d: --estimator kernel flies MLP-AdaptiveStd only (MeanVar is off on "
+                        "the kernel map); --mlp-weights is not used", sysid)
         if no_ai:
             return EmpiricalEstimator(), "d2oc-kernel"
         try:
-            return kernel_virtual(seed, sysid, weights=weights), "d2oc-ai-kernel"
+            return kernel_virtual(seed, sysid), "d2oc-ai-kernel"
         except (OSError, ValueError, ImportError) as exc:
-            if weights is not None:    # asked for by name: a bad file is the operator's error
-                named = str(weights) in str(exc)
-                raise AgentConfigError(f"--mlp-weights: {exc}" if named else f"--mlp-weights {weights}: {exc}") from exc
-            log.warning("agent %d: cannot build the MLPs (%s); flying d2oc-kernel", sysid, exc)
+            log.warning("agent %d: cannot build MLP-AdaptiveStd (%s); flying d2oc-kernel", sysid, exc)
             return EmpiricalEstimator(), "d2oc-kernel"
     if no_ai:
         return EmpiricalEstimator(), "d2oc"

@@ -9,8 +9,9 @@ kernel map instead of the paper's sample map.
   into the per-origin CRDT state, sums the origins into the team statistics, and runs
   ``onboard.core.kernel_drive.kernel_step``. With the MLPs (``d2oc-ai-kernel``) it first builds
   the drive points' view (``kernel_drive.point_view``: each point's cell statistics, the time the
-  team last read that cell): MLP-MeanVar's μ of each unread point becomes the prior value of its
-  cells in the blend, and MLP-AdaptiveStd gives each point's virtual std as a share of its bound;
+  team last read that cell): MLP-AdaptiveStd gives each point's virtual std as a share of its
+  bound, and, when the estimator carries MLP-MeanVar (option ``kernel_meanvar``, off by default),
+  MeanVar's μ of each unread point becomes the prior value of its cells in the blend;
 - ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
   the drive's points).
 
@@ -80,8 +81,8 @@ class KernelD2ocPolicy(Policy):
         """``virtual``: the MLPs on the drive's points (``onboard.estimators.kernel_virtual``):
         ``update_virtual`` gives each point's virtual std as a share of its bound
         (MLP-AdaptiveStd) and, with ``meanvar_prior``, ``estimate`` gives an unread point's μ
-        (MLP-MeanVar), which replaces the prior value of its cells in the blend: ``d2oc-ai-kernel``.
-        None: neither (``d2oc-kernel``)."""
+        (MLP-MeanVar, when ``virtual`` carries one), which replaces the prior value of its cells
+        in the blend: ``d2oc-ai-kernel``. None: neither (``d2oc-kernel``)."""
         self.kcfg = kcfg or KernelConfig()
         self.xcfg = xcfg or KernelExchangeConfig()
         self.virtual = virtual
