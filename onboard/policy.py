@@ -74,7 +74,6 @@ class Policy:
         return {}
 
 
-
 class D2ocPolicy(Policy):
     """The D²OC core step (``onboard.core.d2oc_step``): renewal → estimator → Stage B → Stage C
     → Stage A. ``renewal=False`` keeps the map fixed (method ``static``, ``d2oc-known``)."""
