@@ -15,7 +15,7 @@ field that misses one vent, displaces the others and turns the wind.
 """
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -23,18 +23,13 @@ from onboard.mlp import AdaptiveStdConfig, AiEstimator, load_weights, default_we
 from sim_vehicle.world import (PlumeConfig, PlumeSource, Scenario, biased_prior,
                                default_start_positions, generate_plume_field)
 
-from .team import MissionContext, TeamPlan, d2oc_plan, register
+from .team import MissionContext, TeamPlan, d2oc_plan, register, typed_options
 
 __all__ = ["generated_scenario", "ai_plan"]
 
 
 def _adaptive_cfg(ctx: MissionContext) -> AdaptiveStdConfig:
-    opts = dict(ctx.options.get("adaptive", {}) or {})
-    names = {f.name for f in fields(AdaptiveStdConfig)}
-    unknown = set(opts) - names
-    if unknown:
-        raise ValueError(f"unknown adaptive option(s) {sorted(unknown)}; known: {sorted(names)}")
-    return AdaptiveStdConfig(**opts)
+    return typed_options(AdaptiveStdConfig, ctx.options.get("adaptive"), "adaptive")
 
 
 def ai_plan(ctx: MissionContext, meanvar: bool = True, adaptive: bool = True) -> TeamPlan:

@@ -16,12 +16,10 @@ message is the agent's only exchange message (no sample set goes out).
 """
 from __future__ import annotations
 
-from dataclasses import fields
-
 from onboard.core.kernel import KernelConfig
 from onboard.kernel_policy import KernelD2ocPolicy, KernelExchangeConfig
 
-from .team import MissionContext, TeamPlan, register
+from .team import MissionContext, TeamPlan, register, typed_options
 
 __all__ = ["kernel_plan", "KERNEL_METHODS"]
 
@@ -29,25 +27,16 @@ KERNEL_METHODS = {"d2oc": "d2oc-kernel", "d2oc-ai": "d2oc-ai-kernel"}
 """The kernel-estimator variant of each sample-map method (``--estimator kernel``)."""
 
 
-def _typed(cls, opts: dict | None, what: str):
-    opts = dict(opts or {})
-    names = {f.name for f in fields(cls)}
-    unknown = set(opts) - names
-    if unknown:
-        raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; known: {sorted(names)}")
-    return cls(**opts)
-
-
 def kernel_plan(ctx: MissionContext, ai: bool = False) -> TeamPlan:
     kopts = dict(ctx.options.get("kernel") or {})
     kopts.setdefault("sensor_noise_rel", ctx.cfg.sensor_noise_rel)  # the agent's sensor knowledge
-    kcfg = _typed(KernelConfig, kopts, "kernel")
-    xcfg = _typed(KernelExchangeConfig, ctx.options.get("kernel_exchange"), "kernel_exchange")
+    kcfg = typed_options(KernelConfig, kopts, "kernel")
+    xcfg = typed_options(KernelExchangeConfig, ctx.options.get("kernel_exchange"), "kernel_exchange")
     aopts = dict(ctx.options.get("adaptive") or {})
     if ai:
         from onboard.estimators import kernel_virtual
         from onboard.mlp import AdaptiveStdConfig
-        _typed(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
+        typed_options(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
     mv = bool(ctx.options.get("kernel_meanvar", False))
     weights = ctx.options.get("mlp_weights")
     pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts, weights, mv) if ai else None)

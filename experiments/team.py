@@ -28,6 +28,17 @@ from .errors import UnknownMethodError
 __all__ = ["MissionContext", "TeamPlan", "Team", "register", "make_team", "method_names"]
 
 
+
+def typed_options(cls, opts: dict | None, what: str):
+    """``cls(**opts)`` for a method's options dict, with a one-line error naming the unknown keys."""
+    from dataclasses import fields
+    opts = dict(opts or {})
+    names = {f.name for f in fields(cls)}
+    unknown = set(opts) - names
+    if unknown:
+        raise ValueError(f"unknown {what} option(s) {sorted(unknown)}; known: {sorted(names)}")
+    return cls(**opts)
+
 @dataclass(frozen=True)
 class MissionContext:
     """What a method may know at the start of a mission (never the ground truth, except for

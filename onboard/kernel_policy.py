@@ -77,16 +77,16 @@ class KernelD2ocPolicy(Policy):
     shares_sample_sets = False
 
     def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None,
-                 virtual: Estimator | None = None, meanvar_prior: bool = True):
+                 virtual: Estimator | None = None):
         """``virtual``: the MLPs on the drive's points (``onboard.estimators.kernel_virtual``):
         ``update_virtual`` gives each point's virtual std as a share of its bound
-        (MLP-AdaptiveStd) and, with ``meanvar_prior``, ``estimate`` gives an unread point's μ
-        (MLP-MeanVar, when ``virtual`` carries one), which replaces the prior value of its cells
-        in the blend: ``d2oc-ai-kernel``. None: neither (``d2oc-kernel``)."""
+        (MLP-AdaptiveStd) and, when ``virtual`` carries MLP-MeanVar (its ``meanvar``),
+        ``estimate`` gives an unread point's μ, which replaces the prior value of its cells in
+        the blend: ``d2oc-ai-kernel``. None: neither (``d2oc-kernel``)."""
         self.kcfg = kcfg or KernelConfig()
         self.xcfg = xcfg or KernelExchangeConfig()
         self.virtual = virtual
-        self.meanvar_prior = bool(meanvar_prior) and getattr(virtual, "meanvar", None) is not None
+        self.meanvar_prior = getattr(virtual, "meanvar", None) is not None
         self._blend_prior: np.ndarray | None = None
         """The prior values the map blends with (MeanVar's where a point is unread), last step."""
         self._sigma_v_rel: np.ndarray | None = None

@@ -255,8 +255,11 @@ def test_meanvar_gives_the_prior_value_of_an_unread_points_cells_and_nothing_els
     km = estimate(st, pol._blend_prior, pol.kcfg)
     far = from_mlp & (st.omega == 0)
     assert np.allclose(km.mean[far], 7.0)
-    # without MeanVar (meanvar_prior False) the prior stays the prior map's
-    pol2 = KernelD2ocPolicy(virtual=Seven(), meanvar_prior=False)
+    # an estimator without MeanVar leaves the prior map's values
+    class NoMeanVar(Seven):
+        meanvar = None
+
+    pol2 = KernelD2ocPolicy(virtual=NoMeanVar())
     pol2.sense(agent, s0, frame, cfg)
     pol2.act(agent, s0, frame, [], cfg)
     assert pol2._blend_prior is None and Seven.calls == 1
