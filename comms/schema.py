@@ -198,6 +198,7 @@ class KernelBlockMsg:
     var: np.ndarray       # (n,) float16 weighted variance >= 0
     cov_idx: np.ndarray   # (m,) uint16 cell index
     cov: np.ndarray       # (m,) float32 consumed coverage mass >= 0
+    ll: np.ndarray | None = None   # (n,) float16 local-linear intercept, or None
 
 
 @dataclass(frozen=True, eq=False)
@@ -538,7 +539,7 @@ def _decode_command(payload: bytes, h: Header, limits: DecodeLimits) -> Operator
 # then idx u16[n], omega f16[n], mean f16[n], var f16[n], cov_idx u16[m], cov f32[m].
 
 _KS_COUNTS = struct.Struct("<HHH")
-_KB_HEAD = struct.Struct("<HIdII")
+_KB_HEAD = struct.Struct("<HIdIIB")
 
 
 def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
@@ -550,13 +551,16 @@ def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
     parts = [_KS_COUNTS.pack(nx, ny, len(msg.blocks))]
     for b in msg.blocks:
         n, m = len(b.idx), len(b.cov_idx)
-        arrays = [(b.idx, "<u2", n), (b.omega, "<f2", n), (b.mean, "<f2", n), (b.var, "<f2", n),
-                  (b.cov_idx, "<u2", m), (b.cov, "<f4", m)]
+        has_ll = b.ll is not None
+        arrays = [(b.idx, "<u2", n), (b.omega, "<f2", n), (b.mean, "<f2", n), (b.var, "<f2", n)]
+        if has_ll:
+            arrays.append((b.ll, "<f2", n))
+        arrays += [(b.cov_idx, "<u2", m), (b.cov, "<f4", m)]
         if not 1 <= int(b.origin) <= 0xFFFF or not 0 <= int(b.version) <= 0xFFFFFFFF:
             raise EncodeError(f"kernel block origin {b.origin} / version {b.version} out of range")
         if not (math.isfinite(float(b.t_s)) and float(b.t_s) >= 0):
             raise EncodeError(f"kernel block t_s {b.t_s} is not a finite non-negative number")
-        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m))
+        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m, int(has_ll)))
         for arr, dt, k in arrays:
             a = np.ascontiguousarray(arr, dtype=dt)
             if a.shape != (k,):
@@ -584,9 +588,12 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
     for _ in range(nb):
         if off + _KB_HEAD.size > end:
             raise DecodeError(DropReason.TRUNCATED, "kernel block header past the body")
-        origin, version, t_s, n, m = _KB_HEAD.unpack_from(payload, off)
+        origin, version, t_s, n, m, has_ll = _KB_HEAD.unpack_from(payload, off)
         off += _KB_HEAD.size
-        if off + 8 * n + 6 * m > end:
+        if has_ll > 1:
+            raise DecodeError(DropReason.BAD_FIELD, f"kernel block intercept flag {has_ll} is not 0 or 1")
+        k16 = 4 if has_ll else 3
+        if off + (2 + 2 * k16) * n + 6 * m > end:
             raise DecodeError(DropReason.BAD_LENGTH, f"kernel block of {n} cells, {m} covered past the body")
         if origin < 1 or origin in origins:
             raise DecodeError(DropReason.BAD_SENDER, f"kernel block origin {origin} is 0 or repeated")
@@ -594,12 +601,13 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
         if not (math.isfinite(t_s) and 0 <= t_s <= _MAX_ABS):
             raise DecodeError(DropReason.NOT_FINITE, f"kernel block time {t_s} is not finite")
         idx = np.frombuffer(payload, "<u2", n, off).astype(np.uint16)
-        f16 = np.frombuffer(payload, "<f2", 3 * n, off + 2 * n).astype(np.float16)
-        off += 8 * n
+        f16 = np.frombuffer(payload, "<f2", k16 * n, off + 2 * n).astype(np.float16)
+        off += (2 + 2 * k16) * n
         cov_idx = np.frombuffer(payload, "<u2", m, off).astype(np.uint16)
         cov = np.frombuffer(payload, "<f4", m, off + 2 * m).astype(np.float32)
         off += 6 * m
-        omega, mean, var = f16[:n], f16[n:2 * n], f16[2 * n:]
+        omega, mean, var = f16[:n], f16[n:2 * n], f16[2 * n:3 * n]
+        ll = f16[3 * n:] if has_ll else None
         for name, ix in (("idx", idx), ("cov_idx", cov_idx)):
             if ix.size and (int(ix.max()) >= g or np.any(np.diff(ix.astype(np.int64)) <= 0)):
                 raise DecodeError(DropReason.BAD_FIELD, f"kernel block {name} not ascending within the grid")
@@ -608,7 +616,7 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
         if (n and (omega.min() < 0 or var.min() < 0)) or (m and cov.min() < 0):
             raise DecodeError(DropReason.NEGATIVE, "kernel block holds a negative weight, variance or coverage")
         blocks.append(KernelBlockMsg(int(origin), int(version), float(t_s), idx, omega, mean, var,
-                                     cov_idx, cov))
+                                     cov_idx, cov, ll))
     if off != end:
         raise DecodeError(DropReason.BAD_LENGTH, f"kernel-stats body has {end - off} bytes left over")
     return KernelStatsMsg(h.sender_sysid, h.seq, h.sim_time_s, h.sender_pos_m, int(nx), int(ny),

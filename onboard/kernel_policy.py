@@ -37,7 +37,7 @@ from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, Renewa
 from .core.errors import ConfigError
 from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold, grid_for,
-                          prior_density)
+                          ll_intercept, prior_density)
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
 
@@ -64,11 +64,11 @@ class KernelExchangeConfig:
 
 
 def _to_msg(b: Block) -> KernelBlockMsg:
-    return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov)
+    return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov, b.ll)
 
 
 def _from_msg(m: KernelBlockMsg) -> Block:
-    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov)
+    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll)
 
 
 class KernelD2ocPolicy(Policy):
@@ -209,17 +209,27 @@ class KernelD2ocPolicy(Policy):
 
     # ------------------------------------------------------------------ fusion
     def team_stats(self) -> tuple[KernelStats, np.ndarray]:
-        """Own exact statistics + every other origin's newest known block, each counted once."""
+        """Own exact statistics + every other origin's newest known block, each counted once; with
+        the local-linear estimator ``sl`` sums each origin's Ω · intercept (a block without
+        intercepts stands in with its weighted mean)."""
         if self._others is None:
-            o = empty_stats(self._g)
-            c = np.zeros(self._g.n_cells)
+            g = self._g
+            o = KernelStats(np.zeros(g.n_cells), np.zeros(g.n_cells), np.zeros(g.n_cells),
+                            sl=np.zeros(g.n_cells))
+            c = np.zeros(g.n_cells)
             for b in self.known.values():
-                o += block_stats(b, self._g)
-                c += block_coverage(b, self._g)
+                bs = block_stats(b, g)
+                o.omega += bs.omega
+                o.s1 += bs.s1
+                o.s2 += bs.s2
+                o.sl += bs.s1 if bs.sl is None else bs.sl
+                c += block_coverage(b, g)
             self._others = (o, c)
         o, c = self._others
-        st = self._own.copy()
-        st += o
+        own = self._own
+        st = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
+        if self.kcfg.local_linear:
+            st.sl = own.omega * ll_intercept(own, self.kcfg) + o.sl
         return st, self._own_cov + c
 
     def _take(self, own_pos_m) -> list[tuple[int, float, tuple[float, float]]]:
@@ -251,7 +261,7 @@ class KernelD2ocPolicy(Policy):
 
     def own_block(self, agent: AgentState) -> Block:
         self._version += 1
-        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov)
+        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov, self.kcfg)
 
     def _publish(self, agent: AgentState, cfg: D2ocConfig) -> None:
         own = self.own_block(agent)

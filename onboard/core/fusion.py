@@ -10,7 +10,10 @@ associative and idempotent, and a block relays through a chain of peers unchange
 
 Blocks are quantized once, by their origin (:func:`make_block`): only cells with weight, a uint16
 cell index, Ω, the mean and the variance as float16 (Ω saturates at 65 000; the blend's confidence
-is 1 there long before), coverage as float32. Relays never re-quantize. The bytes go through
+is 1 there long before), coverage as float32, and, with the local-linear estimator, the origin's
+local-linear intercept per cell as float16 (``ll``): the team's measured mean is the Ω-weighted
+mean of the origins' intercepts (an origin's position moments never leave it). Relays never
+re-quantize. The bytes go through
 ``comms.schema.KernelStatsMsg``; :func:`pack` picks the blocks of one message under a byte budget.
 """
 from __future__ import annotations
@@ -20,18 +23,20 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from .kernel import KernelGrid, KernelStats
+from .kernel import KernelConfig, KernelGrid, KernelStats, ll_intercept
 
 __all__ = ["Block", "make_block", "block_stats", "block_coverage", "join", "pack", "block_bytes",
-           "CELL_BYTES", "COV_BYTES", "BLOCK_HEADER_BYTES"]
+           "CELL_BYTES", "LL_BYTES", "COV_BYTES", "BLOCK_HEADER_BYTES"]
 
 _F16_MAX = 65000.0
 CELL_BYTES = 2 + 2 + 2 + 2
 """Bytes per read cell on the wire: index u16, Ω f16, mean f16, variance f16."""
+LL_BYTES = 2
+"""And with the local-linear intercept: f16."""
 COV_BYTES = 2 + 4
 """Bytes per covered cell: index u16, consumed f32."""
-BLOCK_HEADER_BYTES = 2 + 4 + 8 + 4 + 4
-"""origin u16, version u32, t_s f64, cell count u32, coverage count u32."""
+BLOCK_HEADER_BYTES = 2 + 4 + 8 + 4 + 4 + 1
+"""origin u16, version u32, t_s f64, cell count u32, coverage count u32, has-intercept u8."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,11 +58,13 @@ class Block:
     """(m,) uint16 cell indices with coverage, ascending."""
     cov: np.ndarray
     """(m,) float32 coverage mass the origin consumed in the cell."""
+    ll: np.ndarray | None = None
+    """(n,) float16 the origin's local-linear intercept per cell, or None (local constant)."""
     _key: bytes | None = field(default=None, repr=False, compare=False)
 
     @property
     def nbytes(self) -> int:
-        return block_bytes(len(self.idx), len(self.cov_idx))
+        return block_bytes(len(self.idx), len(self.cov_idx), self.ll is not None)
 
     def content(self) -> bytes:
         """The block's bytes (its identity beyond (origin, version))."""
@@ -65,6 +72,8 @@ class Block:
         if k is None:
             k = b"".join(a.tobytes() for a in (self.idx, self.omega, self.mean, self.var,
                                                 self.cov_idx, self.cov)) + np.float64(self.t_s).tobytes()
+            if self.ll is not None:
+                k += b"L" + self.ll.tobytes()
             object.__setattr__(self, "_key", k)
         return k
 
@@ -75,22 +84,27 @@ class Block:
         return self.origin == other.origin and self.order_key() == other.order_key()
 
 
-def block_bytes(n_cells: int, n_cov: int) -> int:
-    return BLOCK_HEADER_BYTES + CELL_BYTES * n_cells + COV_BYTES * n_cov
+def block_bytes(n_cells: int, n_cov: int, has_ll: bool = False) -> int:
+    return BLOCK_HEADER_BYTES + (CELL_BYTES + (LL_BYTES if has_ll else 0)) * n_cells + COV_BYTES * n_cov
 
 
-def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage: np.ndarray) -> Block:
-    """Quantize an origin's exact statistics and coverage (G,) into its block."""
+def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage: np.ndarray,
+               cfg: KernelConfig | None = None) -> Block:
+    """Quantize an origin's exact statistics and coverage (G,) into its block; with ``cfg`` of the
+    local-linear estimator (and ``st`` holding its moments) the block carries the intercepts."""
     read = np.flatnonzero(st.omega > 0)
     om = st.omega[read]
     r = st.s1[read] / om
     v = np.maximum(st.s2[read] / om - r * r, 0.0)
     cov_idx = np.flatnonzero(coverage > 0)
+    ll = None
+    if cfg is not None and cfg.local_linear and st.mom is not None:
+        ll = np.clip(ll_intercept(st, cfg)[read], -_F16_MAX, _F16_MAX).astype(np.float16)
     return Block(int(origin), int(version), float(t_s), read.astype(np.uint16),
                  np.minimum(om, _F16_MAX).astype(np.float16),
                  np.clip(r, -_F16_MAX, _F16_MAX).astype(np.float16),
                  np.minimum(v, _F16_MAX).astype(np.float16),
-                 cov_idx.astype(np.uint16), coverage[cov_idx].astype(np.float32))
+                 cov_idx.astype(np.uint16), coverage[cov_idx].astype(np.float32), ll)
 
 
 def block_stats(b: Block, g: KernelGrid) -> KernelStats:
@@ -104,6 +118,9 @@ def block_stats(b: Block, g: KernelGrid) -> KernelStats:
     out.omega[idx] = om
     out.s1[idx] = om * r
     out.s2[idx] = om * (v + r * r)
+    if b.ll is not None:
+        out.sl = np.zeros(n)
+        out.sl[idx] = om * b.ll.astype(np.float64)
     return out
 
 

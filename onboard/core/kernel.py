@@ -7,7 +7,9 @@ weight w_ic = exp(−‖x_i − c‖² / 2σ_k²) (peak 1). Per cell the suffici
     Ω_c = Σ_i w_ic,   S1_c = Σ_i w_ic r_i,   S2_c = Σ_i w_ic r_i²
 
 so that maps of different agents (origins) add exactly (``onboard.core.fusion``). From them:
-the weighted mean r_c = S1/Ω, the weighted variance v_c = S2/Ω − r_c², the confidence
+the weighted mean r_c = S1/Ω (by default the intercept of a local-linear fit of the readings where
+that is lower, which needs seven position moments more: ``ll_intercept``), the weighted variance
+v_c = S2/Ω − (S1/Ω)², the confidence
 α_c = 1 − exp(−Ω_c² / σ_Ω²), and the blend with the prior map value p_c:
 
     mean_c = α_c · r̃_c + (1 − α_c) · p_c,     var_c = α_c · se_c² + (1 − α_c) · prior_var
@@ -30,7 +32,7 @@ from scipy.spatial import cKDTree
 from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
-           "fold", "estimate", "prior_density"]
+           "fold", "estimate", "ll_intercept", "prior_budget_scale", "prior_density", "MOMENTS"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,26 @@ class KernelConfig:
     explore_weight: float = 1.0
     """κ: an unread cell's exploration density in units of the map's mean density (the drive's
     target is mean / mean(mean) + κ·(1 − α); 0 turns exploration off)."""
+    local_linear: bool = True
+    """Each cell's measured mean is the intercept of a local-linear fit (Fan 1993) of the readings
+    in its kernel, r(x) ≈ a + b·(x − c), instead of their weighted mean (Kernel DM+V's local
+    constant), where it is lower. Agents dwell where the gas is, so a shoulder cell's readings
+    come mostly from its stronger side and their weighted mean overstates it (the design bias);
+    the slope b takes that up. An intercept above the weighted mean is an extrapolation (a
+    track's edge) or noise, so it is not taken. Needs seven position moments more per cell
+    (``KernelStats.mom``), kept by the origin only: the wire carries each origin's intercept
+    (``fusion.Block.ll``)."""
+    ll_ridge: float = 0.2
+    """Ridge on the slope of the local-linear fit, in units of σ_k² · Ω: where the readings do not
+    span the kernel (one edge, one line) the slope shrinks to 0 and the fit to the weighted mean."""
+    prior_budget: bool = False
+    """The prior's mass is a budget the readings draw on: the prior value of the cells not yet
+    read is scaled by s = min(1, (1 − M_read) / P_unread), where M_read is the mass the read cells
+    hold (α·r̃) and P_unread the prior mass left in the unread share (1 − α)·p, both in units of
+    the domain's total (the relative unit's mass is 1). A source found beside the prior's
+    displaced copy of it then takes that copy's mass instead of adding to it; the prior is never
+    inflated (s ≤ 1), so where the readings find less than the prior expected the blend is the
+    plain one."""
     virtual_peak_ratio: float = 0.5
     """σ_max of the virtual std (MLP-AdaptiveStd, ``d2oc-ai-kernel``) in the drive's units, as a
     share of the map's peak (the 99th percentile of mean / mean(mean), at least 1): a point long
@@ -67,7 +89,7 @@ class KernelConfig:
 
     def __post_init__(self) -> None:
         for name in ("cell_m", "kernel_m", "cutoff_sigmas", "sigma_omega", "sensor_noise_rel",
-                     "prior_var_rel", "prior_support_m"):
+                     "prior_var_rel", "prior_support_m", "ll_ridge"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
@@ -75,6 +97,9 @@ class KernelConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")
+        for name in ("local_linear", "prior_budget"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"KernelConfig.{name} must be true or false, got {getattr(self, name)!r}")
 
     @classmethod
     def field_names(cls) -> list[str]:
@@ -120,27 +145,61 @@ def grid_for(domain_m, cell_m: float) -> KernelGrid:
     return g
 
 
+MOMENTS = ("sx", "sy", "sxx", "sxy", "syy", "tx", "ty")
+"""The position moments of ``KernelStats.mom``, rows in this order: Σw·dx, Σw·dy, Σw·dx², Σw·dx·dy,
+Σw·dy², Σw·dx·r, Σw·dy·r, with (dx, dy) the reading's offset from the cell centre (m)."""
+
+
 @dataclass
 class KernelStats:
-    """One origin's sufficient statistics on the grid (mutable; owned by one agent)."""
+    """Sufficient statistics on the grid (mutable; owned by one agent): one origin's (exact, with
+    the position moments ``mom``) or a sum over origins (with ``sl`` instead)."""
 
     omega: np.ndarray
     s1: np.ndarray
     s2: np.ndarray
+    mom: np.ndarray | None = None
+    """(7, G) position moments (``MOMENTS``) of an origin's own readings, or None."""
+    sl: np.ndarray | None = None
+    """(G,) Σ over origins of Ω · that origin's local-linear intercept, or None."""
 
     def copy(self) -> "KernelStats":
-        return KernelStats(self.omega.copy(), self.s1.copy(), self.s2.copy())
+        return KernelStats(self.omega.copy(), self.s1.copy(), self.s2.copy(),
+                           None if self.mom is None else self.mom.copy(),
+                           None if self.sl is None else self.sl.copy())
 
     def __iadd__(self, other: "KernelStats") -> "KernelStats":
+        """Adds what both hold; a part only one of them holds is dropped."""
         self.omega += other.omega
         self.s1 += other.s1
         self.s2 += other.s2
+        self.mom = None if self.mom is None or other.mom is None else self.mom + other.mom
+        self.sl = None if self.sl is None or other.sl is None else self.sl + other.sl
         return self
 
 
 def empty_stats(g: KernelGrid) -> KernelStats:
     z = np.zeros(g.n_cells)
-    return KernelStats(z.copy(), z.copy(), z.copy())
+    return KernelStats(z.copy(), z.copy(), z.copy(), np.zeros((len(MOMENTS), g.n_cells)))
+
+
+def ll_intercept(st: KernelStats, cfg: KernelConfig) -> np.ndarray:
+    """(G,) the local-linear fit's intercept per cell from exact statistics with moments (0 where
+    unread): the weighted least-squares a of r ≈ a + b·(x − c), ridge λ = ll_ridge·σ_k²·Ω on b."""
+    om = st.omega
+    sx, sy, sxx, sxy, syy, tx, ty = st.mom
+    lam = cfg.ll_ridge * cfg.kernel_m ** 2 * om
+    bxx, byy = sxx + lam, syy + lam
+    det = bxx * byy - sxy * sxy
+    read = (om > 0) & (det > 0)
+    safe = np.where(read, det, 1.0)
+    # Schur complement of the slope block: a = (T0 − cᵀB⁻¹t) / (S0 − cᵀB⁻¹c), c = (Sx, Sy)
+    ux = (byy * sx - sxy * sy) / safe
+    uy = (bxx * sy - sxy * sx) / safe
+    den = om - (ux * sx + uy * sy)
+    num = st.s1 - (ux * tx + uy * ty)
+    ok = read & (den > 1e-12 * np.maximum(om, 1e-300))
+    return np.where(ok, num / np.where(ok, den, 1.0), np.where(om > 0, st.s1 / np.where(om > 0, om, 1.0), 0.0))
 
 
 _STENCILS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -191,9 +250,22 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     cell = (iy * g.nx + ix)[inside]
     vv = np.broadcast_to(v[:, None], ix.shape)[inside]
     n = g.n_cells
-    st.omega += np.bincount(cell, weights=w, minlength=n)
-    st.s1 += np.bincount(cell, weights=w * vv, minlength=n)
-    st.s2 += np.bincount(cell, weights=w * vv * vv, minlength=n)
+    wv = w * vv
+    rows = [w, wv, wv * vv]
+    if st.mom is not None:
+        # the reading's offset from the cell centre is minus (px, py)
+        ddx, ddy = -px[inside], -py[inside]
+        wx, wy = w * ddx, w * ddy
+        rows += [wx, wy, wx * ddx, wx * ddy, wy * ddy, wx * vv, wy * vv]
+    # one bincount over all the sums (each bin adds its readings in the same order as one call per sum)
+    k = len(rows)
+    sums = np.bincount((cell[None, :] + n * np.arange(k)[:, None]).ravel(),
+                       weights=np.concatenate(rows), minlength=k * n).reshape(k, n)
+    st.omega += sums[0]
+    st.s1 += sums[1]
+    st.s2 += sums[2]
+    if st.mom is not None:
+        st.mom += sums[3:]
     return int(len(v))
 
 
@@ -208,7 +280,12 @@ class KernelMap:
     alpha: np.ndarray
     """(G,) confidence in [0, 1) (0 where never read)."""
     raw_mean: np.ndarray
-    """(G,) the weighted mean of the readings r_c (0 where unread), unshrunk and unclipped."""
+    """(G,) the measured mean r_c (0 where unread), unshrunk and unclipped: the readings' weighted
+    mean, or the local-linear intercept where that is lower (``KernelConfig.local_linear``)."""
+    lc_mean: np.ndarray | None = None
+    """(G,) with the local-linear estimator, the map the readings' weighted means would give
+    (Kernel DM+V's local constant); the drive reads its peak from it (``kernel_drive.map_peak``).
+    None: ``mean`` is that map."""
 
 
 def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig) -> KernelMap:
@@ -220,11 +297,33 @@ def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig) -> Kerne
     v = np.where(read, np.maximum(st.s2 / safe - r * r, 0.0), 0.0)
     se2 = np.maximum(v, cfg.sensor_noise_rel ** 2) / np.maximum(om, 1.0)
     se = np.sqrt(se2)
-    shrunk = np.where(r > cfg.detect_z * se, np.maximum(r - cfg.noise_z * se, 0.0), 0.0)
     alpha = 1.0 - np.exp(-(om * om) / cfg.sigma_omega ** 2)
-    mean = alpha * shrunk + (1.0 - alpha) * prior_rel
+
+    def blend(r: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        shrunk = np.where(r > cfg.detect_z * se, np.maximum(r - cfg.noise_z * se, 0.0), 0.0)
+        if cfg.prior_budget:
+            prior = prior * prior_budget_scale(alpha * shrunk, (1.0 - alpha) * prior)
+        return alpha * shrunk + (1.0 - alpha) * prior
+
     var = alpha * se2 + (1.0 - alpha) * cfg.prior_var_rel
-    return KernelMap(mean, var, alpha, r)
+    if cfg.local_linear and (st.sl is not None or st.mom is not None):
+        # the fit may take the design bias out, never put mass in: an intercept above the
+        # weighted mean is an extrapolation (a track's edge) or noise
+        ll = np.where(read, st.sl / safe, 0.0) if st.sl is not None else ll_intercept(st, cfg)
+        r_ll = np.minimum(ll, r)
+        return KernelMap(blend(r_ll, prior_rel), var, alpha, r_ll, blend(r, prior_rel))
+    return KernelMap(blend(r, prior_rel), var, alpha, r)
+
+
+def prior_budget_scale(read_rel: np.ndarray, unread_prior_rel: np.ndarray) -> float:
+    """s = min(1, (1 − M_read) / P_unread) of ``KernelConfig.prior_budget``: the masses are the
+    cells' means of the read share α·r̃ and the unread prior share (1 − α)·p (relative units, whose
+    whole domain holds 1). 1 where nothing of the prior is left unread."""
+    p_unread = float(np.mean(unread_prior_rel))
+    if not p_unread > 0:
+        return 1.0
+    left = max(1.0 - float(np.mean(read_rel)), 0.0)
+    return min(1.0, left / p_unread)
 
 
 def prior_density(points_m: np.ndarray, weights: np.ndarray, g: KernelGrid, cfg: KernelConfig,

@@ -59,9 +59,16 @@ def percentile_linear(a: np.ndarray, q: float) -> float:
     return a_hi - diff * (1.0 - gamma) if gamma >= 0.5 else a_lo + diff * gamma
 
 
-def map_peak(km: KernelMap, scale: float) -> float:
-    """The map's peak in the drive's units: the 99th percentile of mean / scale, at least 1."""
-    return max(percentile_linear(km.mean, 99.0) / scale, 1.0)
+def map_peak(km: KernelMap, scale: float, kcfg: KernelConfig | None = None) -> float:
+    """The map's peak in the drive's units: the 99th percentile of mean / scale, at least 1. With
+    the local-linear estimator (``km.lc_mean``, then ``kcfg`` is needed) it is read from the
+    local-constant map in that map's own scale: the fit narrows a source's shoulders, so a
+    compact source fills fewer cells and a percentile of the cells would drop under its gas
+    (on a compact source, by half), and with it the pull of unread cells."""
+    if km.lc_mean is None:
+        return max(percentile_linear(km.mean, 99.0) / scale, 1.0)
+    lc_scale = max(float(km.lc_mean.mean()), 0.1 * kcfg.sensor_noise_rel)
+    return max(percentile_linear(km.lc_mean, 99.0) / lc_scale, 1.0)
 
 
 def drive_variance(km: KernelMap, kcfg: KernelConfig, scale: float | None = None,
@@ -71,7 +78,7 @@ def drive_variance(km: KernelMap, kcfg: KernelConfig, scale: float | None = None
     high as the strongest gas the agent knows of, whatever the field's strength (the rule that
     replaces an absolute σ_max). ``scale`` / ``peak``: as the caller has them."""
     scale = map_scale(km, kcfg) if scale is None else scale
-    peak = map_peak(km, scale) if peak is None else peak
+    peak = map_peak(km, scale, kcfg) if peak is None else peak
     read_part = np.maximum(km.var - (1.0 - km.alpha) * kcfg.prior_var_rel, 0.0) / (scale * scale)
     return read_part + (1.0 - km.alpha) * kcfg.prior_var_rel * peak * peak
 
@@ -191,7 +198,7 @@ def kernel_step(agent: AgentState, points_m: np.ndarray, km: KernelMap, coverage
     ``sigma_v_rel``: each point's virtual std as a share of its bound σ_max =
     ``virtual_peak_ratio`` × :func:`map_peak` (MLP-AdaptiveStd; None: no virtual std)."""
     scale = map_scale(km, kcfg)
-    peak = map_peak(km, scale)
+    peak = map_peak(km, scale, kcfg)
     target = target_density(km, kcfg, scale)
     var_rel = drive_variance(km, kcfg, scale, peak)
     sigma_v = None if sigma_v_rel is None else np.asarray(sigma_v_rel, float) * (kcfg.virtual_peak_ratio * peak)

@@ -6,7 +6,7 @@ import pytest
 
 from onboard.core import D2ocConfig, ConfigError, Readings, derive, from_prior, renew
 from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fold, grid_for,
-                                 prior_density)
+                                 prior_budget_scale, prior_density)
 
 CFG = D2ocConfig()
 KC = KernelConfig()
@@ -41,6 +41,8 @@ def test_config_is_validated():
         KernelConfig(noise_z=-1.0)
     with pytest.raises(ConfigError):
         KernelConfig(sigma_omega=float("nan"))
+    with pytest.raises(ConfigError):
+        KernelConfig(prior_budget=1)
 
 
 def test_weighted_mean_and_variance_per_cell():
@@ -108,6 +110,83 @@ def test_unread_cells_keep_the_prior_and_read_cells_forget_it():
     assert np.all(m.alpha[near_unread] == 0)
     np.testing.assert_allclose(m.mean[near_unread], prior[near_unread])  # kept
     assert np.all(m.var[near_unread] == KC.prior_var_rel)
+
+
+def test_the_prior_budget_gives_a_found_sources_mass_to_it_not_to_the_priors_displaced_copy():
+    """The prior puts the source's whole mass 40 m off, at (110, 50), and half the prior's mass
+    nowhere near it, at (50, 150); the agents read around the true source at (150, 50) only. Plain
+    blend: the unread copy keeps its prior mass beside the found source, so the map holds about
+    twice the field's mass. With the budget the readings' mass is taken out of what the unread
+    prior may still claim: the copy fades, the map's mass is the field's, and a read area that
+    found nothing leaves the plain blend as it was (the prior is never inflated)."""
+    prior = prior_density(np.array([[110.0, 50.0], [50.0, 150.0]]), np.array([0.5, 0.5]), G, KC,
+                          CFG.uniform_density)
+    st = empty_stats(G)
+    rng = np.random.default_rng(2)
+    pts = np.array([150.0, 50.0]) + rng.uniform(-20, 20, (20000, 2))
+    vals = _truth(pts) * (1 + 0.1 * rng.normal(size=len(pts))) + 0.15 * rng.normal(size=len(pts))
+    fold(st, G, KC, pts, vals)
+    plain = estimate(st, prior, KC)
+    budget = estimate(st, prior, KernelConfig(prior_budget=True))
+    near_copy = np.hypot(*(G.centres - [110.0, 50.0]).T) < 8.0
+    near_src = np.hypot(*(G.centres - [150.0, 50.0]).T) < 12.0
+    assert np.all(plain.alpha[near_copy] == 0) and plain.alpha[near_src].min() > 0.99
+    found = float(np.mean(plain.mean[near_src]) * near_src.mean())
+    assert found == pytest.approx(1.0, abs=0.25)          # the field's unit mass, found
+    assert float(np.mean(plain.mean)) > 1.6                # plus the prior's untouched copies
+    assert float(np.mean(budget.mean)) == pytest.approx(max(found, 1.0), rel=0.05)
+    share = lambda m: float(m.mean[near_src].sum() / m.mean.sum())
+    assert share(budget) > 0.9 > 0.7 > share(plain)
+    np.testing.assert_array_equal(budget.mean[near_src], plain.mean[near_src])  # reads unchanged
+    # s = min(1, (1 - M_read) / P_unread): never above 1, 1 when nothing of the prior is unread
+    assert prior_budget_scale(np.zeros(10), np.full(10, 0.5)) == 1.0
+    assert prior_budget_scale(np.full(10, 0.25), np.full(10, 0.5)) == pytest.approx(1.0)
+    assert prior_budget_scale(np.full(10, 0.75), np.full(10, 0.5)) == pytest.approx(0.5)
+    assert prior_budget_scale(np.full(10, 2.0), np.full(10, 0.5)) == 0.0
+    assert prior_budget_scale(np.ones(10), np.zeros(10)) == 1.0
+    # reading half the prior's mass away and finding nothing leaves the plain blend: the rest of
+    # the prior is not inflated to make up the mass (uncapped, s would be 2)
+    st0 = empty_stats(G)
+    far = np.array([50.0, 150.0]) + rng.uniform(-20, 20, (8000, 2))
+    fold(st0, G, KC, far, 0.15 * rng.normal(size=len(far)))
+    empty = estimate(st0, prior, KC)
+    assert float(np.mean((1 - empty.alpha) * prior)) < 0.55
+    np.testing.assert_array_equal(estimate(st0, prior, KernelConfig(prior_budget=True)).mean, empty.mean)
+
+
+def test_local_linear_takes_up_the_design_bias_of_readings_that_crowd_the_peak():
+    """Readings crowd the source (as agents dwell there: density falling off as the gas does), so
+    a shoulder cell's kernel holds mostly readings from its stronger side. Their weighted mean
+    overstates the shoulder and the map's mass (Kernel DM+V's local constant); the local-linear
+    intercept is within a few per cent of the field's mass and much nearer the truth on the
+    shoulders."""
+    rng = np.random.default_rng(4)
+    src = np.array([150.0, 50.0])
+    pts = src + rng.normal(0, 7.0, (30000, 2))                  # dwelling on the source
+    pts = np.vstack([pts, rng.uniform([110, 10], [190, 90], (6000, 2))])   # and a sweep around it
+    vals = _truth(pts) * (1 + 0.1 * rng.normal(size=len(pts))) + 0.15 * rng.normal(size=len(pts))
+    st = empty_stats(G)
+    fold(st, G, KC, pts, vals)
+    ll = estimate(st, np.zeros(G.n_cells), KC)
+    lc = estimate(st, np.zeros(G.n_cells), KernelConfig(local_linear=False))
+    truth = _truth(G.centres)
+    assert float(np.mean(truth)) == pytest.approx(1.0, rel=0.02)
+    assert float(np.mean(lc.mean)) > 1.2                    # the local constant makes mass
+    assert float(np.mean(ll.mean)) == pytest.approx(1.0, abs=0.08)
+    d = np.hypot(*(G.centres - src).T)
+    shoulder = (d > 6) & (d < 14)
+    err = lambda m: float(np.abs(m.mean[shoulder] - truth[shoulder]).sum())
+    assert err(ll) < 0.5 * err(lc), (err(ll), err(lc))
+    # the drive reads its peak from the local-constant map: the fit narrows the source, so a
+    # percentile of the cells would drop under its gas (and with it the pull of unread cells)
+    from onboard.core.kernel_drive import map_peak, map_scale
+    lc_kc = KernelConfig(local_linear=False)
+    assert map_peak(ll, map_scale(ll, KC), KC) == map_peak(lc, map_scale(lc, lc_kc), lc_kc)
+    np.testing.assert_array_equal(ll.lc_mean, lc.mean)
+    # without the moments (a sum over origins without ``sl``) the estimate is the local constant
+    from onboard.core.kernel import KernelStats
+    bare = KernelStats(st.omega, st.s1, st.s2)
+    np.testing.assert_array_equal(estimate(bare, np.zeros(G.n_cells), KC).mean, lc.mean)
 
 
 def test_noise_creates_no_mass_unlike_the_running_mean():
@@ -201,7 +280,7 @@ def test_the_virtual_std_is_scaled_by_the_maps_peak_so_gas_ten_times_stronger_dr
         m = estimate(st, gain * prior_density(pts[:20], np.ones(20), G, kc, CFG.uniform_density), kc)
         agent = initial_agent(1, [60.0, 100.0], CFG)
         r = kernel_step(agent, pts, m, np.zeros(G.n_cells), G, CFG, kc, sigma_v_rel=shares)
-        peak = map_peak(m, map_scale(m, kc))
+        peak = map_peak(m, map_scale(m, kc), kc)
         np.testing.assert_allclose(r.samples.sigma_v, shares * kc.virtual_peak_ratio * peak)
         out.append((r.samples.mu, r.samples.sigma_v, r.cmd_vel_m_s))
     for a, b in zip(*out):

@@ -12,7 +12,7 @@ from comms.schema import (KernelBlockMsg, KernelStatsMsg, decode, decode_kernel_
 from onboard.core import D2ocConfig
 from onboard.core.fusion import (Block, block_coverage, block_stats, fold_blocks, join, make_block,
                                  pack)
-from onboard.core.kernel import KernelConfig, empty_stats, fold, grid_for
+from onboard.core.kernel import KernelConfig, empty_stats, estimate, fold, grid_for, ll_intercept
 
 CFG = D2ocConfig()
 KC = KernelConfig()
@@ -25,7 +25,8 @@ def _block(origin: int, version: int, seed: int, n_read: int = 40) -> Block:
     fold(s, G, KC, rng.uniform(0, 200, (n_read, 2)), rng.normal(1.0, 0.5, n_read))
     cov = np.zeros(G.n_cells)
     cov[rng.choice(G.n_cells, 5, replace=False)] = rng.uniform(0, 1e-3, 5)
-    return make_block(origin, version, 0.2 * version, s, cov)
+    # origins 1-3 on the local-linear estimator (their blocks carry intercepts), 4 on the local constant
+    return make_block(origin, version, 0.2 * version, s, cov, KC if origin < 4 else None)
 
 
 blocks = st.builds(_block, st.integers(1, 4), st.integers(0, 3), st.integers(0, 2))
@@ -67,26 +68,39 @@ def test_block_stands_for_its_statistics():
     np.testing.assert_array_equal(read, back.omega > 0)
     np.testing.assert_allclose(back.omega[read], s.omega[read], rtol=1e-3)  # float16
     np.testing.assert_allclose(back.s1[read] / back.omega[read], s.s1[read] / s.omega[read], rtol=2e-3)
-    assert b.nbytes == 22 + 8 * int(read.sum())
+    assert b.ll is None and back.sl is None and b.nbytes == 23 + 8 * int(read.sum())
+    # with the local-linear estimator the block also carries the origin's intercepts (float16)
+    bl = make_block(2, 7, 1.4, s, np.zeros(G.n_cells), KC)
+    assert bl.nbytes == 23 + 10 * int(read.sum())
+    back = block_stats(bl, G)
+    np.testing.assert_allclose(back.sl[read] / back.omega[read], ll_intercept(s, KC)[read], rtol=2e-3, atol=2e-3)
+    # and the map of the block equals the map of the exact statistics to float16
+    np.testing.assert_allclose(estimate(back, np.zeros(G.n_cells), KC).raw_mean,
+                               estimate(s, np.zeros(G.n_cells), KC).raw_mean, rtol=2e-3, atol=2e-3)
 
 
 def test_codec_round_trip_and_rejects_a_bad_body():
     bl = [_block(1, 3, 0), _block(4, 1, 1)]
     msg = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny,
                          tuple(KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean,
-                                              b.var, b.cov_idx, b.cov) for b in bl))
+                                              b.var, b.cov_idx, b.cov, b.ll) for b in bl))
     payload = encode_kernel_stats(msg)
     assert len(payload) == 38 + 6 + sum(b.nbytes for b in bl)
     lim = DecodeLimits()
     back = decode_kernel_stats(payload, lim)
     assert back.sender_sysid == 2 and (back.nx, back.ny) == (G.nx, G.ny)
+    assert bl[0].ll is not None and bl[1].ll is None   # one block with intercepts, one without
     for b, m in zip(bl, back.blocks):
-        assert Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov).same(b)
+        assert Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll).same(b)
     assert isinstance(decode(payload, lim), KernelStatsMsg)
     with pytest.raises(DecodeError):
         decode_kernel_stats(payload[:-3] + b"\x00\x00\x00\x00", lim)  # body length disagrees
     bad = bytearray(payload)
-    bad[38 + 6 + 22: 38 + 6 + 24] = (65535).to_bytes(2, "little")  # a cell index off the grid
+    bad[38 + 6 + 23: 38 + 6 + 25] = (65535).to_bytes(2, "little")  # a cell index off the grid
+    with pytest.raises(DecodeError):
+        decode_kernel_stats(bytes(bad), lim)
+    bad = bytearray(payload)
+    bad[38 + 6 + 22] = 2   # the intercept flag is 0 or 1
     with pytest.raises(DecodeError):
         decode_kernel_stats(bytes(bad), lim)
 

@@ -273,24 +273,27 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
 # statistics on agent/<sysid>/kernel at every exchange step (its only exchange message: no sample
 # set) and joins what its in-range peers relay; the lockstep mission must equal the in-process
 # reference to the bit (the kernel messages are taken in lockstep as the sample sets are: judged by
-# the range gate when taken, at the exchange step they were sent for). A short mission is too short
-# for this map to beat the prior (measured with `python -m experiments vehicles --estimator kernel
-# --n 2 --seed 3`, session 8: 43.99 m after 300 steps and 34.90 m after 600 against the prior's
-# 35.38 m; read cells forget the prior before the rest is read), so this test asks for equality,
-# for the fusion to have run and for the MLP to have trained, not for an improvement; 30 s of
-# vehicle time (15 exchange steps) keeps it short.
-KSTEPS = 150
+# the range gate when taken, at the exchange step they were sent for), and its map must beat the
+# prior by KERNEL_IMPROVE_MIN. The kernel map is worse than the prior early on (read cells forget
+# the prior before the rest is read): measured with `python -m experiments vehicles --estimator
+# kernel --n 2 --seed 3 --steps N`, session 9 (local-linear mean), 37.62 m after 150 steps, 43.76
+# after 300, 35.82 after 600, 29.39 after 900 and 16.40 after 1 200 against the prior's 35.38 m.
+# So this flies 1 200 steps (240 s of vehicle time, 240 exchange steps) and asks for 25 %: a map
+# that lost its fusion, its MLP or its flight stays near or above the prior.
+KSTEPS, KERNEL_IMPROVE_MIN = 1200, 0.25
 
 
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(700)
 def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_path):
     out = tmp_path / "kernel"
     rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", str(KSTEPS), "--seed", str(SEED),
-                                   "--estimator", "kernel", "--timeout-s", "200",
+                                   "--estimator", "kernel", "--timeout-s", "400",
                                    offset=30200, zenoh=17862, http=18096)
     assert rc == 0, text[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["method"] == "d2oc-ai-kernel" and s["timings"]["clock"] == "lockstep"
+    assert s["w2_prior"] == pytest.approx(_prior_w2(), rel=1e-6)
+    assert s["w2_map_final"] <= (1.0 - KERNEL_IMPROVE_MIN) * s["w2_prior"], (s["w2_map_final"], s["w2_prior"])
     for i, peer in ((1, 2), (2, 1)):
         a = json.loads((out / "agents" / f"agent{i}" / "summary.json").read_text())
         assert a["exit"]["code"] == 0 and a["steps_done"] == KSTEPS
