@@ -36,7 +36,7 @@ from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
 from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet
 from .core.errors import ConfigError
 from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
-from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold, grid_for,
+from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold_window, grid_for,
                           ll_intercept, prior_density)
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
@@ -138,6 +138,8 @@ class KernelD2ocPolicy(Policy):
         self._g = g
         self._prior = prior_density(samples.pos_m, samples.map_w, g, self.kcfg, cfg.uniform_density)
         self._own = empty_stats(g)
+        self._own_ll = np.zeros(g.n_cells)
+        """Our own local-linear intercepts, refreshed on the cells each fold changes."""
         self._own_cov = np.zeros(g.n_cells)
         self._points = samples.pos_m.copy()
         self._sigma_v_rel = np.zeros(len(self._points))
@@ -149,8 +151,10 @@ class KernelD2ocPolicy(Policy):
               cfg: D2ocConfig) -> tuple[SampleSet, RenewalStats]:
         self._init(samples, cfg)
         if frame is not None and len(frame.values):
-            fold(self._own, self._g, self.kcfg, frame.positions_m,
-                 np.asarray(frame.values, float) / cfg.uniform_density)
+            _, window = fold_window(self._own, self._g, self.kcfg, frame.positions_m,
+                                    np.asarray(frame.values, float) / cfg.uniform_density)
+            if self.kcfg.local_linear:
+                self._own_ll[window] = ll_intercept(self._own, self.kcfg, window)
         if self.exchange is not None and agent.step % cfg.merge_period_steps == 0:
             self._publish(agent, cfg)
         return samples, RenewalStats()
@@ -229,7 +233,7 @@ class KernelD2ocPolicy(Policy):
         own = self._own
         st = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
         if self.kcfg.local_linear:
-            st.sl = own.omega * ll_intercept(own, self.kcfg) + o.sl
+            st.sl = own.omega * self._own_ll + o.sl
         return st, self._own_cov + c
 
     def _take(self, own_pos_m) -> list[tuple[int, float, tuple[float, float]]]:
@@ -261,7 +265,8 @@ class KernelD2ocPolicy(Policy):
 
     def own_block(self, agent: AgentState) -> Block:
         self._version += 1
-        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov, self.kcfg)
+        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov,
+                          self._own_ll if self.kcfg.local_linear else None)
 
     def _publish(self, agent: AgentState, cfg: D2ocConfig) -> None:
         own = self.own_block(agent)

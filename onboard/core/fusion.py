@@ -23,7 +23,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from .kernel import KernelConfig, KernelGrid, KernelStats, ll_intercept
+from .kernel import KernelGrid, KernelStats
 
 __all__ = ["Block", "make_block", "block_stats", "block_coverage", "join", "pack", "block_bytes",
            "CELL_BYTES", "LL_BYTES", "COV_BYTES", "BLOCK_HEADER_BYTES"]
@@ -89,17 +89,16 @@ def block_bytes(n_cells: int, n_cov: int, has_ll: bool = False) -> int:
 
 
 def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage: np.ndarray,
-               cfg: KernelConfig | None = None) -> Block:
-    """Quantize an origin's exact statistics and coverage (G,) into its block; with ``cfg`` of the
-    local-linear estimator (and ``st`` holding its moments) the block carries the intercepts."""
+               ll: np.ndarray | None = None) -> Block:
+    """Quantize an origin's exact statistics and coverage (G,) into its block; with ``ll`` (G,),
+    the origin's local-linear intercepts (``kernel.ll_intercept``), the block carries them."""
     read = np.flatnonzero(st.omega > 0)
     om = st.omega[read]
     r = st.s1[read] / om
     v = np.maximum(st.s2[read] / om - r * r, 0.0)
     cov_idx = np.flatnonzero(coverage > 0)
-    ll = None
-    if cfg is not None and cfg.local_linear and st.mom is not None:
-        ll = np.clip(ll_intercept(st, cfg)[read], -_F16_MAX, _F16_MAX).astype(np.float16)
+    if ll is not None:
+        ll = np.clip(np.asarray(ll, float)[read], -_F16_MAX, _F16_MAX).astype(np.float16)
     return Block(int(origin), int(version), float(t_s), read.astype(np.uint16),
                  np.minimum(om, _F16_MAX).astype(np.float16),
                  np.clip(r, -_F16_MAX, _F16_MAX).astype(np.float16),

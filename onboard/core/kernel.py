@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
-           "fold", "estimate", "ll_intercept", "prior_budget_scale", "prior_density", "MOMENTS"]
+           "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density", "MOMENTS"]
 
 
 @dataclass(frozen=True)
@@ -183,11 +183,14 @@ def empty_stats(g: KernelGrid) -> KernelStats:
     return KernelStats(z.copy(), z.copy(), z.copy(), np.zeros((len(MOMENTS), g.n_cells)))
 
 
-def ll_intercept(st: KernelStats, cfg: KernelConfig) -> np.ndarray:
-    """(G,) the local-linear fit's intercept per cell from exact statistics with moments (0 where
-    unread): the weighted least-squares a of r ≈ a + b·(x − c), ridge λ = ll_ridge·σ_k²·Ω on b."""
-    om = st.omega
-    sx, sy, sxx, sxy, syy, tx, ty = st.mom
+def ll_intercept(st: KernelStats, cfg: KernelConfig, cells: np.ndarray | slice | None = None) -> np.ndarray:
+    """The local-linear fit's intercept per cell from exact statistics with moments (0 where
+    unread): the weighted least-squares a of r ≈ a + b·(x − c), ridge λ = ll_ridge·σ_k²·Ω on b.
+    (G,), or for the cells ``cells`` (indices or a slice) only."""
+    if cells is None:
+        om, s1, (sx, sy, sxx, sxy, syy, tx, ty) = st.omega, st.s1, st.mom
+    else:
+        om, s1, (sx, sy, sxx, sxy, syy, tx, ty) = st.omega[cells], st.s1[cells], st.mom[:, cells]
     lam = cfg.ll_ridge * cfg.kernel_m ** 2 * om
     bxx, byy = sxx + lam, syy + lam
     det = bxx * byy - sxy * sxy
@@ -197,9 +200,9 @@ def ll_intercept(st: KernelStats, cfg: KernelConfig) -> np.ndarray:
     ux = (byy * sx - sxy * sy) / safe
     uy = (bxx * sy - sxy * sx) / safe
     den = om - (ux * sx + uy * sy)
-    num = st.s1 - (ux * tx + uy * ty)
+    num = s1 - (ux * tx + uy * ty)
     ok = read & (den > 1e-12 * np.maximum(om, 1e-300))
-    return np.where(ok, num / np.where(ok, den, 1.0), np.where(om > 0, st.s1 / np.where(om > 0, om, 1.0), 0.0))
+    return np.where(ok, num / np.where(ok, den, 1.0), np.where(om > 0, s1 / np.where(om > 0, om, 1.0), 0.0))
 
 
 _STENCILS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
@@ -226,6 +229,13 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
          values_rel: np.ndarray) -> int:
     """Add readings (positions (K, 2) m, values (K,) relative units, unclipped) to ``st`` in place.
     Readings outside the domain or not finite are skipped; returns how many were used."""
+    return fold_window(st, g, cfg, positions_m, values_rel)[0]
+
+
+def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
+                values_rel: np.ndarray) -> tuple[int, slice]:
+    """:func:`fold`, also returning the slice of cells it may have changed (every cell outside it
+    is untouched; empty when no reading was used)."""
     p = np.asarray(positions_m, float).reshape(-1, 2)
     v = np.asarray(values_rel, float).ravel()
     x0, x1, y0, y1 = g.domain_m
@@ -234,7 +244,7 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     if not ok.all():
         p, v = p[ok], v[ok]
     if len(v) == 0:
-        return 0
+        return 0, slice(0, 0)
     ox, oy = _stencil(g, cfg)
     # inside the domain the cell index is >= 0; only a reading on the far edge needs the clip
     cx = np.minimum(np.floor((p[:, 0] - x0) / g.dx).astype(int), g.nx - 1)
@@ -249,7 +259,12 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     w = np.exp(-d2[inside] / (2.0 * cfg.kernel_m ** 2))
     cell = (iy * g.nx + ix)[inside]
     vv = np.broadcast_to(v[:, None], ix.shape)[inside]
-    n = g.n_cells
+    if len(cell) == 0:
+        return int(len(v)), slice(0, 0)
+    # the sums go to the window of cells the readings reach (a few grid rows), not the whole grid
+    lo, hi = int(cell.min()), int(cell.max()) + 1
+    cell = cell - lo
+    n = hi - lo
     wv = w * vv
     rows = [w, wv, wv * vv]
     if st.mom is not None:
@@ -261,12 +276,12 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     k = len(rows)
     sums = np.bincount((cell[None, :] + n * np.arange(k)[:, None]).ravel(),
                        weights=np.concatenate(rows), minlength=k * n).reshape(k, n)
-    st.omega += sums[0]
-    st.s1 += sums[1]
-    st.s2 += sums[2]
+    st.omega[lo:hi] += sums[0]
+    st.s1[lo:hi] += sums[1]
+    st.s2[lo:hi] += sums[2]
     if st.mom is not None:
-        st.mom += sums[3:]
-    return int(len(v))
+        st.mom[:, lo:hi] += sums[3:]
+    return int(len(v)), slice(lo, hi)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ def _block(origin: int, version: int, seed: int, n_read: int = 40) -> Block:
     cov = np.zeros(G.n_cells)
     cov[rng.choice(G.n_cells, 5, replace=False)] = rng.uniform(0, 1e-3, 5)
     # origins 1-3 on the local-linear estimator (their blocks carry intercepts), 4 on the local constant
-    return make_block(origin, version, 0.2 * version, s, cov, KC if origin < 4 else None)
+    return make_block(origin, version, 0.2 * version, s, cov, ll_intercept(s, KC) if origin < 4 else None)
 
 
 blocks = st.builds(_block, st.integers(1, 4), st.integers(0, 3), st.integers(0, 2))
@@ -70,7 +70,7 @@ def test_block_stands_for_its_statistics():
     np.testing.assert_allclose(back.s1[read] / back.omega[read], s.s1[read] / s.omega[read], rtol=2e-3)
     assert b.ll is None and back.sl is None and b.nbytes == 23 + 8 * int(read.sum())
     # with the local-linear estimator the block also carries the origin's intercepts (float16)
-    bl = make_block(2, 7, 1.4, s, np.zeros(G.n_cells), KC)
+    bl = make_block(2, 7, 1.4, s, np.zeros(G.n_cells), ll_intercept(s, KC))
     assert bl.nbytes == 23 + 10 * int(read.sum())
     back = block_stats(bl, G)
     np.testing.assert_allclose(back.sl[read] / back.omega[read], ll_intercept(s, KC)[read], rtol=2e-3, atol=2e-3)

@@ -41,10 +41,12 @@ def test_short_mission_explores_learns_and_exchanges():
         harness.make_team = orig
     assert r.step_errors == 0
     assert r.w2_map_final < r.w2_prior, (r.w2_map_final, r.w2_prior)
-    from onboard.core.kernel import estimate
+    from onboard.core.kernel import estimate, ll_intercept
     pols = teams[0].plan.policies
     read = []
     for p in pols:
+        # the intercepts the agent refreshes on the cells each fold changed are the full fit's
+        np.testing.assert_array_equal(p._own_ll, ll_intercept(p._own, p.kcfg))
         st, _ = p.team_stats()
         read.append(float((estimate(st, p._prior, p.kcfg).alpha > 0.5).mean()))
         assert p.known, "no peer block arrived"
