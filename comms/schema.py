@@ -536,7 +536,8 @@ def _decode_command(payload: bytes, h: Header, limits: DecodeLimits) -> Operator
 # kernel statistics (message type 4)
 #
 # body: nx u16, ny u16, n_blocks u16; per block: origin u16, version u32, t_s f64, n u32, m u32,
-# then idx u16[n], omega f16[n], mean f16[n], var f16[n], cov_idx u16[m], cov f32[m].
+# has_ll u8, then idx u16[n], omega f16[n], mean f16[n], var f16[n], ll f16[n] (if has_ll),
+# cov_idx u16[m], cov f32[m].
 
 _KS_COUNTS = struct.Struct("<HHH")
 _KB_HEAD = struct.Struct("<HIdIIB")

@@ -32,7 +32,8 @@ from scipy.spatial import cKDTree
 from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
-           "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density", "MOMENTS"]
+           "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
+           "MOMENTS"]
 
 
 @dataclass(frozen=True)
