@@ -114,7 +114,9 @@ def cmd_paper(argv: list[str]) -> int:
     from .runio import write_result
     series, results = {}, {}
     for m in methods:
-        r = run_mission(mission_config(a, m), sc, progress=True)
+        mc = mission_config(a, m)  # the paper's Stage C: farthest-point downsampling on every merge
+        mc = replace(mc, d2oc=replace(mc.d2oc, merge_thin_excess=False))
+        r = run_mission(mc, sc, progress=True)
         write_result(out / m, r, sc, a.field, a.prior)
         results[m] = r
         label = {"static": "static prior", "d2oc": "D2OC without MLP", "d2oc-ai": "AI-augmented D2OC"}.get(m, m)

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from comms.argtypes import nonneg_int, pos_float, pos_int
-from onboard.core import D2ocConfig
+from onboard.core import ConfigError, D2ocConfig
 
 from .errors import ExperimentError
 from .fields import parse_case, resolve_field, robustness_specs, sources_found
@@ -56,13 +56,35 @@ def default_methods() -> list[str]:
 
 
 def make_tasks(fields: list[str], methods: list[str], seeds: list[int], steps: int, agents: int,
-               eval_every: int, final_cell_m: float, options: dict | None = None) -> list[dict]:
+               eval_every: int, final_cell_m: float, options: dict | None = None,
+               d2oc: dict | None = None) -> list[dict]:
     """Seed-major order, so a sweep cut short still holds every method and field for the first
     seeds; the final maps are kept for the first seed only (figures). ``options``: every
-    mission's ``MissionConfig.options`` (e.g. ``{"kernel": {"virtual_peak_ratio": 0.25}}``)."""
+    mission's ``MissionConfig.options`` (e.g. ``{"kernel": {"virtual_peak_ratio": 0.25}}``);
+    ``d2oc``: ``D2ocConfig`` fields for every mission (e.g. ``{"merge_thin_excess": false}``)."""
     return [dict(field=f, method=m, seed=s, steps=steps, agents=agents, eval_every=eval_every,
-                 final_cell_m=final_cell_m, keep_map=(s == seeds[0]), options=dict(options or {}))
+                 final_cell_m=final_cell_m, keep_map=(s == seeds[0]), options=dict(options or {}),
+                 d2oc=dict(d2oc or {}))
             for s in seeds for f in fields for m in methods]
+
+
+def d2oc_overrides(fields: dict) -> D2ocConfig:
+    """``D2ocConfig()`` with ``fields`` replaced; an unknown name or a bad value is a one-line
+    CompareError."""
+    unknown = sorted(set(fields) - set(D2ocConfig.field_names()))
+    if unknown:
+        raise CompareError(f"--d2oc: no D2ocConfig field {', '.join(unknown)}")
+    base = D2ocConfig()
+    for k, v in fields.items():
+        want = type(getattr(base, k))
+        ok = (isinstance(v, bool) if want is bool else isinstance(v, list) if want is tuple
+              else not isinstance(v, bool) and isinstance(v, int if want is int else (int, float)))
+        if not ok:
+            raise CompareError(f"--d2oc: {k} must be of type {want.__name__}, got {v!r}")
+    try:
+        return replace(base, **{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
+    except (ConfigError, TypeError) as exc:
+        raise CompareError(f"--d2oc: {exc}") from None
 
 
 def _limit_threads() -> None:
@@ -104,7 +126,8 @@ def _run_one(task: dict) -> dict:
         bf = resolve_field(task["field"])
         row["field"] = bf.name
         steps, n = task["steps"], task["agents"]
-        d = replace(D2ocConfig(), n_agents=n, t_op_s=max(steps, 1) * D2ocConfig().dt_s)
+        base = d2oc_overrides(task.get("d2oc") or {})
+        d = replace(base, n_agents=n, t_op_s=max(steps, 1) * base.dt_s)
         mc = MissionConfig(method=task["method"], n_agents=n, steps=steps, seed=task["seed"],
                            eval_every_steps=task["eval_every"], final_cell_m=task["final_cell_m"],
                            d2oc=d, agent_w2=False, sensor=bf.sensor, options=task.get("options") or {})
@@ -371,6 +394,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--options", type=_json_object, default={}, metavar="JSON",
                    help="options for every mission, as experiments.harness.MissionConfig.options, e.g. "
                         "'{\"kernel\": {\"virtual_peak_ratio\": 0.25}}' (a method ignores the keys it does not read)")
+    p.add_argument("--d2oc", type=_json_object, default={}, metavar="JSON",
+                   help="onboard.core.D2ocConfig fields for every mission, e.g. "
+                        "'{\"merge_thin_excess\": false}' (the paper's Stage C downsampling)")
     return p
 
 
@@ -404,10 +430,12 @@ def main(argv: list[str] | None = None) -> int:
     _FIELD_SPECS.update(specs)
     if not a.final_cell > 0:
         raise CompareError(f"--final-cell must be positive, got {a.final_cell}")
+    d2oc_overrides(a.d2oc)  # fail before any run
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(a.seed_offset, a.seed_offset + a.seeds))
-    tasks = make_tasks(field_list, methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell, a.options)
+    tasks = make_tasks(field_list, methods, seeds, a.steps, a.agents, a.eval_every, a.final_cell, a.options,
+                       a.d2oc)
     for v in _THREAD_VARS:
         os.environ.setdefault(v, "1")
     it = _iter_ray(tasks, a.ray, a.workers) if a.ray else _iter_pool(tasks, a.workers)
@@ -431,7 +459,8 @@ def main(argv: list[str] | None = None) -> int:
     head = (f"Compare: {len(seeds)} seed(s) ({seeds[0]}..{seeds[-1]}), {a.steps} steps "
             f"({a.steps * 0.2:.0f} s), {a.agents} agents, final W2 on a {a.final_cell:g} m grid; "
             f"wall {time.perf_counter() - t0:.0f} s."
-            + (f" Options: `{json.dumps(a.options, sort_keys=True)}`." if a.options else "") + "\n\n")
+            + (f" Options: `{json.dumps(a.options, sort_keys=True)}`." if a.options else "")
+            + (f" D2ocConfig: `{json.dumps(a.d2oc, sort_keys=True)}`." if a.d2oc else "") + "\n\n")
     _report(out, rows, list(specs), methods, head)
     return 1 if rows and all(r.get("error") for r in rows) else 0
 

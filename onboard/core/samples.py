@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
 
 from . import cells as _cells
 from .cells import CellMap
@@ -71,28 +72,68 @@ def concat(sets: list[SampleSet]) -> SampleSet:
     return SampleSet(**{k: np.concatenate([getattr(x, k) for x in sets], axis=0) for k in _ARRAYS})
 
 
+_THIN_PAIR_RADIUS_M = 6.0
+""":func:`thin_idx` first looks for close pairs within this distance (one pair query, cheaper than
+a nearest-neighbour query of every sample); only if those run out does it measure every sample."""
+
+
+def _nearest_other(pos: np.ndarray, radius_m: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's distance to and index of its nearest other point: all of them
+    (``radius_m`` None), or only where that neighbour lies within ``radius_m`` (inf and −1 beyond).
+    Distances are sqrt(dx² + dy²), as the k-d tree computes them."""
+    n = len(pos)
+    if radius_m is None:
+        d, nb = cKDTree(pos).query(pos, k=2)
+        return d[:, 1], nb[:, 1]
+    d = np.full(n, np.inf)
+    nb = np.full(n, -1, np.intp)
+    pairs = cKDTree(pos).query_pairs(radius_m, output_type="ndarray")
+    if len(pairs):
+        i = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        j = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        dx, dy = (pos[i] - pos[j]).T
+        dd = np.sqrt(dx * dx + dy * dy)
+        o = np.lexsort((j, dd, i))  # per point its nearest, the lower index on a tie
+        i, j, dd = i[o], j[o], dd[o]
+        first = np.ones(len(i), bool)
+        first[1:] = i[1:] != i[:-1]
+        d[i[first]] = dd[first]
+        nb[i[first]] = j[first]
+    return d, nb
+
+
 def thin_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
     """Thin a set that is a little over k back to k by removing, pair by pair from the closest,
-    the less-observed sample of the closest pairs (cheap when few must go; used after births)."""
+    the less-observed sample of the closest pairs (cheap when few must go; used after births and
+    by Stage C merges a few samples over N_s)."""
     if s.n <= k:
         return s, np.arange(s.n)
     alive = np.ones(s.n, bool)
     excess = s.n - k
     while excess > 0:
         idx = np.flatnonzero(alive)
-        d, nb = cKDTree(s.pos_m[idx]).query(s.pos_m[idx], k=2)
-        order = np.argsort(d[:, 1], kind="stable")
-        removed_any = False
-        for o in order:
-            a, b = idx[o], idx[nb[o, 1]]
-            if not (alive[a] and alive[b]):
-                continue
-            loser = a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b
-            alive[loser] = False
-            excess -= 1
-            removed_any = True
-            if excess == 0:
+        # a round visits the samples by their nearest-neighbour distance; the close pairs found
+        # within the pair radius are the start of that order, and usually all a round needs
+        for radius in (_THIN_PAIR_RADIUS_M, None):
+            d, nb = _nearest_other(s.pos_m[idx], radius)
+            order = np.argsort(d, kind="stable")
+            trial, left, removed_any, complete = alive.copy(), excess, False, True
+            for o in order:
+                if nb[o] < 0:  # past the pairs found: this round needs every sample measured
+                    complete = False
+                    break
+                a, b = idx[o], idx[nb[o]]
+                if not (trial[a] and trial[b]):
+                    continue
+                loser = a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b
+                trial[loser] = False
+                left -= 1
+                removed_any = True
+                if left == 0:
+                    break
+            if complete or left == 0:
                 break
+        alive, excess = trial, left
         if not removed_any:
             break
     keep_idx = np.flatnonzero(alive)
@@ -106,7 +147,10 @@ def drop_to(s: SampleSet, keep_idx: np.ndarray) -> SampleSet:
     kept = take(s, keep_idx)
     gone = np.flatnonzero(~keep)
     if len(gone) and s.consumed[gone].sum() > 0:
-        _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
+        if len(gone) * kept.n <= 40_000:  # a few dropped: measure directly, no tree
+            tgt = cdist(s.pos_m[gone], kept.pos_m, "sqeuclidean").argmin(axis=1)
+        else:
+            _, tgt = cKDTree(kept.pos_m).query(s.pos_m[gone])
         consumed = kept.consumed.copy()
         np.add.at(consumed, tgt, s.consumed[gone])
         kept = replace(kept, consumed=consumed)

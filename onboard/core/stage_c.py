@@ -9,8 +9,12 @@
   largest total any of the merged sets reports for it (so no coverage is counted twice);
   ``last_visit_s`` is the latest; ``sigma_v`` comes
   from the most recently visited member.
-- Downsampling: farthest-point selection (seeded at the sample of largest map mass) keeps N_s
-  spatially diverse samples; a dropped sample's consumed coverage moves to its nearest kept one.
+- Downsampling: a set at most ``birth_buffer`` · N_s over N_s (the usual case: peers mostly send
+  back what we hold) is thinned by its closest pairs, the less-observed member going
+  (``samples.thin_idx``, as after births; ``merge_thin_excess``); a larger excess, or any with
+  ``merge_thin_excess`` off (the paper's rule), gets farthest-point selection (seeded at the
+  sample of largest map mass) to N_s spatially diverse samples. A dropped sample's consumed
+  coverage moves to its nearest kept one.
 - Projection: map weights and ledger are re-derived (non-negative, Σ map = 1, Σ ledger = 1 − Σ c).
 """
 from __future__ import annotations
@@ -23,9 +27,9 @@ from scipy.spatial.distance import cdist
 
 from . import cells as _cells
 from .config import D2ocConfig
-from .samples import SampleSet, concat, derive, drop_to, take
+from .samples import SampleSet, concat, derive, drop_to, take, thin_idx
 
-__all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices"]
+__all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices", "nearest_within"]
 
 
 _FULL_MATRIX_MAX_POINTS = 800
@@ -102,14 +106,17 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
         if acc.n == 0:
             acc = peer
             continue
-        dist, near = cKDTree(acc.pos_m).query(peer.pos_m, distance_upper_bound=cfg.dedupe_radius_m)
-        hit = np.isfinite(dist)
+        hit, near = nearest_within(acc.pos_m, peer.pos_m, cfg.dedupe_radius_m)
         if hit.any():
             acc = _unify(acc, peer, np.flatnonzero(hit), near[hit])
         if (~hit).any():
             acc = concat([acc, take(peer, np.flatnonzero(~hit))])
     keep_idx = np.arange(acc.n)
-    if acc.n > cfg.n_samples:
+    excess = acc.n - cfg.n_samples
+    if cfg.merge_thin_excess and 0 < excess <= int(cfg.n_samples * cfg.birth_buffer):
+        # a few over (peers mostly send what we hold): thin as renewal does after births
+        acc, keep_idx = thin_idx(acc, cfg.n_samples)
+    elif excess > 0:
         acc, keep_idx = downsample_idx(acc, cfg.n_samples)
     acc = _rescale_columns(acc, col_target)
     if own.cells is not None and n_own and (keep_idx >= n_own).sum() <= 64:
@@ -120,6 +127,45 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
         remap[keep_idx[is_own]] = np.flatnonzero(is_own)
         acc = replace(acc, cells=_cells.update(own.cells, remap, acc.pos_m, np.flatnonzero(~is_own), cfg))
     return derive(acc, cfg)
+
+
+_BRUTE_FORCE_MAX_PAIRS = 40_000
+"""Up to this many (query, reference) pairs the distances are computed directly, not through a tree."""
+
+
+def nearest_within(ref_m: np.ndarray, query_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each query point: whether a reference point lies closer than ``radius_m``, and the
+    index of the nearest one (meaningless where there is none). The same answer as
+    ``cKDTree(ref_m).query(query_m, distance_upper_bound=radius_m)`` up to exact ties.
+
+    Peers mostly send back samples we hold, at bit-identical positions (they travel as float64),
+    so those are matched on their exact coordinates by one sort and a binary search; only the rest
+    are measured, directly when they are few, else through a k-d tree."""
+    n, m = len(ref_m), len(query_m)
+    hit = np.zeros(m, bool)
+    near = np.zeros(m, np.intp)
+    if n == 0 or m == 0:
+        return hit, near
+    kr = np.ascontiguousarray(ref_m, dtype=np.float64).view(np.complex128).ravel()
+    kq = np.ascontiguousarray(query_m, dtype=np.float64).view(np.complex128).ravel()
+    order = np.argsort(kr, kind="stable")
+    j = np.minimum(np.searchsorted(kr[order], kq), n - 1)
+    same = (kr[order[j]] == kq) & (radius_m > 0)
+    hit[same] = True
+    near[same] = order[j[same]]
+    rest = np.flatnonzero(~same)
+    if len(rest) == 0:
+        return hit, near
+    if len(rest) * n <= _BRUTE_FORCE_MAX_PAIRS:
+        d2 = cdist(np.asarray(query_m, float)[rest], np.asarray(ref_m, float), "sqeuclidean")
+        best = d2.argmin(axis=1)
+        dist = np.sqrt(d2[np.arange(len(rest)), best])
+    else:
+        dist, best = cKDTree(ref_m).query(np.asarray(query_m, float)[rest])
+    ok = dist < radius_m  # strict, as the tree's distance_upper_bound
+    hit[rest[ok]] = True
+    near[rest[ok]] = best[ok]
+    return hit, near
 
 
 def _rescale_columns(s: SampleSet, target: np.ndarray) -> SampleSet:
@@ -134,14 +180,22 @@ def _rescale_columns(s: SampleSet, target: np.ndarray) -> SampleSet:
 def _unify(acc: SampleSet, peer: SampleSet, pi: np.ndarray, ai: np.ndarray) -> SampleSet:
     """Unify peer samples ``pi`` with accumulated samples ``ai`` (several may map to one)."""
     consumed = acc.consumed.copy()
-    np.maximum.at(consumed, ai, peer.consumed[pi])
     last_visit = acc.last_visit_s.copy()
     newer = peer.last_visit_s[pi] > last_visit[ai]
     sigma_v = acc.sigma_v.copy()
     sigma_v[ai[newer]] = peer.sigma_v[pi[newer]]
-    np.maximum.at(last_visit, ai, peer.last_visit_s[pi])
     mu, var, n_obs = acc.mu.copy(), acc.var.copy(), acc.n_obs.copy()
     better = peer.n_obs[pi] > n_obs[ai]  # most-observed wins (idempotent under re-exchange)
+    one_to_one = len(ai) < 2 or bool(np.all(np.diff(np.sort(ai)) > 0))
+    if one_to_one:  # the usual case: plain gathers and scatters
+        consumed[ai] = np.maximum(consumed[ai], peer.consumed[pi])
+        last_visit[ai] = np.maximum(last_visit[ai], peer.last_visit_s[pi])
+        aj, pk = ai[better], pi[better]
+        mu[aj], var[aj], n_obs[aj] = peer.mu[pk], peer.var[pk], peer.n_obs[pk]
+        return replace(acc, consumed=consumed, last_visit_s=last_visit, sigma_v=sigma_v, mu=mu,
+                       var=var, n_obs=n_obs)
+    np.maximum.at(consumed, ai, peer.consumed[pi])
+    np.maximum.at(last_visit, ai, peer.last_visit_s[pi])
     if better.any():
         aj, pk = ai[better], pi[better]
         order = np.lexsort((-peer.n_obs[pk], aj))  # per target, the most-observed peer first

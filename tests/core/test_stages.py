@@ -139,3 +139,113 @@ def test_cell_map_after_merge_equals_a_rebuild():
         m = merge(a, [b, a], cfg)
         full = C.build(m.pos_m, cfg)
         assert np.array_equal(C.areas(m.cells, m.n, cfg), C.areas(full, m.n, cfg))
+
+
+@pytest.mark.parametrize("n_query", [12, 400])  # few off-grid queries: measured directly; many: the tree
+def test_nearest_within_matches_the_tree_query(n_query):
+    from scipy.spatial import cKDTree
+    from onboard.core.stage_c import nearest_within
+    rng = np.random.default_rng(n_query)
+    ref = np.vstack([rng.uniform(0, 200, (298, 2)), [[250.0, 250.0], [300.0, 250.0]]])
+    q = np.vstack([ref[rng.permutation(300)[:150]],  # bit-identical copies (peers echo our samples)
+                   ref[rng.integers(0, 298, n_query)] + rng.uniform(-2.5, 2.5, (n_query, 2)),  # near, not so near
+                   [[252.0, 250.0], [300.0, 248.0]]])  # exactly on the radius: not within
+    hit, near = nearest_within(ref, q, 2.0)
+    dist, idx = cKDTree(ref).query(q, distance_upper_bound=2.0)
+    assert np.array_equal(hit, np.isfinite(dist))
+    assert np.array_equal(near[hit], idx[hit])
+    assert not hit[-2:].any() and hit[:150].all()
+    assert np.array_equal(nearest_within(np.zeros((0, 2)), q, 2.0)[0], np.zeros(len(q), bool))
+
+
+def _unify_reference(acc, peer, pi, ai):
+    """Stage C's unification rule written out sample by sample."""
+    consumed, last, sig = acc.consumed.copy(), acc.last_visit_s.copy(), acc.sigma_v.copy()
+    mu, var, n_obs = acc.mu.copy(), acc.var.copy(), acc.n_obs.copy()
+    best: dict[int, int] = {}
+    for p, a in zip(pi, ai):
+        if peer.last_visit_s[p] > acc.last_visit_s[a]:
+            sig[a] = peer.sigma_v[p]  # the last such peer sample in order wins
+        consumed[a] = np.maximum(consumed[a], peer.consumed[p])
+        last[a] = max(last[a], peer.last_visit_s[p])
+        if peer.n_obs[p] > acc.n_obs[a] and (a not in best or peer.n_obs[p] > peer.n_obs[best[a]]):
+            best[a] = p
+    for a, p in best.items():
+        mu[a], var[a], n_obs[a] = peer.mu[p], peer.var[p], peer.n_obs[p]
+    return consumed, last, sig, mu, var, n_obs
+
+
+@pytest.mark.parametrize("repeated_targets", [False, True])  # the gather path and the ufunc.at path
+def test_unify_follows_the_rule_sample_by_sample(repeated_targets):
+    from onboard.core.stage_c import _unify
+    rng = np.random.default_rng(3 + repeated_targets)
+    a = from_prior(rng.uniform(0, 200, (60, 2)), rng.random(60), CFG)
+    b = from_prior(rng.uniform(0, 200, (40, 2)), rng.random(40), CFG)
+    a = replace(a, n_obs=rng.integers(0, 5, 60), last_visit_s=rng.uniform(-1, 50, 60),
+                consumed=rng.uniform(0, 1e-3, (60, 2)), sigma_v=rng.random(60))
+    b = replace(b, n_obs=rng.integers(0, 5, 40), last_visit_s=rng.uniform(-1, 50, 40),
+                consumed=rng.uniform(0, 1e-3, (40, 2)), sigma_v=rng.random(40), mu=rng.random(40) * 9)
+    pi = np.arange(40)
+    ai = rng.integers(0, 20, 40) if repeated_targets else rng.permutation(60)[:40]
+    m = _unify(a, b, pi, ai)
+    want = _unify_reference(a, b, pi, ai)
+    for got, exp in zip((m.consumed, m.last_visit_s, m.sigma_v, m.mu, m.var, m.n_obs), want):
+        assert np.array_equal(got, exp)
+
+
+def test_merge_a_few_over_thins_the_closest_pairs_and_keeps_the_better_observed():
+    cfg = D2ocConfig(n_agents=2, n_samples=100)
+    g = np.stack(np.meshgrid(np.arange(10) * 20.0 + 10, np.arange(10) * 20.0 + 10), -1).reshape(-1, 2)
+    a = replace(from_prior(g, np.ones(100), cfg), n_obs=np.ones(100, np.int64))
+    # the peer brings five measured samples 2.5 m from five of ours (not the same sample: > 2 m)
+    near = g[[3, 17, 42, 66, 90]] + [2.5, 0.0]
+    b = replace(from_prior(near, np.ones(5), cfg), n_obs=np.full(5, 7, np.int64))
+    m = merge(a, [b], cfg)
+    assert m.n == 100
+    for p in near:  # each close pair lost its less-observed member: ours, not the peer's
+        assert np.min(np.hypot(*(m.pos_m - p).T)) == 0.0
+    assert not any(np.any(np.all(m.pos_m == q, axis=1)) for q in g[[3, 17, 42, 66, 90]])
+    check_invariants(m, cfg)
+
+
+def _thin_reference(s, k):
+    """``samples.thin_idx`` as it was written first: every round measures every sample's nearest
+    neighbour with a k-d tree."""
+    from scipy.spatial import cKDTree
+    alive = np.ones(s.n, bool)
+    excess = s.n - k
+    while excess > 0:
+        idx = np.flatnonzero(alive)
+        d, nb = cKDTree(s.pos_m[idx]).query(s.pos_m[idx], k=2)
+        removed_any = False
+        for o in np.argsort(d[:, 1], kind="stable"):
+            a, b = idx[o], idx[nb[o, 1]]
+            if not (alive[a] and alive[b]):
+                continue
+            alive[a if (s.n_obs[a], s.mu[a]) < (s.n_obs[b], s.mu[b]) else b] = False
+            excess -= 1
+            removed_any = True
+            if excess == 0:
+                break
+        if not removed_any:
+            break
+    return np.flatnonzero(alive)
+
+
+@pytest.mark.parametrize("spacing_m, n, k", [(None, 330, 300),  # random, close pairs aplenty
+                                             (None, 306, 300),
+                                             (None, 500, 300),  # many rounds
+                                             (20.0, 104, 100),  # a lattice: no pair within 6 m
+                                             (7.0, 130, 90)])  # pairs found, but too few
+def test_thinning_keeps_what_measuring_every_sample_keeps(spacing_m, n, k):
+    from onboard.core.samples import thin_idx
+    rng = np.random.default_rng(n + k)
+    if spacing_m is None:
+        pts = rng.uniform(0, 200, (n, 2))
+    else:
+        g = np.stack(np.meshgrid(np.arange(10), np.arange(10)), -1).reshape(-1, 2) * spacing_m + 5.0
+        pts = np.vstack([g, g[: n - 100] + rng.uniform(-0.3, 0.3, (n - 100, 2)) * spacing_m])
+    s = replace(from_prior(pts, rng.random(n), CFG), n_obs=rng.integers(0, 4, n))
+    kept_s, kept = thin_idx(s, k)
+    assert np.array_equal(kept, _thin_reference(s, k))
+    assert kept_s.n == k

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from experiments import fields as F
-from experiments.compare import main
+from experiments.compare import CompareError, main
 from sim_vehicle.world import WorldError
 from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
 
@@ -219,4 +219,23 @@ def test_options_reach_every_mission_and_bad_json_is_one_line(tmp_path, capsys):
             main(args + ["--out", str(tmp_path / "c"), "--options", bad])
         assert e.value.code == 2
         assert "--options" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
+
+
+def test_d2oc_fields_reach_every_mission_and_bad_ones_are_one_line(tmp_path):
+    """--d2oc sets D2ocConfig fields of every mission (N_s here changes the flight, and the table
+    says what ran); an unknown field, a wrong type or an invalid value stops before any run."""
+    args = ["--fields", "compact", "--methods", "d2oc", "--seeds", "1", "--steps", "40", "--agents", "2",
+            "--eval-every", "40", "--final-cell", "4", "--workers", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--d2oc", '{"n_samples": 120, "merge_thin_excess": false}']) == 0
+    ra, rb = _rows(tmp_path / "a" / "results.csv"), _rows(tmp_path / "b" / "results.csv")
+    assert ra[0]["w2_map_final"] != rb[0]["w2_map_final"] and not rb[0]["error"]
+    assert '"merge_thin_excess": false' in (tmp_path / "b" / "table.md").read_text()
+    for bad, says in (('{"n_sample": 120}', "no D2ocConfig field n_sample"),
+                      ('{"merge_thin_excess": 1}', "must be of type bool"),
+                      ('{"n_samples": 2.5}', "must be of type int"),
+                      ('{"n_samples": -3}', "n_samples must be positive")):
+        with pytest.raises(CompareError, match=says):
+            main(args + ["--out", str(tmp_path / "c"), "--d2oc", bad])
     assert not (tmp_path / "c").exists()

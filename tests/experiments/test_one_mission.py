@@ -41,8 +41,13 @@ def scenario():
 
 @pytest.mark.parametrize("method", sorted(RECORDED))
 def test_short_mission_gives_the_recorded_figures(method, scenario):
-    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
-                                  final_cell_m=4.0), scenario)
+    """With the paper's Stage C downsampling (farthest-point on every merge), as when these were
+    recorded: the merge's exact-position matching and its one-to-one unification (session 10)
+    change no bit."""
+    from dataclasses import replace
+    from onboard.core import D2ocConfig
+    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75, final_cell_m=4.0,
+                                  d2oc=replace(D2ocConfig(), merge_thin_excess=False)), scenario)
     want = RECORDED[method]
     pts = np.vstack([p for p, _ in r.maps])
     w = np.concatenate([w for _, w in r.maps])
@@ -53,6 +58,32 @@ def test_short_mission_gives_the_recorded_figures(method, scenario):
     for k, v in want.items():
         assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
     assert r.step_errors == 0
+
+
+# the same missions with today's default Stage C (a merge a few samples over N_s thins its closest
+# pairs: ``D2ocConfig.merge_thin_excess``), recorded when it became the default (session 10)
+RECORDED_THIN = {
+    "d2oc": dict(w2_map_final=32.27366764251617, w2_coverage_final=79.10659398971136,
+        w2_map_series=[35.320261139759104, 34.72591861881919, 32.27366764251617],
+        map_moment=[550.8280003535085, 489.5886503594261], traj_sum=102602.4306537116),
+    "d2oc-ai": dict(w2_map_final=31.195884128551086, w2_coverage_final=80.93150572235918,
+        w2_map_series=[35.320261139759104, 29.695246751707078, 31.195884128551086],
+        map_moment=[533.3265354523965, 522.4116885659148], traj_sum=99338.95036266466),
+}
+
+
+@pytest.mark.parametrize("method", sorted(RECORDED_THIN))
+def test_short_mission_with_the_default_merge_gives_its_recorded_figures(method, scenario):
+    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
+                                  final_cell_m=4.0), scenario)
+    pts = np.vstack([p for p, _ in r.maps])
+    w = np.concatenate([w for _, w in r.maps])
+    got = dict(w2_map_final=r.w2_map_final, w2_coverage_final=r.w2_coverage_final,
+               w2_map_series=r.w2_map_series,
+               map_moment=[float((pts[:, 0] * w).sum()), float((pts[:, 1] * w).sum())],
+               traj_sum=float(r.trajectories_m.sum()))
+    for k, v in RECORDED_THIN[method].items():
+        assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
 
 
 class _Broken:
