@@ -120,12 +120,18 @@ def _pieces(repeats: int) -> dict[str, float]:
     from onboard.core import (D2ocConfig, Readings, coverage_update, derive, from_prior, merge,
                               renew, select_samples, support_areas)
     cfg = D2ocConfig()
+    fps_cfg = replace(cfg, merge_thin_excess=False)
     rng = np.random.default_rng(0)
     s = from_prior(rng.uniform(0, 200, (300, 2)), rng.random(300), cfg)
     peer = from_prior(rng.uniform(0, 200, (300, 2)), rng.random(300), cfg)
     pos = np.array([100.0, 100.0])
     fr = Readings(pos + rng.uniform(-7, 7, (16, 2)), rng.random(16) * 1e-4)
     phi = s.mu + s.belief_var(cfg)
+    # what a peer sends inside a mission: mostly our own samples back (bit-identical positions,
+    # newer statistics) and a few of its own
+    from onboard.core.samples import concat, take
+    echo = concat([take(s, np.arange(294)), take(peer, np.arange(12))])
+    echo = replace(echo, n_obs=echo.n_obs + 1)
     cases = {
         "renewal (16 readings)": lambda: renew(s, fr, pos, 1.0, 1, cfg),
         "support areas": lambda: support_areas(s.pos_m, cfg),
@@ -133,6 +139,8 @@ def _pieces(repeats: int) -> dict[str, float]:
         "stage A selection": lambda: select_samples(s.pos_m, pos, phi, s.ledger, cfg.mass_budget, cfg),
         "stage B": lambda: coverage_update(s, pos, s.var, 1, cfg),
         "stage C merge (1 peer)": lambda: merge(s, [peer], cfg),
+        "stage C merge (1 echoing peer)": lambda: merge(s, [echo], cfg),
+        "  the same, farthest-point": lambda: merge(s, [echo], fps_cfg),
     }
     out = {}
     for name, f in cases.items():

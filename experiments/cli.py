@@ -114,7 +114,7 @@ def cmd_paper(argv: list[str]) -> int:
     from .runio import write_result
     series, results = {}, {}
     for m in methods:
-        mc = mission_config(a, m)  # the paper's Stage C: farthest-point downsampling on every merge
+        mc = mission_config(a, m)  # the paper's Stage C (farthest-point on every merge), whatever the default
         mc = replace(mc, d2oc=replace(mc.d2oc, merge_thin_excess=False))
         r = run_mission(mc, sc, progress=True)
         write_result(out / m, r, sc, a.field, a.prior)

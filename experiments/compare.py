@@ -61,7 +61,7 @@ def make_tasks(fields: list[str], methods: list[str], seeds: list[int], steps: i
     """Seed-major order, so a sweep cut short still holds every method and field for the first
     seeds; the final maps are kept for the first seed only (figures). ``options``: every
     mission's ``MissionConfig.options`` (e.g. ``{"kernel": {"virtual_peak_ratio": 0.25}}``);
-    ``d2oc``: ``D2ocConfig`` fields for every mission (e.g. ``{"merge_thin_excess": false}``)."""
+    ``d2oc``: ``D2ocConfig`` fields for every mission (e.g. ``{"merge_thin_excess": true}``)."""
     return [dict(field=f, method=m, seed=s, steps=steps, agents=agents, eval_every=eval_every,
                  final_cell_m=final_cell_m, keep_map=(s == seeds[0]), options=dict(options or {}),
                  d2oc=dict(d2oc or {}))
@@ -396,7 +396,7 @@ def _parser() -> argparse.ArgumentParser:
                         "'{\"kernel\": {\"virtual_peak_ratio\": 0.25}}' (a method ignores the keys it does not read)")
     p.add_argument("--d2oc", type=_json_object, default={}, metavar="JSON",
                    help="onboard.core.D2ocConfig fields for every mission, e.g. "
-                        "'{\"merge_thin_excess\": false}' (the paper's Stage C downsampling)")
+                        "'{\"merge_thin_excess\": true}' (Stage C thins a small excess)")
     return p
 
 

@@ -70,10 +70,11 @@ class D2ocConfig:
     """Births may exceed N_s by this fraction before the set is thinned back to N_s."""
     merge_period_steps: int = 5
     """Stage C runs every this many steps (peers publish at the same period)."""
-    merge_thin_excess: bool = True
-    """Stage C: a merged set at most ``birth_buffer`` · N_s over N_s is thinned by its closest pairs
-    (as after births); a larger excess, or every excess when False (the paper's rule, which
-    ``experiments paper`` keeps), gets farthest-point downsampling."""
+    merge_thin_excess: bool = False
+    """Stage C: when True, a merged set at most ``birth_buffer`` · N_s over N_s is thinned by its
+    closest pairs (as after births; cheaper) and only a larger excess gets farthest-point
+    downsampling. False (the paper's rule, the default: on tuning seeds 100-101 thinning mapped
+    worse with d2oc-ai, docs/COMPARISON.md "Session 10"): farthest-point on every merge."""
     min_distance_m: float = 0.5
     """Distance floor in the score φ/‖p−q‖ (avoids division by zero)."""
 

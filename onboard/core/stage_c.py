@@ -9,12 +9,11 @@
   largest total any of the merged sets reports for it (so no coverage is counted twice);
   ``last_visit_s`` is the latest; ``sigma_v`` comes
   from the most recently visited member.
-- Downsampling: a set at most ``birth_buffer`` · N_s over N_s (the usual case: peers mostly send
-  back what we hold) is thinned by its closest pairs, the less-observed member going
-  (``samples.thin_idx``, as after births; ``merge_thin_excess``); a larger excess, or any with
-  ``merge_thin_excess`` off (the paper's rule), gets farthest-point selection (seeded at the
-  sample of largest map mass) to N_s spatially diverse samples. A dropped sample's consumed
-  coverage moves to its nearest kept one.
+- Downsampling: farthest-point selection (seeded at the sample of largest map mass) keeps N_s
+  spatially diverse samples (the paper's rule). With ``merge_thin_excess`` (off by default) a set
+  at most ``birth_buffer`` · N_s over N_s (the usual case: peers mostly send back what we hold)
+  is thinned by its closest pairs instead, the less-observed member going (``samples.thin_idx``,
+  as after births). A dropped sample's consumed coverage moves to its nearest kept one.
 - Projection: map weights and ledger are re-derived (non-negative, Σ map = 1, Σ ledger = 1 − Σ c).
 """
 from __future__ import annotations
@@ -114,7 +113,7 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
     keep_idx = np.arange(acc.n)
     excess = acc.n - cfg.n_samples
     if cfg.merge_thin_excess and 0 < excess <= int(cfg.n_samples * cfg.birth_buffer):
-        # a few over (peers mostly send what we hold): thin as renewal does after births
+        # a few over (peers mostly send back what we hold): thin as renewal does after births
         acc, keep_idx = thin_idx(acc, cfg.n_samples)
     elif excess > 0:
         acc, keep_idx = downsample_idx(acc, cfg.n_samples)

@@ -194,7 +194,7 @@ def test_unify_follows_the_rule_sample_by_sample(repeated_targets):
 
 
 def test_merge_a_few_over_thins_the_closest_pairs_and_keeps_the_better_observed():
-    cfg = D2ocConfig(n_agents=2, n_samples=100)
+    cfg = D2ocConfig(n_agents=2, n_samples=100, merge_thin_excess=True)
     g = np.stack(np.meshgrid(np.arange(10) * 20.0 + 10, np.arange(10) * 20.0 + 10), -1).reshape(-1, 2)
     a = replace(from_prior(g, np.ones(100), cfg), n_obs=np.ones(100, np.int64))
     # the peer brings five measured samples 2.5 m from five of ours (not the same sample: > 2 m)

@@ -228,10 +228,10 @@ def test_d2oc_fields_reach_every_mission_and_bad_ones_are_one_line(tmp_path):
     args = ["--fields", "compact", "--methods", "d2oc", "--seeds", "1", "--steps", "40", "--agents", "2",
             "--eval-every", "40", "--final-cell", "4", "--workers", "1", "--no-progress"]
     assert main(args + ["--out", str(tmp_path / "a")]) == 0
-    assert main(args + ["--out", str(tmp_path / "b"), "--d2oc", '{"n_samples": 120, "merge_thin_excess": false}']) == 0
+    assert main(args + ["--out", str(tmp_path / "b"), "--d2oc", '{"n_samples": 120, "merge_thin_excess": true}']) == 0
     ra, rb = _rows(tmp_path / "a" / "results.csv"), _rows(tmp_path / "b" / "results.csv")
     assert ra[0]["w2_map_final"] != rb[0]["w2_map_final"] and not rb[0]["error"]
-    assert '"merge_thin_excess": false' in (tmp_path / "b" / "table.md").read_text()
+    assert '"merge_thin_excess": true' in (tmp_path / "b" / "table.md").read_text()
     for bad, says in (('{"n_sample": 120}', "no D2ocConfig field n_sample"),
                       ('{"merge_thin_excess": 1}', "must be of type bool"),
                       ('{"n_samples": 2.5}', "must be of type int"),

@@ -41,13 +41,10 @@ def scenario():
 
 @pytest.mark.parametrize("method", sorted(RECORDED))
 def test_short_mission_gives_the_recorded_figures(method, scenario):
-    """With the paper's Stage C downsampling (farthest-point on every merge), as when these were
-    recorded: the merge's exact-position matching and its one-to-one unification (session 10)
-    change no bit."""
-    from dataclasses import replace
-    from onboard.core import D2ocConfig
-    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75, final_cell_m=4.0,
-                                  d2oc=replace(D2ocConfig(), merge_thin_excess=False)), scenario)
+    """The merge's exact-position matching and its one-to-one unification (session 10) change no
+    bit of these."""
+    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
+                                  final_cell_m=4.0), scenario)
     want = RECORDED[method]
     pts = np.vstack([p for p, _ in r.maps])
     w = np.concatenate([w for _, w in r.maps])
@@ -60,8 +57,8 @@ def test_short_mission_gives_the_recorded_figures(method, scenario):
     assert r.step_errors == 0
 
 
-# the same missions with today's default Stage C (a merge a few samples over N_s thins its closest
-# pairs: ``D2ocConfig.merge_thin_excess``), recorded when it became the default (session 10)
+# the same missions with the cheaper Stage C option (a merge a few samples over N_s thins its
+# closest pairs: ``D2ocConfig.merge_thin_excess``), recorded when it was written (session 10)
 RECORDED_THIN = {
     "d2oc": dict(w2_map_final=32.27366764251617, w2_coverage_final=79.10659398971136,
         w2_map_series=[35.320261139759104, 34.72591861881919, 32.27366764251617],
@@ -73,9 +70,11 @@ RECORDED_THIN = {
 
 
 @pytest.mark.parametrize("method", sorted(RECORDED_THIN))
-def test_short_mission_with_the_default_merge_gives_its_recorded_figures(method, scenario):
-    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
-                                  final_cell_m=4.0), scenario)
+def test_short_mission_with_the_thinning_merge_gives_its_recorded_figures(method, scenario):
+    from dataclasses import replace
+    from onboard.core import D2ocConfig
+    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75, final_cell_m=4.0,
+                                  d2oc=replace(D2ocConfig(), merge_thin_excess=True)), scenario)
     pts = np.vstack([p for p, _ in r.maps])
     w = np.concatenate([w for _, w in r.maps])
     got = dict(w2_map_final=r.w2_map_final, w2_coverage_final=r.w2_coverage_final,
