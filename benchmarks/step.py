@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     pieces = _pieces(200)
     print("isolated pieces (median of 200):")
     for k, v in pieces.items():
-        print(f"  {k:28s} {v * 1e3:8.3f} ms")
+        print(f"  {k:32s} {v * 1e3:8.3f} ms")
     t, t_bytes = _step_times(min(a.steps, 1500), 0)
     print(f"full agent step inside a mission (median of {len(t['all'])}):")
     for k in ("all", "no_merge", "with_merge"):

@@ -49,26 +49,39 @@ class _Snapshots:
             return
         cfg, r = self.cfg, self.rows
         for m in team.missions:
-            s, a = m.samples, m.agent
+            a = m.agent
+            # the kernel drive's points as its MLPs read them, else the agent's sample set
+            s = m.policy.drive_view(cfg) if hasattr(m.policy, "drive_view") else m.samples
+            if s is None:
+                continue
             keep = self.sub.random(s.n) < self.row_frac
             r["x"].append(sample_features(s, a.pos_m, a.t_s, cfg)[keep])
             r["y"].append(self.sc.field.value_at(s.pos_m[keep]) / cfg.uniform_density)
             r["mu_emp"].append(s.mu[keep])
-            r["var_emp"].append(s.belief_var(cfg)[keep])
+            # the kernel view's var is already the variance of its mean
+            r["var_emp"].append((s.var if s is not m.samples else s.belief_var(cfg))[keep])
             r["n_obs"].append(s.n_obs[keep])
 
     def data(self) -> dict:
         return {k: (np.vstack(v) if k == "x" else np.concatenate(v)) for k, v in self.rows.items()}
 
 
-def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: float) -> dict:
+VIEWS = {"samples": ("d2oc", "d2oc-adaptive"), "kernel": ("d2oc-kernel", "d2oc-ai-kernel")}
+"""The map MeanVar learns to read → (method without, with MLP-AdaptiveStd) of the missions that
+give the rows. ``kernel``: the kernel drive's points (``KernelD2ocPolicy.drive_view``); its
+``d2oc-ai-kernel`` flies AdaptiveStd only (MeanVar is off there by default)."""
+
+
+def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: float,
+            view: str = "samples") -> dict:
     """One synthetic mission of the in-process harness → feature rows, targets and the empirical
-    baselines. ``adaptive``: the agents fly with MLP-AdaptiveStd only (``d2oc-adaptive``)."""
+    baselines. ``adaptive``: the agents fly with MLP-AdaptiveStd only (``d2oc-adaptive``, or
+    ``d2oc-ai-kernel`` for the kernel view)."""
     configure_torch()
     sc = generated_scenario(seed)
     cfg = D2ocConfig()
     snaps = _Snapshots(sc, cfg, seed, snap_every, row_frac)
-    mc = MissionConfig(method="d2oc-adaptive" if adaptive else "d2oc", n_agents=cfg.n_agents,
+    mc = MissionConfig(method=VIEWS[view][int(adaptive)], n_agents=cfg.n_agents,
                        steps=steps, seed=seed, evaluate=False, d2oc=cfg)
     run_mission(mc, sc, observer=snaps)
     return snaps.data()
@@ -78,8 +91,9 @@ def _collect_args(a):
     return collect(*a)
 
 
-def gather(seeds: list[int], steps: int, snap_every: int, row_frac: float, workers: int) -> dict:
-    jobs = [(s, steps, snap_every, bool(i % 2), row_frac) for i, s in enumerate(seeds)]
+def gather(seeds: list[int], steps: int, snap_every: int, row_frac: float, workers: int,
+           view: str = "samples") -> dict:
+    jobs = [(s, steps, snap_every, bool(i % 2), row_frac, view) for i, s in enumerate(seeds)]
     parts = []
     t0 = time.perf_counter()
     if workers > 1:
@@ -174,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=25)
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--view", choices=sorted(VIEWS), default="samples",
+                    help="the map MeanVar reads: the paper's sample set (default) or the kernel "
+                         "drive's points (for d2oc-ai-kernel's kernel_meanvar option)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if a.missions < 1 or a.eval_missions < 1 or a.steps < a.snap_every or a.snap_every < 1:
@@ -187,9 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         t0 = time.perf_counter()
         print(f"collecting {a.missions} training missions ...", flush=True)
-        tr = gather(train_seeds, a.steps, a.snap_every, a.row_frac, a.workers)
+        tr = gather(train_seeds, a.steps, a.snap_every, a.row_frac, a.workers, a.view)
         print(f"collecting {a.eval_missions} held-out missions ...", flush=True)
-        ho = gather(eval_seeds, a.steps, a.snap_every, a.row_frac, a.workers)
+        ho = gather(eval_seeds, a.steps, a.snap_every, a.row_frac, a.workers, a.view)
         print(f"training on {len(tr['y'])} rows ...", flush=True)
         layers = fit(tr["x"], tr["y"], a.seed, a.epochs)
         cmd = "python -m experiments.train_meanvar " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -197,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         ev = evaluate(w, ho)
         meta = {"train_command": cmd, "train_field_seeds": train_seeds, "heldout_field_seeds": eval_seeds,
                 "steps": a.steps, "snap_every": a.snap_every, "train_rows": int(len(tr["y"])),
+                "view": a.view, "methods": list(VIEWS[a.view]),
                 "epochs": a.epochs, "training_seed": a.seed, "heldout": ev,
                 "generator": "experiments.ai_methods.generated_scenario",
                 "train_s": round(time.perf_counter() - t0, 1)}

@@ -170,11 +170,7 @@ class KernelD2ocPolicy(Policy):
         km = estimate(st, self._prior, self.kcfg)
         loss = None
         if self.virtual is not None:
-            g = self._g
-            labels = self._labels if self._labels is not None else cKDTree(self._points).query(g.centres)[1]
-            cnt = np.bincount(labels, minlength=len(self._points))
-            view = point_view(self._points, km, st.omega, self._last_read_s, g, cfg, self._sigma_v_rel,
-                              area_m2=np.maximum(cnt, 0.25) * g.cell_area_m2)
+            view, labels = self._view(km, st, cfg)
             av = AgentView(agent.sysid, agent.pos_m, agent.vel_m_s, agent.t_s, agent.step)
             if self.meanvar_prior:
                 # MLP-MeanVar's μ of each unread point becomes the prior value of its cells
@@ -196,6 +192,25 @@ class KernelD2ocPolicy(Policy):
         self._labels = r.labels
         self._points = r.points_m
         return Move(r.cmd_vel_m_s, r.agent, r.samples, RenewalStats(), loss, len(taken), tuple(taken))
+
+    def _view(self, km, st: KernelStats, cfg: D2ocConfig) -> tuple[SampleSet, np.ndarray]:
+        """The drive points as the MLPs see them (``kernel_drive.point_view``) and the partition of
+        the cells under them."""
+        g = self._g
+        labels = self._labels if self._labels is not None else cKDTree(self._points).query(g.centres)[1]
+        cnt = np.bincount(labels, minlength=len(self._points))
+        view = point_view(self._points, km, st.omega, self._last_read_s, g, cfg, self._sigma_v_rel,
+                          area_m2=np.maximum(cnt, 0.25) * g.cell_area_m2)
+        return view, labels
+
+    def drive_view(self, cfg: D2ocConfig) -> SampleSet | None:
+        """The MLPs' view of the drive points now, on the map blended with the prior map (what
+        MLP-MeanVar reads when it flies here; ``experiments.train_meanvar --view kernel`` trains on
+        it). None before the first step."""
+        if self._g is None:
+            return None
+        st, _ = self.team_stats()
+        return self._view(estimate(st, self._prior, self.kcfg), st, cfg)[0]
 
     def map(self, samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
         if self._g is None:

@@ -43,3 +43,18 @@ def test_train_cli_rejects_bad_arguments(tmp_path, capsys):
     assert "error:" in capsys.readouterr().err
     assert train_main(["--out", str(tmp_path / "w.npz"), "--seed0", "5000"]) == 2
     assert not (tmp_path / "w.npz").exists()
+
+
+def test_train_cli_on_the_kernel_view_writes_what_it_trained_on(tmp_path):
+    """``--view kernel``: rows from the kernel drive's points (``KernelD2ocPolicy.drive_view``) in
+    d2oc-kernel / d2oc-ai-kernel missions; the weights file says so."""
+    from onboard.mlp import load_weights
+    from experiments.train_meanvar import collect
+    d = collect(5001, 20, 20, False, 1.0, view="kernel")
+    assert d["x"].shape == (5 * 300, d["x"].shape[1]) and len(d["y"]) == 1500  # 5 agents x N_s
+    assert (d["n_obs"] == 0).any() and (d["n_obs"] > 0).any()  # unread points and read ones
+    out = tmp_path / "k.npz"
+    assert train_main(["--out", str(out), "--view", "kernel", "--missions", "1", "--eval-missions", "1",
+                       "--steps", "20", "--snap-every", "20", "--epochs", "1", "--workers", "1"]) == 0
+    meta = load_weights(out).meta
+    assert meta["view"] == "kernel" and meta["methods"] == ["d2oc-kernel", "d2oc-ai-kernel"]
