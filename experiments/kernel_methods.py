@@ -3,20 +3,22 @@
 - ``d2oc-kernel``: every agent flies ``onboard.kernel_policy.KernelD2ocPolicy`` (kernel map of its
   own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP);
 - ``d2oc-ai-kernel``: the same with MLP-AdaptiveStd giving the drive's points their virtual std
-  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it); MLP-MeanVar as
-  the blend's prior value of unread points' cells is the option ``kernel_meanvar``.
+  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it) and MLP-MeanVar
+  as the blend's prior value of unread points' cells (option ``kernel_meanvar``, on).
 
 Options (``MissionConfig.options``): ``kernel`` (dict of :class:`onboard.core.kernel.KernelConfig`
 fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields),
 ``adaptive`` (d2oc-ai-kernel: dict of :class:`onboard.mlp.AdaptiveStdConfig` fields over the kernel
-drive's defaults), ``kernel_meanvar`` (True: MLP-MeanVar's μ of unread points as the blend's prior
-value, off by default: docs/COMPARISON.md, "Session 8"), ``mlp_weights`` (its weights file).
+drive's defaults), ``kernel_meanvar`` (MLP-MeanVar's μ of unread points as the blend's prior
+value; default ``onboard.estimators.KERNEL_MEANVAR``, on since session 10), ``mlp_weights`` (its
+weights file; default the shipped kernel-view file).
 The summary's extras carry ``kernel_bytes_sent`` and ``kernel_msgs_sent`` per agent. The kernel
 message is the agent's only exchange message (no sample set goes out).
 """
 from __future__ import annotations
 
 from onboard.core.kernel import KernelConfig
+from onboard.estimators import KERNEL_MEANVAR
 from onboard.kernel_policy import KernelD2ocPolicy, KernelExchangeConfig
 
 from .team import MissionContext, TeamPlan, register, typed_options
@@ -37,7 +39,7 @@ def kernel_plan(ctx: MissionContext, ai: bool = False) -> TeamPlan:
         from onboard.estimators import kernel_virtual
         from onboard.mlp import AdaptiveStdConfig
         typed_options(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
-    mv = bool(ctx.options.get("kernel_meanvar", False))
+    mv = bool(ctx.options.get("kernel_meanvar", KERNEL_MEANVAR))
     weights = ctx.options.get("mlp_weights")
     pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts, weights, mv) if ai else None)
             for i in range(len(ctx.start_positions_m))]

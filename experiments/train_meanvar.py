@@ -69,7 +69,8 @@ class _Snapshots:
 VIEWS = {"samples": ("d2oc", "d2oc-adaptive"), "kernel": ("d2oc-kernel", "d2oc-ai-kernel")}
 """The map MeanVar learns to read → (method without, with MLP-AdaptiveStd) of the missions that
 give the rows. ``kernel``: the kernel drive's points (``KernelD2ocPolicy.drive_view``); its
-``d2oc-ai-kernel`` flies AdaptiveStd only (MeanVar is off there by default)."""
+``d2oc-ai-kernel`` flies AdaptiveStd only here (``kernel_meanvar`` off: the rows must not
+depend on the weights being trained)."""
 
 
 def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: float,
@@ -82,7 +83,8 @@ def collect(seed: int, steps: int, snap_every: int, adaptive: bool, row_frac: fl
     cfg = D2ocConfig()
     snaps = _Snapshots(sc, cfg, seed, snap_every, row_frac)
     mc = MissionConfig(method=VIEWS[view][int(adaptive)], n_agents=cfg.n_agents,
-                       steps=steps, seed=seed, evaluate=False, d2oc=cfg)
+                       steps=steps, seed=seed, evaluate=False, d2oc=cfg,
+                       options={"kernel_meanvar": False} if view == "kernel" else {})
     run_mission(mc, sc, observer=snaps)
     return snaps.data()
 

@@ -3,8 +3,8 @@
 - ``--estimator samples`` (the paper's sample map): MLP-MeanVar + MLP-AdaptiveStd (d2oc-ai), or
   the empirical statistics with ``--no-ai`` (d2oc).
 - ``--estimator kernel`` (the kernel map; its policy, ``onboard.kernel_policy``, keeps its own
-  statistics): MLP-AdaptiveStd on the drive's points (d2oc-ai-kernel, :func:`kernel_virtual`;
-  MLP-MeanVar as the blend's prior value is an option, off: it flew worse on tuning seeds), or no
+  statistics): MLP-AdaptiveStd on the drive's points and MLP-MeanVar, trained on those points, as
+  the blend's prior value of unread points' cells (d2oc-ai-kernel, :func:`kernel_virtual`), or no
   MLP with ``--no-ai`` (d2oc-kernel).
 """
 from __future__ import annotations
@@ -14,7 +14,8 @@ from pathlib import Path
 
 from .core import EmpiricalEstimator, Estimator
 
-__all__ = ["make_estimator", "kernel_virtual", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP"]
+__all__ = ["make_estimator", "kernel_virtual", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP",
+           "KERNEL_MEANVAR"]
 
 from .errors import AgentConfigError
 
@@ -30,39 +31,45 @@ KERNEL_GROWTH_PER_STEP = 0.4 / 80.0
 saturate)."""
 
 
+KERNEL_MEANVAR = True
+"""d2oc-ai-kernel flies MLP-MeanVar (the kernel-view weights) as the blend's prior value of unread
+points' cells. Flown on tuning seeds 100-101 (six fields) it beat AdaptiveStd alone on 8 of 12
+missions, mean team-map W2 3.06 against 3.43 m (docs/COMPARISON.md, "Session 10"); the
+sample-map weights had lost there on 7 of 10 (session 8)."""
+
+
 def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
-                   weights: Path | None = None, meanvar: bool = False):
+                   weights: Path | None = None, meanvar: bool = KERNEL_MEANVAR):
     """The MLPs of the kernel drive (``d2oc-ai-kernel``): MLP-AdaptiveStd (torch generator seeded
     from [seed, 7, sysid] as the sample map's; ``adaptive_options`` override
     ``onboard.mlp.AdaptiveStdConfig`` fields, defaults σ_max and g in units of the bound) and,
-    with ``meanvar``, MLP-MeanVar (``weights``, default the shipped file) as the blend's prior
-    value of unread points' cells. Off by default: flown on tuning seeds 100-101 it mapped worse
-    than AdaptiveStd alone on 7 of 10 missions (docs/COMPARISON.md, "Session 8")."""
+    with ``meanvar`` (:data:`KERNEL_MEANVAR`), MLP-MeanVar (``weights``, default the shipped
+    kernel-view file ``onboard.mlp.default_kernel_weights_path``) as the blend's prior value of
+    unread points' cells."""
     from onboard import mlp
     opts = {"sigma_max": KERNEL_SIGMA_MAX, "growth_per_step": KERNEL_GROWTH_PER_STEP, **(adaptive_options or {})}
-    w = mlp.load_weights(weights or mlp.default_weights_path()) if meanvar else None
+    w = mlp.load_weights(weights or mlp.default_kernel_weights_path()) if meanvar else None
     return mlp.AiEstimator([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(**opts), meanvar=meanvar)
 
 
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
                    estimator: str = "samples") -> tuple[Estimator, str]:
-    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd on
-    the kernel drive (:func:`kernel_virtual`; MeanVar off, so ``weights`` is not used), or 'd2oc-kernel' with
-    ``--no-ai`` or without the AI module (the empirical estimator returned is unused by the
-    kernel policy; torch is never imported). ``--no-ai`` or a missing AI module gives
+    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd and
+    MLP-MeanVar on the kernel drive (:func:`kernel_virtual`; ``weights`` default the shipped
+    kernel-view file), or 'd2oc-kernel' with ``--no-ai`` or without the AI module (the empirical
+    estimator returned is unused by the kernel policy; torch is never imported). ``--no-ai`` or a missing AI module gives
     EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as
     the in-process harness builds it (``experiments.ai_methods``: torch generator seeded from
     [seed, 7, sysid])."""
     if estimator == "kernel":
-        if weights is not None:
-            log.warning("agent %d: --estimator kernel flies MLP-AdaptiveStd only (MeanVar is off on "
-                        "the kernel map); --mlp-weights is not used", sysid)
         if no_ai:
             return EmpiricalEstimator(), "d2oc-kernel"
         try:
-            return kernel_virtual(seed, sysid), "d2oc-ai-kernel"
+            return kernel_virtual(seed, sysid, weights=weights), "d2oc-ai-kernel"
         except (OSError, ValueError, ImportError) as exc:
-            log.warning("agent %d: cannot build MLP-AdaptiveStd (%s); flying d2oc-kernel", sysid, exc)
+            if weights is not None:    # asked for by name: a bad file is the operator's error
+                raise AgentConfigError(f"--mlp-weights {weights}: {exc}") from exc
+            log.warning("agent %d: cannot build the kernel drive's MLPs (%s); flying d2oc-kernel", sysid, exc)
             return EmpiricalEstimator(), "d2oc-kernel"
     if no_ai:
         return EmpiricalEstimator(), "d2oc"

@@ -5,10 +5,10 @@ Importing this package does not import torch; torch is loaded when a model objec
 from .errors import FeatureError, MlpError, WeightsFileError
 from .features import FEATURE_NAMES, K_NEIGHBOURS, N_FEATURES, sample_features
 from .ai_estimator import AdaptiveStdConfig, AiEstimator, adaptive_target
-from .weights import (FORMAT, FORMAT_VERSION, MeanVarWeights, default_weights_path, load_weights,
-                      save_weights)
+from .weights import (FORMAT, FORMAT_VERSION, MeanVarWeights, default_kernel_weights_path,
+                      default_weights_path, load_weights, save_weights)
 
 __all__ = ["FeatureError", "MlpError", "WeightsFileError", "FEATURE_NAMES", "K_NEIGHBOURS",
            "N_FEATURES", "sample_features", "AdaptiveStdConfig", "AiEstimator", "adaptive_target",
-           "FORMAT", "FORMAT_VERSION", "MeanVarWeights", "default_weights_path", "load_weights",
-           "save_weights"]
+           "FORMAT", "FORMAT_VERSION", "MeanVarWeights", "default_weights_path",
+           "default_kernel_weights_path", "load_weights", "save_weights"]

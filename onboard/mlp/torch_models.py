@@ -47,6 +47,8 @@ class MeanVarNet:
 
     def __init__(self, weights: MeanVarWeights):
         configure_torch()
+        self.meta = dict(weights.meta)
+        """What the weights file says of itself (training command, view, held-out figures)."""
         w0 = weights.layers["w0"]
         self.net = mlp_body(w0.shape[1], 2, w0.shape[0])
         lins = [m for m in self.net if isinstance(m, nn.Linear)]

@@ -26,8 +26,14 @@ _LAYERS = ("w0", "b0", "w1", "b1", "w2", "b2")
 
 
 def default_weights_path() -> Path:
-    """The shipped weights (trained by ``python -m experiments.train_meanvar``)."""
+    """The shipped weights for the sample map (trained by ``python -m experiments.train_meanvar``)."""
     return Path(__file__).resolve().parent / "meanvar_v1.npz"
+
+
+def default_kernel_weights_path() -> Path:
+    """The shipped weights for the kernel drive's points (``python -m experiments.train_meanvar
+    --view kernel``; the file records the exact command)."""
+    return Path(__file__).resolve().parent / "meanvar_kernel_v1.npz"
 
 
 @dataclass(frozen=True)

@@ -64,3 +64,12 @@ def test_mismatched_features_and_shapes(tmp_path):
     with pytest.raises(WeightsFileError, match="version"):
         load_weights(p)
     assert issubclass(WeightsFileError, ValueError)
+
+
+def test_shipped_kernel_view_weights_say_how_they_were_made():
+    from onboard.mlp import default_kernel_weights_path
+    w = load_weights(default_kernel_weights_path())
+    assert w.meta["view"] == "kernel" and w.meta["methods"] == ["d2oc-kernel", "d2oc-ai-kernel"]
+    assert w.meta["train_command"].startswith("python -m experiments.train_meanvar --view kernel")
+    assert not set(w.meta["train_field_seeds"]) & set(w.meta["heldout_field_seeds"])
+    assert default_kernel_weights_path().stat().st_size < 200_000
