@@ -3,15 +3,15 @@
 - ``d2oc-kernel``: every agent flies ``onboard.kernel_policy.KernelD2ocPolicy`` (kernel map of its
   own readings fused with its peers' per-origin statistics, exploration of unread cells, no MLP);
 - ``d2oc-ai-kernel``: the same with MLP-AdaptiveStd giving the drive's points their virtual std
-  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it) and MLP-MeanVar
-  as the blend's prior value of unread points' cells (option ``kernel_meanvar``, on).
+  (``onboard.estimators.kernel_virtual``, built as the networked agent builds it); MLP-MeanVar as
+  the blend's prior value of unread points' cells is the option ``kernel_meanvar`` (off).
 
 Options (``MissionConfig.options``): ``kernel`` (dict of :class:`onboard.core.kernel.KernelConfig`
 fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchangeConfig` fields),
 ``adaptive`` (d2oc-ai-kernel: dict of :class:`onboard.mlp.AdaptiveStdConfig` fields over the kernel
 drive's defaults), ``kernel_meanvar`` (MLP-MeanVar's μ of unread points as the blend's prior
-value; default ``onboard.estimators.KERNEL_MEANVAR``, on since session 10), ``mlp_weights`` (its
-weights file; default the shipped kernel-view file).
+value; default ``onboard.estimators.KERNEL_MEANVAR``, off), ``mlp_weights`` (its weights file;
+default the shipped kernel-view file).
 The summary's extras carry ``kernel_bytes_sent`` and ``kernel_msgs_sent`` per agent. The kernel
 message is the agent's only exchange message (no sample set goes out).
 """

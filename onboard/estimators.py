@@ -3,9 +3,9 @@
 - ``--estimator samples`` (the paper's sample map): MLP-MeanVar + MLP-AdaptiveStd (d2oc-ai), or
   the empirical statistics with ``--no-ai`` (d2oc).
 - ``--estimator kernel`` (the kernel map; its policy, ``onboard.kernel_policy``, keeps its own
-  statistics): MLP-AdaptiveStd on the drive's points and MLP-MeanVar, trained on those points, as
-  the blend's prior value of unread points' cells (d2oc-ai-kernel, :func:`kernel_virtual`), or no
-  MLP with ``--no-ai`` (d2oc-kernel).
+  statistics): MLP-AdaptiveStd on the drive's points (d2oc-ai-kernel, :func:`kernel_virtual`;
+  MLP-MeanVar trained on those points, as the blend's prior value, is the switch
+  :data:`KERNEL_MEANVAR`, off), or no MLP with ``--no-ai`` (d2oc-kernel).
 """
 from __future__ import annotations
 
@@ -31,11 +31,12 @@ KERNEL_GROWTH_PER_STEP = 0.4 / 80.0
 saturate)."""
 
 
-KERNEL_MEANVAR = True
-"""d2oc-ai-kernel flies MLP-MeanVar (the kernel-view weights) as the blend's prior value of unread
-points' cells. Flown on tuning seeds 100-101 (six fields) it beat AdaptiveStd alone on 8 of 12
-missions, mean team-map W2 3.06 against 3.43 m (docs/COMPARISON.md, "Session 10"); the
-sample-map weights had lost there on 7 of 10 (session 8)."""
+KERNEL_MEANVAR = False
+"""Whether d2oc-ai-kernel flies MLP-MeanVar (the kernel-view weights) as the blend's prior value of
+unread points' cells. Off: on tuning seeds 100-101 (six fields) it beat AdaptiveStd alone on 8 of
+12 missions (mean team-map W2 3.06 against 3.43 m), but the gain came from the two fields of
+largest spread, and report seeds 0-4 gave 3.46 against 3.18 m (docs/COMPARISON.md, "Session 10").
+The sample-map weights had lost there on 7 of 10 (session 8)."""
 
 
 def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
@@ -54,14 +55,18 @@ def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
 
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
                    estimator: str = "samples") -> tuple[Estimator, str]:
-    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd and
-    MLP-MeanVar on the kernel drive (:func:`kernel_virtual`; ``weights`` default the shipped
-    kernel-view file), or 'd2oc-kernel' with ``--no-ai`` or without the AI module (the empirical
-    estimator returned is unused by the kernel policy; torch is never imported). ``--no-ai`` or a missing AI module gives
+    """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd on
+    the kernel drive (:func:`kernel_virtual`; MeanVar as :data:`KERNEL_MEANVAR` says, from
+    ``weights`` or the shipped kernel-view file), or 'd2oc-kernel' with ``--no-ai`` or without the
+    AI module (the empirical estimator returned is unused by the kernel policy; torch is never
+    imported). ``--no-ai`` or a missing AI module gives
     EmpiricalEstimator ('d2oc'); otherwise MLP-MeanVar + MLP-AdaptiveStd ('d2oc-ai'), built as
     the in-process harness builds it (``experiments.ai_methods``: torch generator seeded from
     [seed, 7, sysid])."""
     if estimator == "kernel":
+        if weights is not None and not KERNEL_MEANVAR:
+            log.warning("agent %d: --estimator kernel flies MLP-AdaptiveStd only (MeanVar is off on "
+                        "the kernel map); --mlp-weights is not used", sysid)
         if no_ai:
             return EmpiricalEstimator(), "d2oc-kernel"
         try:

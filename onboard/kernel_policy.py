@@ -10,7 +10,7 @@ kernel map instead of the paper's sample map.
   ``onboard.core.kernel_drive.kernel_step``. With the MLPs (``d2oc-ai-kernel``) it first builds
   the drive points' view (``kernel_drive.point_view``: each point's cell statistics, the time the
   team last read that cell): MLP-AdaptiveStd gives each point's virtual std as a share of its
-  bound, and, when the estimator carries MLP-MeanVar (option ``kernel_meanvar``, on by default),
+  bound, and, when the estimator carries MLP-MeanVar (option ``kernel_meanvar``, off by default),
   MeanVar's μ of each unread point becomes the prior value of its cells in the blend;
 - ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
   the drive's points).

@@ -45,7 +45,7 @@ def test_url_forms_and_defaults():
 
 def test_estimator_flag_and_no_ai_choose_the_method_and_its_models():
     """--estimator x --no-ai: d2oc-ai (MeanVar + AdaptiveStd), d2oc, d2oc-ai-kernel (AdaptiveStd on
-    the kernel drive, in units of its bound, and the kernel-view MeanVar), d2oc-kernel (no MLP)."""
+    the kernel drive, in units of its bound), d2oc-kernel (no MLP)."""
     from onboard.agent import _policy
     from onboard.config import AgentConfig
     from onboard.estimators import KERNEL_SIGMA_MAX, make_estimator
@@ -67,10 +67,11 @@ def test_estimator_flag_and_no_ai_choose_the_method_and_its_models():
                 assert isinstance(pol, D2ocPolicy) and pol.estimator is est
             if method in ("d2oc-ai", "d2oc-ai-kernel"):
                 assert isinstance(est, AiEstimator) and est.std_net is not None
-                assert est.meanvar is not None
+                assert (est.meanvar is None) == (method == "d2oc-ai-kernel")   # MeanVar off on the kernel map
             if method == "d2oc-ai-kernel":
                 assert est.adaptive.sigma_max == KERNEL_SIGMA_MAX
-                # MeanVar from the weights trained on the kernel drive's points, not the sample map's
-                assert est.meanvar.meta["view"] == "kernel"
+    # switched on, the kernel drive's MeanVar comes from the weights trained on its points
+    from onboard.estimators import kernel_virtual
+    assert kernel_virtual(4, 2, meanvar=True).meanvar.meta["view"] == "kernel"
     assert got == {("samples", False): "d2oc-ai", ("samples", True): "d2oc",
                    ("kernel", False): "d2oc-ai-kernel", ("kernel", True): "d2oc-kernel"}
