@@ -39,24 +39,6 @@ def scenario():
     return load_scenario()
 
 
-@pytest.mark.parametrize("method", sorted(RECORDED))
-def test_short_mission_gives_the_recorded_figures(method, scenario):
-    """The merge's exact-position matching and its one-to-one unification (session 10) change no
-    bit of these."""
-    r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75,
-                                  final_cell_m=4.0), scenario)
-    want = RECORDED[method]
-    pts = np.vstack([p for p, _ in r.maps])
-    w = np.concatenate([w for _, w in r.maps])
-    got = dict(w2_map_final=r.w2_map_final, w2_coverage_final=r.w2_coverage_final,
-               w2_map_series=r.w2_map_series,
-               map_moment=[float((pts[:, 0] * w).sum()), float((pts[:, 1] * w).sum())],
-               traj_sum=float(r.trajectories_m.sum()))
-    for k, v in want.items():
-        assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
-    assert r.step_errors == 0
-
-
 # the same missions with the cheaper Stage C option (a merge a few samples over N_s thins its
 # closest pairs: ``D2ocConfig.merge_thin_excess``), recorded when it was written (session 10)
 RECORDED_THIN = {
@@ -69,20 +51,26 @@ RECORDED_THIN = {
 }
 
 
-@pytest.mark.parametrize("method", sorted(RECORDED_THIN))
-def test_short_mission_with_the_thinning_merge_gives_its_recorded_figures(method, scenario):
+CASES = [(m, False) for m in sorted(RECORDED)] + [(m, True) for m in sorted(RECORDED_THIN)]
+
+
+@pytest.mark.parametrize("method, thin", CASES)
+def test_short_mission_gives_the_recorded_figures(method, thin, scenario):
+    """Farthest-point merges (the default): the merge's exact-position matching and its one-to-one
+    unification (session 10) change no bit of these. ``thin``: the thinning merge's own figures."""
     from dataclasses import replace
     from onboard.core import D2ocConfig
     r = run_mission(MissionConfig(method=method, steps=150, seed=3, eval_every_steps=75, final_cell_m=4.0,
-                                  d2oc=replace(D2ocConfig(), merge_thin_excess=True)), scenario)
+                                  d2oc=replace(D2ocConfig(), merge_thin_excess=thin)), scenario)
     pts = np.vstack([p for p, _ in r.maps])
     w = np.concatenate([w for _, w in r.maps])
     got = dict(w2_map_final=r.w2_map_final, w2_coverage_final=r.w2_coverage_final,
                w2_map_series=r.w2_map_series,
                map_moment=[float((pts[:, 0] * w).sum()), float((pts[:, 1] * w).sum())],
                traj_sum=float(r.trajectories_m.sum()))
-    for k, v in RECORDED_THIN[method].items():
+    for k, v in (RECORDED_THIN if thin else RECORDED)[method].items():
         assert got[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
+    assert r.step_errors == 0
 
 
 class _Broken:
