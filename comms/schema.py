@@ -199,6 +199,7 @@ class KernelBlockMsg:
     cov_idx: np.ndarray   # (m,) uint16 cell index
     cov: np.ndarray       # (m,) float32 consumed coverage mass >= 0
     ll: np.ndarray | None = None   # (n,) float16 local-linear intercept, or None
+    fine: bool = False             # a block of the fine layer: cells of the 2nx x 2ny grid, no coverage
 
 
 @dataclass(frozen=True, eq=False)
@@ -561,7 +562,11 @@ def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
             raise EncodeError(f"kernel block origin {b.origin} / version {b.version} out of range")
         if not (math.isfinite(float(b.t_s)) and float(b.t_s) >= 0):
             raise EncodeError(f"kernel block t_s {b.t_s} is not a finite non-negative number")
-        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m, int(has_ll)))
+        fine = bool(getattr(b, "fine", False))
+        if fine and m:
+            raise EncodeError("a fine-layer kernel block carries no coverage")
+        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m,
+                                   int(has_ll) | (int(fine) << 1)))
         for arr, dt, k in arrays:
             a = np.ascontiguousarray(arr, dtype=dt)
             if a.shape != (k,):
@@ -581,24 +586,28 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
     g = nx * ny
     if nx < 1 or ny < 1 or g > 0xFFFF:
         raise DecodeError(DropReason.BAD_FIELD, f"kernel grid {nx}x{ny} out of range")
-    if nb > limits.max_agents:
-        raise DecodeError(DropReason.TOO_MANY_AGENTS, f"{nb} kernel blocks > limit {limits.max_agents}")
+    if nb > 2 * limits.max_agents:
+        raise DecodeError(DropReason.TOO_MANY_AGENTS,
+                          f"{nb} kernel blocks > limit {2 * limits.max_agents} (two layers of {limits.max_agents} origins)")
     off = HEADER_SIZE + _KS_COUNTS.size
     end = HEADER_SIZE + h.body_len
     blocks, origins = [], set()
     for _ in range(nb):
         if off + _KB_HEAD.size > end:
             raise DecodeError(DropReason.TRUNCATED, "kernel block header past the body")
-        origin, version, t_s, n, m, has_ll = _KB_HEAD.unpack_from(payload, off)
+        origin, version, t_s, n, m, flags = _KB_HEAD.unpack_from(payload, off)
         off += _KB_HEAD.size
-        if has_ll > 1:
-            raise DecodeError(DropReason.BAD_FIELD, f"kernel block intercept flag {has_ll} is not 0 or 1")
+        if flags > 3:
+            raise DecodeError(DropReason.BAD_FIELD, f"kernel block flags {flags} are not 0..3")
+        has_ll, fine = bool(flags & 1), bool(flags & 2)
+        if fine and m:
+            raise DecodeError(DropReason.BAD_FIELD, f"fine-layer kernel block from {origin} carries coverage")
         k16 = 4 if has_ll else 3
         if off + (2 + 2 * k16) * n + 6 * m > end:
             raise DecodeError(DropReason.BAD_LENGTH, f"kernel block of {n} cells, {m} covered past the body")
-        if origin < 1 or origin in origins:
+        if origin < 1 or (fine, origin) in origins:
             raise DecodeError(DropReason.BAD_SENDER, f"kernel block origin {origin} is 0 or repeated")
-        origins.add(origin)
+        origins.add((fine, origin))
         if not (math.isfinite(t_s) and 0 <= t_s <= _MAX_ABS):
             raise DecodeError(DropReason.NOT_FINITE, f"kernel block time {t_s} is not finite")
         idx = np.frombuffer(payload, "<u2", n, off).astype(np.uint16)
@@ -609,15 +618,15 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
         off += 6 * m
         omega, mean, var = f16[:n], f16[n:2 * n], f16[2 * n:3 * n]
         ll = f16[3 * n:] if has_ll else None
-        for name, ix in (("idx", idx), ("cov_idx", cov_idx)):
-            if ix.size and (int(ix.max()) >= g or np.any(np.diff(ix.astype(np.int64)) <= 0)):
+        for name, ix, top in (("idx", idx, 4 * g if fine else g), ("cov_idx", cov_idx, g)):
+            if ix.size and (int(ix.max()) >= top or np.any(np.diff(ix.astype(np.int64)) <= 0)):
                 raise DecodeError(DropReason.BAD_FIELD, f"kernel block {name} not ascending within the grid")
         if not (np.isfinite(f16).all() and np.isfinite(cov).all()):
             raise DecodeError(DropReason.NOT_FINITE, "kernel block holds NaN or inf")
         if (n and (omega.min() < 0 or var.min() < 0)) or (m and cov.min() < 0):
             raise DecodeError(DropReason.NEGATIVE, "kernel block holds a negative weight, variance or coverage")
         blocks.append(KernelBlockMsg(int(origin), int(version), float(t_s), idx, omega, mean, var,
-                                     cov_idx, cov, ll))
+                                     cov_idx, cov, ll, fine))
     if off != end:
         raise DecodeError(DropReason.BAD_LENGTH, f"kernel-stats body has {end - off} bytes left over")
     return KernelStatsMsg(h.sender_sysid, h.seq, h.sim_time_s, h.sender_pos_m, int(nx), int(ny),

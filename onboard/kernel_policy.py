@@ -36,8 +36,9 @@ from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
 from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet
 from .core.errors import ConfigError
 from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
-from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fold_window, grid_for,
-                          ll_intercept, prior_density)
+from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
+                          fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
+                          prior_density, refined_map)
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
 
@@ -56,19 +57,25 @@ class KernelExchangeConfig:
     """Lloyd iterations of the reported map (warm-started from the drive's points)."""
     lloyd_every_steps: int = 5
     """The drive's points make one Lloyd move every this many steps (between, they stay)."""
+    fine_every_msgs: int = 5
+    """With the fine layer (``KernelConfig.fine_cells``), every this many merge periods the
+    buffered readings are folded into it and the message also carries fine-layer blocks (our own
+    and relayed ones, within the budget left)."""
 
     def __post_init__(self) -> None:
-        if self.budget_bytes < _MSG_HEADER_BYTES or self.map_lloyd_iters < 0 or self.lloyd_every_steps < 1:
-            raise ConfigError(f"budget_bytes must be >= {_MSG_HEADER_BYTES}, map_lloyd_iters >= 0 "
-                              "and lloyd_every_steps >= 1")
+        if (self.budget_bytes < _MSG_HEADER_BYTES or self.map_lloyd_iters < 0 or self.lloyd_every_steps < 1
+                or self.fine_every_msgs < 1):
+            raise ConfigError(f"budget_bytes must be >= {_MSG_HEADER_BYTES}, map_lloyd_iters >= 0, "
+                              "lloyd_every_steps >= 1 and fine_every_msgs >= 1")
 
 
 def _to_msg(b: Block) -> KernelBlockMsg:
-    return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov, b.ll)
+    return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov, b.ll,
+                          b.fine)
 
 
 def _from_msg(m: KernelBlockMsg) -> Block:
-    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll)
+    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine)
 
 
 class KernelD2ocPolicy(Policy):
@@ -98,6 +105,9 @@ class KernelD2ocPolicy(Policy):
         self._lock = threading.Lock()
         self._fresh: list[KernelStatsMsg] = []
         self.known: dict[int, Block] = {}
+        self.known_fine: dict[int, Block] = {}
+        """The fine layer's CRDT state (other origins), apart from the coarse one."""
+        self._last_sent_fine: dict[int, int] = {}
         self._others: tuple[KernelStats, np.ndarray] | None = None
         self._last_sent: dict[int, int] = {}
         self._sent_msgs = 0
@@ -145,6 +155,16 @@ class KernelD2ocPolicy(Policy):
         self._sigma_v_rel = np.zeros(len(self._points))
         self._last_read_s = np.full(g.n_cells, -1.0)
         self._omega_seen = np.zeros(g.n_cells)
+        self._fine = None
+        if self.kcfg.fine_cells:
+            if 4 * g.n_cells > 65535:
+                raise ConfigError(f"the fine layer of a {g.nx}x{g.ny} grid exceeds 65535 cells (the wire's "
+                                  "cell index): use a larger cell_m or fine_cells 0")
+            fg = fine_grid(g)
+            self._fine = (fg, fine_config(self.kcfg), fine_parent(g))
+            self._own_f = empty_stats(fg)
+            self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+            """Readings not yet folded into the fine layer (folded every merge period)."""
 
     # ------------------------------------------------------------------ the two calls
     def sense(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
@@ -155,8 +175,16 @@ class KernelD2ocPolicy(Policy):
                                     np.asarray(frame.values, float) / cfg.uniform_density)
             if self.kcfg.local_linear:
                 self._own_ll[window] = ll_intercept(self._own, self.kcfg, window)
-        if self.exchange is not None and agent.step % cfg.merge_period_steps == 0:
-            self._publish(agent, cfg)
+            if self._fine is not None:
+                self._pending.append((np.asarray(frame.positions_m, float),
+                                      np.asarray(frame.values, float) / cfg.uniform_density))
+        if agent.step % cfg.merge_period_steps == 0:
+            fine_now = self._fine is not None and self._fine_step(agent, cfg)
+            if fine_now:
+                self._fold_fine(self._own_f)
+                self._pending = []
+            if self.exchange is not None:
+                self._publish(agent, cfg, fine_now)
         return samples, RenewalStats()
 
     def act(self, agent: AgentState, samples: SampleSet, frame: Readings | None,
@@ -216,11 +244,46 @@ class KernelD2ocPolicy(Policy):
         if self._g is None:
             return samples.pos_m.copy(), samples.map_w.copy()
         st, _ = self.team_stats()
-        km = estimate(st, self._prior if self._blend_prior is None else self._blend_prior, self.kcfg)
-        mass = km.mean
+        km = estimate(st, self._prior if self._blend_prior is None else self._blend_prior, self.kcfg, report=True)
+        cells, mass = self._g.centres, km.mean
+        if self._fine is not None:
+            cells, mass = self.refined(st, km)
         if not mass.sum() > 0:
             mass = np.ones_like(mass)
-        return lloyd(self._points, self._g.centres, mass, self.xcfg.map_lloyd_iters)
+        return lloyd(self._points, cells, mass, self.xcfg.map_lloyd_iters)
+
+    # ------------------------------------------------------------------ the fine layer
+    def _fold_fine(self, st: KernelStats) -> None:
+        if self._pending:
+            fg, fcfg, _ = self._fine
+            fold(st, fg, fcfg, np.vstack([p for p, _ in self._pending]),
+                 np.concatenate([v for _, v in self._pending]))
+
+    def fine_stats(self) -> KernelStats:
+        """The fine layer's team statistics: our own (with every reading so far, folded into a
+        copy, so asking changes nothing) and the newest fine block of every other origin."""
+        fg, fcfg, _ = self._fine
+        own = self._own_f.copy()
+        self._fold_fine(own)
+        out = KernelStats(own.omega.copy(), own.s1.copy(), own.s2.copy())
+        if fcfg.local_linear:
+            out.sl = own.omega * ll_intercept(own, fcfg)
+        for b in self.known_fine.values():
+            bs = block_stats(b, fg)
+            out.omega += bs.omega
+            out.s1 += bs.s1
+            out.s2 += bs.s2
+            if out.sl is not None:
+                out.sl += bs.s1 if bs.sl is None else bs.sl
+        return out
+
+    def refined(self, st: KernelStats, km) -> tuple[np.ndarray, np.ndarray]:
+        """The map as cells and masses with the fine layer in the region it refines
+        (``kernel.refined_map``): the fine layer's prior is the coarse map."""
+        fg, fcfg, parent = self._fine
+        region = fine_region(st, km, self.kcfg)
+        kmf = estimate(self.fine_stats(), km.mean[parent], fcfg, report=True)
+        return refined_map(self._g, km, region, kmf.mean)
 
     def counters(self) -> dict:
         return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
@@ -270,7 +333,11 @@ class KernelD2ocPolicy(Policy):
             taken.append((int(m.sender_sysid), float(m.sim_time_s),
                           (float(m.sender_pos_m[0]), float(m.sender_pos_m[1]))))
             self.msgs_taken += 1
-            incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me})
+            incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me and not b.fine})
+            if self._fine is not None:
+                fine_in = {b.origin: _from_msg(b) for b in m.blocks if b.origin != me and b.fine}
+                if fine_in:
+                    self.known_fine = join(self.known_fine, fine_in)
         if incoming:
             new = join(self.known, incoming)
             if any(o not in self.known or not new[o].same(self.known[o]) for o in new):
@@ -283,12 +350,37 @@ class KernelD2ocPolicy(Policy):
         return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov,
                           self._own_ll if self.kcfg.local_linear else None)
 
-    def _publish(self, agent: AgentState, cfg: D2ocConfig) -> None:
+    def own_fine_block(self, agent: AgentState) -> Block:
+        """Our fine-layer block: our fine statistics on the children of the cells the team map
+        refines now (``kernel.fine_region``), with our intercepts there."""
+        fg, fcfg, _ = self._fine
+        st, _ = self.team_stats()
+        km = estimate(st, self._prior if self._blend_prior is None else self._blend_prior, self.kcfg)
+        kids = fine_children(self._g, fine_region(st, km, self.kcfg))
+        ll = None
+        if fcfg.local_linear:
+            ll = np.zeros(fg.n_cells)
+            ll[kids] = ll_intercept(self._own_f, fcfg, kids)
+        return make_block(agent.sysid, self._version, agent.t_s, self._own_f, None, ll, cells=kids, fine=True)
+
+    def _fine_step(self, agent: AgentState, cfg: D2ocConfig) -> bool:
+        """Whether this merge step folds the buffered readings into the fine layer and sends fine
+        blocks: every ``fine_every_msgs``-th merge period, from step 0."""
+        return (agent.step // cfg.merge_period_steps) % self.xcfg.fine_every_msgs == 0
+
+    def _publish(self, agent: AgentState, cfg: D2ocConfig, fine_now: bool = False) -> None:
         own = self.own_block(agent)
         blocks = pack(own, self.known, self._last_sent, self.xcfg.budget_bytes, _MSG_HEADER_BYTES)
         self._sent_msgs += 1
         for b in blocks:
             self._last_sent[b.origin] = self._sent_msgs
+        if fine_now:
+            used = _MSG_HEADER_BYTES + sum(b.nbytes for b in blocks)
+            fine = pack(self.own_fine_block(agent), self.known_fine, self._last_sent_fine,
+                        self.xcfg.budget_bytes - used, 0)
+            for b in fine:
+                self._last_sent_fine[b.origin] = self._sent_msgs
+            blocks = blocks + fine
         msg = KernelStatsMsg(agent.sysid, self._sent_msgs, agent.t_s, (float(agent.pos_m[0]), float(agent.pos_m[1])),
                              self._g.nx, self._g.ny, tuple(_to_msg(b) for b in blocks))
         payload = encode_kernel_stats(msg)

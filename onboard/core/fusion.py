@@ -36,7 +36,8 @@ LL_BYTES = 2
 COV_BYTES = 2 + 4
 """Bytes per covered cell: index u16, consumed f32."""
 BLOCK_HEADER_BYTES = 2 + 4 + 8 + 4 + 4 + 1
-"""origin u16, version u32, t_s f64, cell count u32, coverage count u32, has-intercept u8."""
+"""origin u16, version u32, t_s f64, cell count u32, coverage count u32, flags u8 (bit 0: the
+intercepts follow, bit 1: a fine-layer block)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +61,9 @@ class Block:
     """(m,) float32 coverage mass the origin consumed in the cell."""
     ll: np.ndarray | None = None
     """(n,) float16 the origin's local-linear intercept per cell, or None (local constant)."""
+    fine: bool = False
+    """A block of the fine layer (``kernel.fine_grid``; no coverage), kept apart from the coarse
+    blocks: each layer is its own CRDT state."""
     _key: bytes | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -74,6 +78,8 @@ class Block:
                                                 self.cov_idx, self.cov)) + np.float64(self.t_s).tobytes()
             if self.ll is not None:
                 k += b"L" + self.ll.tobytes()
+            if self.fine:
+                k += b"F"
             object.__setattr__(self, "_key", k)
         return k
 
@@ -88,11 +94,17 @@ def block_bytes(n_cells: int, n_cov: int, has_ll: bool = False) -> int:
     return BLOCK_HEADER_BYTES + (CELL_BYTES + (LL_BYTES if has_ll else 0)) * n_cells + COV_BYTES * n_cov
 
 
-def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage: np.ndarray,
-               ll: np.ndarray | None = None) -> Block:
+def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage: np.ndarray | None,
+               ll: np.ndarray | None = None, cells: np.ndarray | None = None, fine: bool = False) -> Block:
     """Quantize an origin's exact statistics and coverage (G,) into its block; with ``ll`` (G,),
-    the origin's local-linear intercepts (``kernel.ll_intercept``), the block carries them."""
+    the origin's local-linear intercepts (``kernel.ll_intercept``), the block carries them. With
+    ``cells`` (ascending indices) only those of the read cells go; ``fine``: a fine-layer block
+    (``coverage`` None)."""
     read = np.flatnonzero(st.omega > 0)
+    if cells is not None:
+        read = np.intersect1d(read, np.asarray(cells, np.intp), assume_unique=True)
+    if coverage is None:
+        coverage = np.zeros(0)
     om = st.omega[read]
     r = st.s1[read] / om
     v = np.maximum(st.s2[read] / om - r * r, 0.0)
@@ -103,7 +115,7 @@ def make_block(origin: int, version: int, t_s: float, st: KernelStats, coverage:
                  np.minimum(om, _F16_MAX).astype(np.float16),
                  np.clip(r, -_F16_MAX, _F16_MAX).astype(np.float16),
                  np.minimum(v, _F16_MAX).astype(np.float16),
-                 cov_idx.astype(np.uint16), coverage[cov_idx].astype(np.float32), ll)
+                 cov_idx.astype(np.uint16), coverage[cov_idx].astype(np.float32), ll, bool(fine))
 
 
 def block_stats(b: Block, g: KernelGrid) -> KernelStats:

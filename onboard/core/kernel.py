@@ -20,20 +20,34 @@ measured mean where it is a detection, r_c > detect_z · se_c (then shrunk by no
 clipped; clipping noise at zero and averaging is what biases a running mean upward), and a cell
 that holds gas keeps its unbiased mean. Unread cells (Ω = 0, α = 0) keep the prior;
 read cells forget it. Values are in relative units (density / uniform density), as in the core.
+
+The reported map (not the drive's) has two more parts, both off in ``KernelConfig()`` until they
+are chosen as defaults:
+
+- the prior cap (``prior_cap_z``): a read cell's prior value is at most max(r_c, 0) +
+  prior_cap_z · se_c, so readings that contradict the prior take it out of the blend while α_c is
+  still small (``estimate(..., report=True)``);
+- the fine layer (``fine_cells``): the same statistics on a grid of half the cell size with a
+  narrower kernel, kept and exchanged only for the children of the ``fine_cells`` detected cells of
+  highest mean; inside that region the map takes the fine layer's shape and keeps the coarse
+  map's mass (``refined_map``). A compact source spread over 4 m cells by a 3 m kernel costs
+  ~1.5 m of W2 on its own.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
            "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
-           "MOMENTS"]
+           "MOMENTS", "detected", "fine_config", "fine_grid", "fine_parent", "fine_children", "fine_region",
+           "refined_map"]
 
 
 @dataclass(frozen=True)
@@ -82,6 +96,20 @@ class KernelConfig:
     displaced copy of it then takes that copy's mass instead of adding to it; the prior is never
     inflated (s ≤ 1), so where the readings find less than the prior expected the blend is the
     plain one."""
+    prior_cap_z: float = 0.0
+    """In the reported map (not the drive's), a read cell's prior value is capped at what its
+    readings allow, max(r, 0) + prior_cap_z · se (r their weighted mean, se its standard error):
+    readings that contradict the prior (it claims more gas than they admit) take the prior's share
+    out of the blend even while Ω, and so α, is still low. Where the readings agree with the prior,
+    or the cell was never read, the prior is kept as it is. It never adds mass. The drive keeps the
+    plain blend: a prior the readings doubt still draws agents to read it again. 0: off."""
+    fine_cells: int = 0
+    """The reported map refines this many cells (the detected cells with the highest mean) onto a
+    grid of half the cell size, read with its own kernel ``fine_kernel_m``: a second, sparse layer
+    of the same statistics (:func:`fine_config`, :func:`refined_map`). The drive keeps the coarse
+    grid. 0: no fine layer."""
+    fine_kernel_m: float = 1.0
+    """σ_k of the fine layer (m)."""
     virtual_peak_ratio: float = 0.5
     """σ_max of the virtual std (MLP-AdaptiveStd, ``d2oc-ai-kernel``) in the drive's units, as a
     share of the map's peak (the 99th percentile of mean / mean(mean), at least 1): a point long
@@ -90,14 +118,17 @@ class KernelConfig:
 
     def __post_init__(self) -> None:
         for name in ("cell_m", "kernel_m", "cutoff_sigmas", "sigma_omega", "sensor_noise_rel",
-                     "prior_var_rel", "prior_support_m", "ll_ridge"):
+                     "prior_var_rel", "prior_support_m", "ll_ridge", "fine_kernel_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
-        for name in ("detect_z", "noise_z", "explore_weight", "virtual_peak_ratio"):
+        for name in ("detect_z", "noise_z", "explore_weight", "virtual_peak_ratio", "prior_cap_z"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")
+        if not (isinstance(self.fine_cells, int) and not isinstance(self.fine_cells, bool)
+                and 0 <= self.fine_cells <= 4096):
+            raise ConfigError(f"KernelConfig.fine_cells must be an integer in 0..4096, got {self.fine_cells!r}")
         for name in ("local_linear", "prior_budget"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"KernelConfig.{name} must be true or false, got {getattr(self, name)!r}")
@@ -132,17 +163,22 @@ _GRIDS: dict[tuple, KernelGrid] = {}
 
 
 def grid_for(domain_m, cell_m: float) -> KernelGrid:
-    key = (tuple(float(v) for v in domain_m), float(cell_m))
+    x0, x1, y0, y1 = (float(v) for v in domain_m)
+    nx, ny = max(1, int(round((x1 - x0) / cell_m))), max(1, int(round((y1 - y0) / cell_m)))
+    return _grid(domain_m, nx, ny)
+
+
+def _grid(domain_m, nx: int, ny: int) -> KernelGrid:
+    """The nx × ny grid over ``domain_m`` (cached)."""
+    key = (tuple(float(v) for v in domain_m), int(nx), int(ny))
     g = _GRIDS.get(key)
     if g is None:
         x0, x1, y0, y1 = key[0]
-        nx, ny = max(1, int(round((x1 - x0) / cell_m))), max(1, int(round((y1 - y0) / cell_m)))
         if nx * ny > 65535:
             raise ConfigError(f"grid of {nx}x{ny} cells exceeds 65535 (the wire's cell index)")
         dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
         gx, gy = np.meshgrid(x0 + (np.arange(nx) + 0.5) * dx, y0 + (np.arange(ny) + 0.5) * dy)
-        g = KernelGrid(key[0], nx, ny, dx, dy, np.column_stack([gx.ravel(), gy.ravel()]))
-        _GRIDS[key] = g
+        g = _GRIDS[key] = KernelGrid(key[0], nx, ny, dx, dy, np.column_stack([gx.ravel(), gy.ravel()]))
     return g
 
 
@@ -304,16 +340,32 @@ class KernelMap:
     None: ``mean`` is that map."""
 
 
-def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig) -> KernelMap:
-    """The Kernel DM+V map of statistics ``st`` blended with the prior density ``prior_rel``."""
+def _mean_se2(st: KernelStats, cfg: KernelConfig):
+    """(read, Ω where read else 1, weighted mean r, squared standard error of r) per cell."""
     om = st.omega
     read = om > 0
     safe = np.where(read, om, 1.0)
     r = np.where(read, st.s1 / safe, 0.0)
     v = np.where(read, np.maximum(st.s2 / safe - r * r, 0.0), 0.0)
-    se2 = np.maximum(v, cfg.sensor_noise_rel ** 2) / np.maximum(om, 1.0)
+    return read, safe, r, np.maximum(v, cfg.sensor_noise_rel ** 2) / np.maximum(om, 1.0)
+
+
+def detected(st: KernelStats, cfg: KernelConfig) -> np.ndarray:
+    """(G,) bool: the cells whose weighted mean is a detection, r > detect_z · se."""
+    _, _, r, se2 = _mean_se2(st, cfg)
+    return r > cfg.detect_z * np.sqrt(se2)
+
+
+def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig, report: bool = False) -> KernelMap:
+    """The Kernel DM+V map of statistics ``st`` blended with the prior density ``prior_rel``;
+    ``report``: the reported map's estimate (``KernelConfig.prior_cap`` applies)."""
+    om = st.omega
+    read, safe, r, se2 = _mean_se2(st, cfg)
     se = np.sqrt(se2)
     alpha = 1.0 - np.exp(-(om * om) / cfg.sigma_omega ** 2)
+
+    if cfg.prior_cap_z > 0 and report:
+        prior_rel = np.minimum(prior_rel, np.where(read, np.maximum(r, 0.0) + cfg.prior_cap_z * se, np.inf))
 
     def blend(r: np.ndarray, prior: np.ndarray) -> np.ndarray:
         shrunk = np.where(r > cfg.detect_z * se, np.maximum(r - cfg.noise_z * se, 0.0), 0.0)
@@ -365,3 +417,79 @@ def prior_density(points_m: np.ndarray, weights: np.ndarray, g: KernelGrid, cfg:
         cy = np.clip(((pts[lonely, 1] - y0) // g.dy).astype(int), 0, g.ny - 1)
         np.add.at(mass, cy * g.nx + cx, w[lonely])
     return mass / (g.cell_area_m2 * uniform_density)
+
+
+# ---------------------------------------------------------------------------------------------
+# the fine layer of the reported map (``KernelConfig.fine_cells``)
+
+def fine_config(cfg: KernelConfig) -> KernelConfig:
+    """The fine layer's estimator: half the cell size, σ_k = ``fine_kernel_m`` and σ_Ω scaled with
+    σ_k² (a reading's weight sum over a patch of cells scales with the kernel's area, so the same
+    readings give the same confidence)."""
+    return replace(cfg, cell_m=cfg.cell_m / 2.0, kernel_m=cfg.fine_kernel_m,
+                   sigma_omega=cfg.sigma_omega * (cfg.fine_kernel_m / cfg.kernel_m) ** 2, fine_cells=0)
+
+
+def fine_grid(g: KernelGrid) -> KernelGrid:
+    """The grid of half ``g``'s cell size over the same domain (four fine cells per cell)."""
+    return _grid(g.domain_m, 2 * g.nx, 2 * g.ny)
+
+
+def fine_parent(g: KernelGrid) -> np.ndarray:
+    """(4G,) the cell of ``g`` each cell of ``fine_grid(g)`` lies in."""
+    fx, fy = np.meshgrid(np.arange(2 * g.nx) // 2, np.arange(2 * g.ny) // 2)
+    return (fy * g.nx + fx).ravel()
+
+
+def fine_children(g: KernelGrid, cells: np.ndarray) -> np.ndarray:
+    """The fine cells (ascending) of the cells ``cells`` of ``g``."""
+    cells = np.asarray(cells, np.intp)
+    cy, cx = np.divmod(cells, g.nx)
+    fx = (2 * cx[:, None] + np.array([0, 1, 0, 1])[None, :])
+    fy = (2 * cy[:, None] + np.array([0, 0, 1, 1])[None, :])
+    return np.sort((fy * 2 * g.nx + fx).ravel())
+
+
+def fine_region(st: KernelStats, km: KernelMap, cfg: KernelConfig) -> np.ndarray:
+    """The cells the fine layer refines (ascending): of the detected cells, the ``fine_cells``
+    with the highest mean."""
+    det = np.flatnonzero(detected(st, cfg))
+    if cfg.fine_cells == 0 or len(det) == 0:
+        return det[:0]
+    top = det[np.argsort(-km.mean[det], kind="stable")[: cfg.fine_cells]]
+    return np.sort(top)
+
+
+def refined_map(g: KernelGrid, km: KernelMap, region: np.ndarray, fine_mean: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The map as cells and their masses (relative units · m²): the coarse cells outside
+    ``region``, and inside it the fine cells with the fine layer's shape ``fine_mean`` (4G,),
+    scaled so that each connected patch of the region (cells touching by side or corner) holds
+    its coarse mass: the fine layer places the mass within a patch, the exact coarse fusion says
+    how much each patch holds (mass never moves between separate sources). A patch where the
+    fine layer holds nothing stays coarse."""
+    fg = fine_grid(g)
+    region = np.asarray(region, np.intp)
+    coarse_mass = km.mean * g.cell_area_m2
+    if len(region) == 0:
+        return g.centres, coarse_mass
+    mask = np.zeros(g.n_cells, bool)
+    mask[region] = True
+    lab, n = ndimage.label(mask.reshape(g.ny, g.nx), structure=np.ones((3, 3), int))
+    patch = lab.ravel()[region] - 1
+    kids = fine_children(g, region)
+    parent = fine_parent(g)[kids]
+    kid_patch = lab.ravel()[parent] - 1
+    fm = np.maximum(fine_mean[kids], 0.0) * fg.cell_area_m2
+    want = np.bincount(patch, weights=coarse_mass[region], minlength=n)
+    have = np.bincount(kid_patch, weights=fm, minlength=n)
+    ok = (have > 0) & (want > 0)
+    refine = ok[patch]
+    if not refine.any():
+        return g.centres, coarse_mass
+    keep = np.ones(g.n_cells, bool)
+    keep[region[refine]] = False
+    take = ok[kid_patch]
+    scale = np.where(ok, want / np.where(ok, have, 1.0), 0.0)
+    return (np.vstack([g.centres[keep], fg.centres[kids[take]]]),
+            np.concatenate([coarse_mass[keep], (fm * scale[kid_patch])[take]]))

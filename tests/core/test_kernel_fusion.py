@@ -6,13 +6,14 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from comms import DecodeLimits
-from comms.errors import DecodeError
+from comms.errors import DecodeError, EncodeError
 from comms.schema import (KernelBlockMsg, KernelStatsMsg, decode, decode_kernel_stats,
                           encode_kernel_stats)
 from onboard.core import D2ocConfig
 from onboard.core.fusion import (Block, block_coverage, block_stats, fold_blocks, join, make_block,
                                  pack)
-from onboard.core.kernel import KernelConfig, empty_stats, estimate, fold, grid_for, ll_intercept
+from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fine_children, fine_config, fine_grid,
+                                 fold, grid_for, ll_intercept)
 
 CFG = D2ocConfig()
 KC = KernelConfig()
@@ -99,10 +100,54 @@ def test_codec_round_trip_and_rejects_a_bad_body():
     bad[38 + 6 + 23: 38 + 6 + 25] = (65535).to_bytes(2, "little")  # a cell index off the grid
     with pytest.raises(DecodeError):
         decode_kernel_stats(bytes(bad), lim)
-    bad = bytearray(payload)
-    bad[38 + 6 + 22] = 2   # the intercept flag is 0 or 1
-    with pytest.raises(DecodeError):
-        decode_kernel_stats(bytes(bad), lim)
+    for flags in (4, 2):   # flags are 0..3, and a fine-layer block (bit 1) carries no coverage
+        bad = bytearray(payload)
+        bad[38 + 6 + 22] = flags
+        with pytest.raises(DecodeError, match="flags|coverage"):
+            decode_kernel_stats(bytes(bad), lim)
+
+
+def _fine_block(origin: int, version: int, region: np.ndarray) -> Block:
+    fg, fc = fine_grid(G), fine_config(KC)
+    rng = np.random.default_rng([origin, version])
+    s = empty_stats(fg)
+    fold(s, fg, fc, rng.uniform(0, 200, (4000, 2)), rng.normal(1.0, 0.5, 4000))
+    kids = fine_children(G, region)
+    return make_block(origin, version, 0.2 * version, s, None, ll_intercept(s, fc), cells=kids, fine=True)
+
+
+def test_fine_layer_blocks_round_trip_apart_from_the_coarse_ones():
+    region = np.array([0, 5, 100, G.n_cells - 1])
+    fb = _fine_block(1, 3, region)
+    kids = fine_children(G, region)
+    assert fb.fine and fb.cov_idx.size == 0 and set(fb.idx.tolist()) <= set(kids.tolist())
+    assert int(fb.idx.max()) >= G.n_cells  # indices of the fine grid, beyond the coarse one's
+    assert not fb.same(make_block(1, 3, fb.t_s, block_stats(fb, fine_grid(G)), None, None,
+                                  cells=kids))  # a coarse block of the same cells is another block
+    bl = [_block(1, 3, 0), fb]  # one origin in both layers
+    msg = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny,
+                         tuple(KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var,
+                                              b.cov_idx, b.cov, b.ll, b.fine) for b in bl))
+    payload = encode_kernel_stats(msg)
+    assert len(payload) == 38 + 6 + sum(b.nbytes for b in bl)
+    back = decode_kernel_stats(payload, DecodeLimits())
+    assert [m.fine for m in back.blocks] == [False, True]
+    for b, m in zip(bl, back.blocks):
+        assert Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll,
+                     m.fine).same(b)
+    # a fine index must lie on the fine grid (4x the coarse cells), and a fine block in a message
+    # of a coarse grid a quarter the size is off it
+    small = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny // 4, msg.blocks[1:])
+    with pytest.raises(DecodeError, match="not ascending within the grid"):
+        decode_kernel_stats(encode_kernel_stats(small), DecodeLimits())
+    # the same origin twice in one layer is refused, as before
+    twice = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny, msg.blocks[1:] * 2)
+    with pytest.raises(DecodeError, match="repeated"):
+        decode_kernel_stats(encode_kernel_stats(twice), DecodeLimits())
+    with pytest.raises(EncodeError, match="no coverage"):
+        encode_kernel_stats(KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny, (
+            KernelBlockMsg(1, 1, 0.0, fb.idx[:0], fb.omega[:0], fb.mean[:0], fb.var[:0],
+                           np.array([3], np.uint16), np.array([1.0], np.float32), None, True),)))
 
 
 def test_pack_respects_the_budget_and_rotates_relays():

@@ -274,3 +274,49 @@ def test_meanvar_probe_scores_unread_samples_against_the_truth():
     for s in snaps:
         assert s.n_unread > 0 and np.isfinite(s.mae_prior) and np.isfinite(s.mae_meanvar)
         assert s.mae_prior > 0 and s.mae_meanvar > 0
+
+
+def test_the_fine_layer_travels_with_the_blocks_and_reading_the_map_changes_nothing():
+    """60 s on ``compact`` with the fine layer: every fifth message carries fine blocks, each agent
+    holds other origins' fine blocks of at most ``fine_cells`` cells' children, and ``map()`` is a
+    pure read (asking for it mid-mission leaves the agent's state and the flight unchanged)."""
+    import experiments.harness as harness
+    bf = build_field("compact")
+    opts = {"kernel": {"fine_cells": 16}}
+    runs = []
+    orig = harness.make_team
+    for ask in (False, True):
+        teams = []
+
+        def keep(*a, **kw):
+            teams.append(orig(*a, **kw))
+            return teams[-1]
+
+        def observer(k, frames, team):
+            if ask and k % 37 == 0:
+                team.maps()
+
+        mc = MissionConfig(method="d2oc-ai-kernel", n_agents=5, steps=300, seed=102, eval_every_steps=0,
+                           final_cell_m=4.0, options=opts)
+        harness.make_team = keep
+        try:
+            runs.append((run_mission(mc, bf.scenario, observer=observer), teams[0].plan.policies))
+        finally:
+            harness.make_team = orig
+    (r0, p0), (r1, p1) = runs
+    np.testing.assert_array_equal(r0.trajectories_m, r1.trajectories_m)
+    for a, b in zip(p0, p1):
+        np.testing.assert_array_equal(a._own_f.omega, b._own_f.omega)
+        assert a.bytes_sent == b.bytes_sent
+    from onboard.core.kernel import fine_grid
+    for p in p0:
+        assert p.known_fine, "no fine block arrived"
+        fg = fine_grid(p._g)
+        for o, blk in p.known_fine.items():
+            assert blk.fine and o != p.exchange.sysid and blk.cov_idx.size == 0
+            parents = np.unique((blk.idx.astype(int) // fg.nx // 2) * p._g.nx + (blk.idx.astype(int) % fg.nx) // 2)
+            assert len(parents) <= 16
+        m1, m2 = p.map(None), p.map(None)
+        np.testing.assert_array_equal(m1[0], m2[0])
+        np.testing.assert_array_equal(m1[1], m2[1])
+    assert all(len(m[0]) == 300 for m in r0.maps)
