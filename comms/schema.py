@@ -537,8 +537,10 @@ def _decode_command(payload: bytes, h: Header, limits: DecodeLimits) -> Operator
 # kernel statistics (message type 4)
 #
 # body: nx u16, ny u16, n_blocks u16; per block: origin u16, version u32, t_s f64, n u32, m u32,
-# has_ll u8, then idx u16[n], omega f16[n], mean f16[n], var f16[n], ll f16[n] (if has_ll),
-# cov_idx u16[m], cov f32[m].
+# flags u8 (bit 0 has_ll, bit 1 fine: a block of the fine layer, whose cells index the 2nx x 2ny
+# grid and which carries no coverage, m = 0), then idx u16[n], omega f16[n], mean f16[n],
+# var f16[n], ll f16[n] (if has_ll), cov_idx u16[m], cov f32[m]. An origin appears at most once
+# per layer.
 
 _KS_COUNTS = struct.Struct("<HHH")
 _KB_HEAD = struct.Struct("<HIdIIB")
