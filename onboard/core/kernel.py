@@ -21,8 +21,7 @@ clipped; clipping noise at zero and averaging is what biases a running mean upwa
 that holds gas keeps its unbiased mean. Unread cells (Ω = 0, α = 0) keep the prior;
 read cells forget it. Values are in relative units (density / uniform density), as in the core.
 
-The reported map (not the drive's) has two more parts, both off in ``KernelConfig()`` until they
-are chosen as defaults:
+The reported map (not the drive's) has two more parts (session 11; docs/ALGORITHM.md):
 
 - the prior cap (``prior_cap_z``): a read cell's prior value is at most max(r_c, 0) +
   prior_cap_z · se_c, so readings that contradict the prior take it out of the blend while α_c is
@@ -96,14 +95,14 @@ class KernelConfig:
     displaced copy of it then takes that copy's mass instead of adding to it; the prior is never
     inflated (s ≤ 1), so where the readings find less than the prior expected the blend is the
     plain one."""
-    prior_cap_z: float = 0.0
+    prior_cap_z: float = 0.5
     """In the reported map (not the drive's), a read cell's prior value is capped at what its
     readings allow, max(r, 0) + prior_cap_z · se (r their weighted mean, se its standard error):
     readings that contradict the prior (it claims more gas than they admit) take the prior's share
     out of the blend even while Ω, and so α, is still low. Where the readings agree with the prior,
     or the cell was never read, the prior is kept as it is. It never adds mass. The drive keeps the
     plain blend: a prior the readings doubt still draws agents to read it again. 0: off."""
-    fine_cells: int = 0
+    fine_cells: int = 64
     """The reported map refines this many cells (the detected cells with the highest mean) onto a
     grid of half the cell size, read with its own kernel ``fine_kernel_m``: a second, sparse layer
     of the same statistics (:func:`fine_config`, :func:`refined_map`). The drive keeps the coarse
