@@ -13,7 +13,10 @@ kernel map instead of the paper's sample map.
   bound, and, when the estimator carries MLP-MeanVar (option ``kernel_meanvar``, off by default),
   MeanVar's μ of each unread point becomes the prior value of its cells in the blend;
 - ``map`` reports the kernel map's mean quantized to N_s points (weighted Lloyd, warm-started from
-  the drive's points).
+  the drive's points), with the prior capped where the readings contradict it
+  (``KernelConfig.prior_cap_z``) and, in the cells of highest mean, the shape of the fine layer
+  (``KernelConfig.fine_cells``: half-size cells with their own kernel, whose blocks travel in the
+  same message every ``fine_every_msgs`` merge periods and join in a CRDT state of their own).
 
 This is the agent's one exchange message (``shares_sample_sets`` False: the Mission publishes
 no sample set). The mission's ``PeerExchange`` gives the range gate and keys, and each message
@@ -164,7 +167,8 @@ class KernelD2ocPolicy(Policy):
             self._fine = (fg, fine_config(self.kcfg), fine_parent(g))
             self._own_f = empty_stats(fg)
             self._pending: list[tuple[np.ndarray, np.ndarray]] = []
-            """Readings not yet folded into the fine layer (folded every merge period)."""
+            """Readings not yet folded into the fine layer (folded every ``fine_every_msgs`` merge
+            periods, at fixed steps, so the fine blocks do not depend on when ``map`` is asked)."""
 
     # ------------------------------------------------------------------ the two calls
     def sense(self, agent: AgentState, samples: SampleSet, frame: Readings | None,

@@ -357,7 +357,7 @@ def detected(st: KernelStats, cfg: KernelConfig) -> np.ndarray:
 
 def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig, report: bool = False) -> KernelMap:
     """The Kernel DM+V map of statistics ``st`` blended with the prior density ``prior_rel``;
-    ``report``: the reported map's estimate (``KernelConfig.prior_cap`` applies)."""
+    ``report``: the reported map's estimate (``KernelConfig.prior_cap_z`` applies)."""
     om = st.omega
     read, safe, r, se2 = _mean_se2(st, cfg)
     se = np.sqrt(se2)
