@@ -81,6 +81,19 @@ def _from_msg(m: KernelBlockMsg) -> Block:
     return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine)
 
 
+def _sum_blocks(blocks, g) -> KernelStats:
+    """The statistics of ``blocks`` (one per origin) summed on grid ``g``; ``sl`` sums each
+    origin's Ω · intercept (a block without intercepts stands in with its weighted mean)."""
+    o = KernelStats(np.zeros(g.n_cells), np.zeros(g.n_cells), np.zeros(g.n_cells), sl=np.zeros(g.n_cells))
+    for b in blocks:
+        bs = block_stats(b, g)
+        o.omega += bs.omega
+        o.s1 += bs.s1
+        o.s2 += bs.s2
+        o.sl += bs.s1 if bs.sl is None else bs.sl
+    return o
+
+
 class KernelD2ocPolicy(Policy):
     """D²OC driven by the fused kernel map of this agent's own and its peers' readings."""
 
@@ -269,16 +282,10 @@ class KernelD2ocPolicy(Policy):
         fg, fcfg, _ = self._fine
         own = self._own_f.copy()
         self._fold_fine(own)
-        out = KernelStats(own.omega.copy(), own.s1.copy(), own.s2.copy())
+        o = _sum_blocks(self.known_fine.values(), fg)
+        out = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
         if fcfg.local_linear:
-            out.sl = own.omega * ll_intercept(own, fcfg)
-        for b in self.known_fine.values():
-            bs = block_stats(b, fg)
-            out.omega += bs.omega
-            out.s1 += bs.s1
-            out.s2 += bs.s2
-            if out.sl is not None:
-                out.sl += bs.s1 if bs.sl is None else bs.sl
+            out.sl = own.omega * ll_intercept(own, fcfg) + o.sl
         return out
 
     def refined(self, st: KernelStats, km) -> tuple[np.ndarray, np.ndarray]:
@@ -300,17 +307,10 @@ class KernelD2ocPolicy(Policy):
         intercepts stands in with its weighted mean)."""
         if self._others is None:
             g = self._g
-            o = KernelStats(np.zeros(g.n_cells), np.zeros(g.n_cells), np.zeros(g.n_cells),
-                            sl=np.zeros(g.n_cells))
             c = np.zeros(g.n_cells)
             for b in self.known.values():
-                bs = block_stats(b, g)
-                o.omega += bs.omega
-                o.s1 += bs.s1
-                o.s2 += bs.s2
-                o.sl += bs.s1 if bs.sl is None else bs.sl
                 c += block_coverage(b, g)
-            self._others = (o, c)
+            self._others = (_sum_blocks(self.known.values(), g), c)
         o, c = self._others
         own = self._own
         st = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
