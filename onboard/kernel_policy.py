@@ -41,7 +41,7 @@ from .core.errors import ConfigError
 from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
                           fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
-                          prior_density, refined_map)
+                          prior_density, refined_map, wide_prior)
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
 
@@ -261,7 +261,10 @@ class KernelD2ocPolicy(Policy):
         if self._g is None:
             return samples.pos_m.copy(), samples.map_w.copy()
         st, _ = self.team_stats()
-        km = estimate(st, self._prior if self._blend_prior is None else self._blend_prior, self.kcfg, report=True)
+        prior = self._prior if self._blend_prior is None else self._blend_prior
+        if self.kcfg.wide_kernel_m > 0:
+            prior = wide_prior(st, prior, self._g, self.kcfg)
+        km = estimate(st, prior, self.kcfg, report=True)
         cells, mass = self._g.centres, km.mean
         if self._fine is not None:
             cells, mass = self.refined(st, km)

@@ -45,7 +45,7 @@ from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
            "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
-           "MOMENTS", "detected", "fine_config", "fine_grid", "fine_parent", "fine_children", "fine_region",
+           "MOMENTS", "detected", "wide_prior", "fine_config", "fine_grid", "fine_parent", "fine_children", "fine_region",
            "refined_map"]
 
 
@@ -102,6 +102,13 @@ class KernelConfig:
     out of the blend even while Ω, and so α, is still low. Where the readings agree with the prior,
     or the cell was never read, the prior is kept as it is. It never adds mass. The drive keeps the
     plain blend: a prior the readings doubt still draws agents to read it again. 0: off."""
+    wide_kernel_m: float = 0.0
+    """In the reported map (not the drive's), a cell's prior value is first blended with a wider
+    kernel's reading of the same statistics, α_w · r̃_w + (1 − α_w) · p, before the cell's own
+    blend: the team statistics smoothed on the grid by a Gaussian of this std (m), so the kernel is
+    sqrt(σ_k² + wide_kernel_m²) wide, with the same detection rule and σ_Ω. A cell its own kernel
+    barely reached (the edge of the area) then takes what the readings around it say before it
+    falls back on the prior; a cell no reading reached within ~3 widths keeps the prior. 0: off."""
     fine_cells: int = 64
     """The reported map refines this many cells (the detected cells with the highest mean) onto a
     grid of half the cell size, read with its own kernel ``fine_kernel_m``: a second, sparse layer
@@ -121,7 +128,8 @@ class KernelConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"KernelConfig.{name} must be a positive finite number, got {v!r}")
-        for name in ("detect_z", "noise_z", "explore_weight", "virtual_peak_ratio", "prior_cap_z"):
+        for name in ("detect_z", "noise_z", "explore_weight", "virtual_peak_ratio", "prior_cap_z",
+                     "wide_kernel_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"KernelConfig.{name} must be a non-negative finite number, got {v!r}")
@@ -380,6 +388,25 @@ def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig, report: 
         r_ll = np.minimum(ll, r)
         return KernelMap(blend(r_ll, prior_rel), var, alpha, r_ll, blend(r, prior_rel))
     return KernelMap(blend(r, prior_rel), var, alpha, r)
+
+
+def wide_prior(st: KernelStats, prior_rel: np.ndarray, g: KernelGrid, cfg: KernelConfig) -> np.ndarray:
+    """The prior blended with the wide kernel's map (``KernelConfig.wide_kernel_m``): the
+    statistics Ω, S1, S2 smoothed on ``st``'s grid by a normalized Gaussian of that std (zero
+    outside the area), then the detection rule and α of :func:`estimate` on them. A normalized
+    smoothing scales each reading's weight by σ_k² / (σ_k² + σ_w²), as σ_Ω would scale with the
+    kernel's area (:func:`fine_config`), so the same σ_Ω applies. The reported map passes this as
+    the prior of ``estimate(..., report=True)``, whose cap then applies to it. (G,), relative units."""
+    sig = (cfg.wide_kernel_m / g.dy, cfg.wide_kernel_m / g.dx)
+
+    def smooth(a: np.ndarray) -> np.ndarray:
+        return ndimage.gaussian_filter(a.reshape(g.ny, g.nx), sig, mode="constant", truncate=3.0).ravel()
+
+    wide = KernelStats(np.maximum(smooth(st.omega), 0.0), smooth(st.s1), np.maximum(smooth(st.s2), 0.0))
+    _, _, r, se2 = _mean_se2(wide, cfg)
+    alpha = 1.0 - np.exp(-(wide.omega * wide.omega) / cfg.sigma_omega ** 2)
+    shrunk = np.where(r > cfg.detect_z * np.sqrt(se2), np.maximum(r, 0.0), 0.0)
+    return alpha * shrunk + (1.0 - alpha) * prior_rel
 
 
 def prior_budget_scale(read_rel: np.ndarray, unread_prior_rel: np.ndarray) -> float:
