@@ -17,6 +17,8 @@ kernel map instead of the paper's sample map.
   (``KernelConfig.prior_cap_z``) and, in the cells of highest mean, the shape of the fine layer
   (``KernelConfig.fine_cells``: half-size cells with their own kernel, whose blocks travel in the
   same message every ``fine_every_msgs`` merge periods and join in a CRDT state of their own).
+  The cells and masses come from ``onboard.core.kernel_report.report_cells``, the one function the
+  ground station also forms its fused map with (``groundstation.kernel_map``).
 
 This is the agent's one exchange message (``shares_sample_sets`` False: the Mission publishes
 no sample set). The mission's ``PeerExchange`` gives the range gate and keys, and each message
@@ -38,10 +40,11 @@ from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
 
 from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet
 from .core.errors import ConfigError
-from .core.fusion import Block, block_coverage, block_stats, join, make_block, pack
+from .core.fusion import Block, block_coverage, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
                           fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
-                          prior_density, refined_map, wide_prior)
+                          prior_density)
+from .core.kernel_report import refine_cells, report_cells, sum_blocks
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
 
@@ -79,19 +82,6 @@ def _to_msg(b: Block) -> KernelBlockMsg:
 
 def _from_msg(m: KernelBlockMsg) -> Block:
     return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine)
-
-
-def _sum_blocks(blocks, g) -> KernelStats:
-    """The statistics of ``blocks`` (one per origin) summed on grid ``g``; ``sl`` sums each
-    origin's Ω · intercept (a block without intercepts stands in with its weighted mean)."""
-    o = KernelStats(np.zeros(g.n_cells), np.zeros(g.n_cells), np.zeros(g.n_cells), sl=np.zeros(g.n_cells))
-    for b in blocks:
-        bs = block_stats(b, g)
-        o.omega += bs.omega
-        o.s1 += bs.s1
-        o.s2 += bs.s2
-        o.sl += bs.s1 if bs.sl is None else bs.sl
-    return o
 
 
 class KernelD2ocPolicy(Policy):
@@ -262,14 +252,8 @@ class KernelD2ocPolicy(Policy):
             return samples.pos_m.copy(), samples.map_w.copy()
         st, _ = self.team_stats()
         prior = self._prior if self._blend_prior is None else self._blend_prior
-        if self.kcfg.wide_kernel_m > 0:
-            prior = wide_prior(st, prior, self._g, self.kcfg)
-        km = estimate(st, prior, self.kcfg, report=True)
-        cells, mass = self._g.centres, km.mean
-        if self._fine is not None:
-            cells, mass = self.refined(st, km)
-        if not mass.sum() > 0:
-            mass = np.ones_like(mass)
+        fine = self.fine_stats() if self._fine is not None else None
+        cells, mass = report_cells(st, fine, prior, self._g, self.kcfg)
         return lloyd(self._points, cells, mass, self.xcfg.map_lloyd_iters)
 
     # ------------------------------------------------------------------ the fine layer
@@ -285,7 +269,7 @@ class KernelD2ocPolicy(Policy):
         fg, fcfg, _ = self._fine
         own = self._own_f.copy()
         self._fold_fine(own)
-        o = _sum_blocks(self.known_fine.values(), fg)
+        o = sum_blocks(self.known_fine.values(), fg)
         out = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
         if fcfg.local_linear:
             out.sl = own.omega * ll_intercept(own, fcfg) + o.sl
@@ -293,11 +277,8 @@ class KernelD2ocPolicy(Policy):
 
     def refined(self, st: KernelStats, km) -> tuple[np.ndarray, np.ndarray]:
         """The map as cells and masses with the fine layer in the region it refines
-        (``kernel.refined_map``): the fine layer's prior is the coarse map."""
-        fg, fcfg, parent = self._fine
-        region = fine_region(st, km, self.kcfg)
-        kmf = estimate(self.fine_stats(), km.mean[parent], fcfg, report=True)
-        return refined_map(self._g, km, region, kmf.mean)
+        (``kernel_report.refine_cells``): the fine layer's prior is the coarse map."""
+        return refine_cells(st, km, self.fine_stats(), self._g, self.kcfg)
 
     def counters(self) -> dict:
         return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
@@ -313,7 +294,7 @@ class KernelD2ocPolicy(Policy):
             c = np.zeros(g.n_cells)
             for b in self.known.values():
                 c += block_coverage(b, g)
-            self._others = (_sum_blocks(self.known.values(), g), c)
+            self._others = (sum_blocks(self.known.values(), g), c)
         o, c = self._others
         own = self._own
         st = KernelStats(own.omega + o.omega, own.s1 + o.s1, own.s2 + o.s2)
