@@ -58,7 +58,8 @@ def monitor_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-zenoh", action="store_true", help="MAVLink only")
     p.add_argument("--swarm", default="sim", help="swarm name (default sim)")
     p.add_argument("--field", default=None, help="ground-truth field .npz (simulation: GT layer + W2)")
-    p.add_argument("--prior", default=None, help="prior .npz (report)")
+    p.add_argument("--prior", default=None,
+                   help="prior .npz the agents fly with (report; the prior of the fused kernel map of a kernel mission)")
     p.add_argument("--out", default="runs/groundstation", help="run folder for recordings and report")
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many wall seconds (0 = Ctrl-C)")
     p.add_argument("--signing-key", default=None, metavar="FILE",
@@ -155,6 +156,8 @@ def run_replay(argv: list[str]) -> int:
     add_common(p)
     p.add_argument("--speed", type=float, default=1.0, help="replay speed factor (default 1)")
     p.add_argument("--field", default=None, help="ground truth for the map layer and W2 (default: summary.json's)")
+    p.add_argument("--prior", default=None,
+                   help="the agents' prior, for a kernel mission's fused map (default: summary.json's)")
     p.add_argument("--swarm", default="sim")
     p.add_argument("--exit-at-end", action="store_true", help="exit when the recording ends")
     a = p.parse_args(argv)
@@ -165,12 +168,13 @@ def run_replay(argv: list[str]) -> int:
     from .state import StateConfig
     from .web import WebConfig, WebServer
     run_dir = Path(a.run_dir)
-    fp = a.field
-    if fp is None and (run_dir / SUMMARY_NAME).is_file():
+    fp, pp = a.field, a.prior
+    if (fp is None or pp is None) and (run_dir / SUMMARY_NAME).is_file():
         try:
-            fp = read_summary(run_dir).field
+            s = read_summary(run_dir)
+            fp, pp = fp or s.field, pp or s.prior
         except RunFolderError as exc:
-            log.warning("replay without the ground truth: %s", exc)
+            log.warning("replay without the ground truth or the prior: %s", exc)
     field = None
     if fp:
         from sim_vehicle.world import load_field
@@ -179,7 +183,7 @@ def run_replay(argv: list[str]) -> int:
     from .errors import RecordingError
     if not (run_dir / TLOG_NAME).is_file() and not (run_dir / ZLOG_NAME).is_file():
         raise RecordingError(f"{run_dir}: no {TLOG_NAME} or {ZLOG_NAME} to replay")
-    rep = Replayer(ReplayConfig(run_dir, a.speed, a.swarm), StateConfig(stale_after_s=a.stale_after_s))
+    rep = Replayer(ReplayConfig(run_dir, a.speed, a.swarm, prior_path=pp), StateConfig(stale_after_s=a.stale_after_s))
     scorer = Scorer(rep.state, field).start() if field is not None else None
     web = WebServer(WebConfig(a.http_host, a.http_port), rep.state, field, commander=None,
                     clock=rep.clock.now, title=f"replay of {run_dir.name}").start()

@@ -1,7 +1,7 @@
 """Errors of the ground station (subclass the built-in categories)."""
 from __future__ import annotations
 
-__all__ = ["GroundStationError", "ConfigError", "RecordingError", "CommandError", "LaunchError"]
+__all__ = ["GroundStationError", "ConfigError", "RecordingError", "CommandError", "LaunchError", "KernelGridError"]
 
 
 class GroundStationError(Exception):
@@ -22,3 +22,7 @@ class CommandError(GroundStationError, ValueError):
 
 class LaunchError(GroundStationError, RuntimeError):
     """A process of the mission could not be started or failed."""
+
+
+class KernelGridError(GroundStationError, ValueError):
+    """A kernel-statistics message on another cell grid than the ground station's (another area or cell size)."""

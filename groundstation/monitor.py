@@ -3,6 +3,8 @@
 ``Monitor(cfg).start()`` opens everything; ``command(action, sysid)`` sends an operator command
 (MAVLink COMMAND_LONG to the vehicles and ``OperatorCommandMsg`` to the agents);
 ``finish(extra)`` closes the links and writes the team run folder (DESIGN §7) and the report.
+In a kernel mission the state also fuses the agents' kernel statistics into the team's kernel map
+(``groundstation.kernel_map``) on the prior of ``prior_path``, the one the agents fly with.
 """
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from runfolder import RunSummary, team_map, write_report, write_run
 
 from .errors import CommandError
 from .gcs_link import ACTIONS, GcsLink, GcsLinkConfig
+from .kernel_map import KernelMapConfig, KernelTeamMap
 from .recorder import TlogWriter, ZenohLogWriter, next_segment_path
 from .scoring import Scorer, ScorerConfig
 from .state import StateConfig, SwarmState
@@ -58,7 +61,10 @@ class MonitorConfig:
     field_path: str | None = None
     """Ground-truth field .npz (simulation): enables the GT map layer and W2 scoring."""
     prior_path: str | None = None
-    """Prior .npz (report panel a and the prior W2 level)."""
+    """Prior .npz (report panel a, the prior W2 level, and the prior of the fused kernel map: give
+    the agents' ``--prior``); None: the kernel map blends with a uniform prior."""
+    kernel_map: KernelMapConfig = KernelMapConfig()
+    """How the team's kernel map is formed from the kernel statistics heard (kernel missions)."""
     title: str = "D2OC swarm"
     """Shown in the page header."""
     lockstep: bool | None = None
@@ -96,7 +102,9 @@ class Monitor:
         if cfg.prior_path:
             from sim_vehicle.world import load_prior
             self.prior = load_prior(cfg.prior_path)
-        self.state = SwarmState(cfg.state, cfg.extent_m)
+        kernel = KernelTeamMap(cfg.extent_m, cfg.kernel_map,
+                               *((self.prior.points_m, self.prior.weights) if self.prior is not None else ()))
+        self.state = SwarmState(cfg.state, cfg.extent_m, kernel)
         self.state.lockstep = cfg.lockstep
         self.p = _Parts()
         self.started_wall_s = 0.0
@@ -217,18 +225,25 @@ def write_team_run(out: Path, state: SwarmState, field, prior, cfg: MonitorConfi
     t0 = summary.get("mission_start_sim_s")
     if t0 is not None:      # time axis: mission time (0 = first vehicle in OFFBOARD), as in-process
         _shift_times(summary, float(t0))
-    if field is not None and maps:
+    truth2 = None
+    if field is not None:
         from sim_vehicle.world.metrics import grid_measure, lloyd_floor, w2
         truth2 = grid_measure(field, cfg.scorer.final_cell_m)
+        if prior is not None:
+            summary["w2_prior"] = w2(prior.points_m, prior.weights, truth2)
+    if truth2 is not None and maps:
         summary["w2_map_final"] = w2(*team_map(maps), truth2)
         summary["w2_agents_final"] = {f"agent{s}": w2(p, w, truth2) for s, (p, w) in maps.items()}
         cov = state.coverage_points()
         if len(cov):
             summary["w2_coverage_final"] = w2(cov, np.ones(len(cov)), truth2)
-        if prior is not None:
-            summary["w2_prior"] = w2(prior.points_m, prior.weights, truth2)
         n_s = int(np.median([len(p) for p, _ in maps.values()]))
         summary["w2_floor"] = lloyd_floor(field, n_s, cfg.scorer.final_cell_m).w2_m
+    km = state.kernel_map(fresh=True)
+    if km is not None:      # a kernel mission: what the ground station's own fusion showed at the end
+        summary["extras"]["groundstation_kernel_map"] = {
+            **state.kernel.summary(), "map_t_s": km.t_s,
+            "w2_final": None if truth2 is None else w2(km.points_m, km.weights, truth2)}
     d = write_run(out, RunSummary(**summary), maps, traj)
     if report:
         write_report(d, field, prior)

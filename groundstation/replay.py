@@ -3,6 +3,10 @@
 Records of both logs are merged by timestamp and fed, at ``speed`` x the recorded pace, to a fresh
 ``SwarmState`` whose clock is the recording's clock, so heartbeat ages, stale flags, the W2 series
 and the alert log come out as they were live. Commands are disabled in replay.
+
+Every Zenoh record goes through the same ``ZenohIngest.handle`` as live, kernel statistics
+included: given the prior the agents flew with (``ReplayConfig.prior_path``), the replayed state
+fuses the same blocks into the same kernel map (a function of the blocks heard alone).
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from pathlib import Path
 from comms import DecodeLimits, Keys
 
 from .errors import RecordingError
+from .kernel_map import KernelMapConfig, KernelTeamMap
 from .monitor import TLOG_NAME, ZLOG_NAME
 from .recorder import read_tlog_segments, read_zenoh_segments, segment_paths
 from .state import StateConfig, SwarmState
@@ -38,6 +43,10 @@ class ReplayConfig:
     """Swarm name the Zenoh keys were recorded under."""
     extent_m: tuple[float, float, float, float] = (0.0, 200.0, 0.0, 200.0)
     """Mission area (m)."""
+    prior_path: str | None = None
+    """The agents' prior .npz, for the fused kernel map of a kernel mission (None: a uniform prior)."""
+    kernel_map: KernelMapConfig = KernelMapConfig()
+    """How the kernel map is formed (as the live ground station did)."""
 
 
 def merged_records(run_dir: Path):
@@ -80,7 +89,12 @@ class Replayer:
         if not cfg.speed > 0:
             raise RecordingError(f"replay speed must be > 0, got {cfg.speed}")
         self.cfg = cfg
-        self.state = SwarmState(state_cfg, cfg.extent_m)
+        prior = ()
+        if cfg.prior_path:
+            from sim_vehicle.world import load_prior
+            p = load_prior(cfg.prior_path)
+            prior = (p.points_m, p.weights)
+        self.state = SwarmState(state_cfg, cfg.extent_m, KernelTeamMap(cfg.extent_m, cfg.kernel_map, *prior))
         self.clock = ReplayClock(cfg.speed)
         keys = Keys(cfg.swarm)
         self.ingest = ZenohIngest(self.state, keys, DecodeLimits(extent_m=cfg.extent_m))

@@ -3,8 +3,10 @@
 Uses ``sim_vehicle.world.metrics`` (exact W2 with POT) - the one import of the simulator's code
 that DESIGN §3 allows the ground station, to score against a known truth. ``Scorer`` runs in a
 thread: every ``eval_every_s`` of sim time it scores the latest maps (team, per agent) and the
-team's coverage so far, and appends to the state's series. The team map is ``runfolder.team_map``,
-the rule the in-process harness and the report use.
+team's coverage so far, and appends to the state's series. The team map is ``runfolder.team_map``
+of the agents' sample sets, the rule the in-process harness and the report use; in a kernel
+mission (no sample sets, kernel statistics instead) it is the ground station's fused kernel map
+(``SwarmState.kernel_map``, recomputed fresh for each score), and there is no per-agent map.
 """
 from __future__ import annotations
 
@@ -38,10 +40,15 @@ class ScorerConfig:
 
 
 def score_now(state: SwarmState, truth) -> tuple[float | None, float | None, dict[int, float]]:
-    """(team W2, coverage W2, per-agent W2) of the current state against a GridMeasure."""
+    """(team W2, coverage W2, per-agent W2) of the current state against a GridMeasure; the team
+    map is the fused kernel map when kernel statistics were heard, else the sample sets' team map."""
     from sim_vehicle.world.metrics import w2
     maps = state.maps()
-    w_team = w2(*team_map(maps), truth) if maps else None
+    km = state.kernel_map(fresh=True)
+    if km is not None:
+        w_team = w2(km.points_m, km.weights, truth)
+    else:
+        w_team = w2(*team_map(maps), truth) if maps else None
     per = {s: w2(p, w, truth) for s, (p, w) in maps.items()}
     cov = state.coverage_points()
     w_cov = w2(cov, np.ones(len(cov)), truth) if len(cov) else None
@@ -74,7 +81,7 @@ class Scorer:
         t = self.state.sim_time_s
         if not force and t < self.next_t_s:
             return False
-        if not self.state.maps():
+        if not self.state.maps() and self.state.kernel_map() is None:
             return False
         try:
             w_team, w_cov, per = score_now(self.state, self.truth)

@@ -1,12 +1,19 @@
 """The ground station's picture of the swarm: a pure state model fed with decoded messages.
 
 ``SwarmState`` takes pymavlink messages (``on_mavlink``), decoded comms messages
-(``on_status`` / ``on_samples``), presence events (``on_presence``) and command acks, each with the
-wall time at which it arrived; it never does I/O and never reads a clock. ``snapshot(now)`` returns
-the JSON-friendly dict the dashboard draws. One lock guards it (ingest threads + web server).
+(``on_status`` / ``on_samples`` / ``on_kernel``), presence events (``on_presence``) and command acks,
+each with the wall time at which it arrived; it never does I/O and never reads a clock.
+``snapshot(now)`` returns the JSON-friendly dict the dashboard draws. One lock guards it (ingest
+threads + web server).
+
+The team map is the agents' sample sets (``maps``, averaged by ``runfolder.team_map``) or, in a
+kernel mission (``--estimator kernel``: the agents publish kernel statistics, no sample set), the
+fusion of every kernel block heard (``kernel_map``: ``groundstation.kernel_map.KernelTeamMap``,
+computed with the agents' own reported-map function on the mission's prior).
 """
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
@@ -19,10 +26,13 @@ from comms.mavlink.enums import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MO
                                  MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_RETURN_TO_LAUNCH,
                                  MAV_CMD_NAV_TAKEOFF, MAV_LANDED_STATE_UNDEFINED)
 
+from .errors import KernelGridError
+from .kernel_map import KernelTeamMap, TeamKernelMap
 from .modes import is_offboard, landed_state_name, mode_name
 
 __all__ = ["StateConfig", "SwarmState", "VehicleState", "AgentState", "Alert"]
 
+log = logging.getLogger(__name__)
 SEVERITY_NAMES = tuple(enum_name("MAV_SEVERITY", k) for k in range(8))  # EMERGENCY ... DEBUG
 CMD_NAMES = {MAV_CMD_NAV_RETURN_TO_LAUNCH: "RTL", MAV_CMD_NAV_LAND: "LAND", MAV_CMD_DO_SET_MODE: "SET_MODE",
              MAV_CMD_NAV_LOITER_UNLIM: "LOITER", MAV_CMD_COMPONENT_ARM_DISARM: "ARM_DISARM",
@@ -108,15 +118,21 @@ class AgentState:
     mlp_loss: list = field(default_factory=list)    # (step, loss)
     up_events: int = 0
     down_events: int = 0
+    kernel_msgs: int = 0               # kernel-statistics messages taken from this agent
+    kernel_t_s: float = -1.0           # vehicle time of the newest one
     no_readings_s: float | None = None  # the agent's gas sensor silent this long (None: readings flow)
 
 
 class SwarmState:
     """Everything the dashboard shows; thread-safe; fed by the ingest adapters."""
 
-    def __init__(self, cfg: StateConfig = StateConfig(), extent_m=(0.0, 200.0, 0.0, 200.0)) -> None:
+    def __init__(self, cfg: StateConfig = StateConfig(), extent_m=(0.0, 200.0, 0.0, 200.0),
+                 kernel: KernelTeamMap | None = None) -> None:
+        """``kernel``: the fusion of kernel blocks, built with the mission's prior (None: one with a
+        uniform prior, for a monitor that was not told the prior)."""
         self.cfg = cfg
         self.extent_m = tuple(float(v) for v in extent_m)
+        self.kernel = kernel if kernel is not None else KernelTeamMap(self.extent_m)
         self.lock = threading.RLock()
         self.vehicles: dict[int, VehicleState] = {}
         self.agents: dict[int, AgentState] = {}
@@ -127,7 +143,12 @@ class SwarmState:
         self.w2_agents: dict[int, list] = {}   # sysid -> [(t_s, w2)]
         self.pending_cmds: dict[tuple[int, int], dict] = {}
         self.commands: list[dict] = []
-        self.counters = {"mavlink_msgs": 0, "zenoh_msgs": 0, "zenoh_dropped": 0}
+        self.counters = {"mavlink_msgs": 0, "zenoh_msgs": 0, "zenoh_dropped": 0,
+                         "kernel_msgs": 0, "kernel_dropped": 0, "kernel_blocks_new": 0}
+        """kernel_msgs: kernel-statistics messages taken into the fusion; kernel_dropped: those that
+        failed decoding or verification (also in zenoh_dropped) or came on another grid;
+        kernel_blocks_new: blocks that advanced an origin's state (an older or repeated one does not)."""
+        self._grid_warned: set[int] = set()
         self.frozen = False   # set when the mission is over: no more stale alerts while shutting down
         self.lockstep: bool | None = None
         """The simulator's clock: True lockstep, False real time, None unknown (set by whoever knows)."""
@@ -304,9 +325,31 @@ class SwarmState:
             a.weights = np.asarray(msg.map_weights, float)
             a.samples_version += 1
 
-    def on_zenoh_drop(self) -> None:
+    def on_kernel(self, msg, now_s: float) -> None:
+        """Join a decoded ``comms.KernelStatsMsg`` into the kernel fusion (a message on another grid
+        is logged once per sender, counted as dropped, and changes nothing)."""
+        with self.lock:
+            try:
+                advanced = self.kernel.take(msg)
+            except KernelGridError as exc:
+                self.counters["kernel_dropped"] += 1
+                if msg.sender_sysid not in self._grid_warned:
+                    self._grid_warned.add(msg.sender_sysid)
+                    log.warning("%s: dropped (said once per agent; kernel_dropped counts each one)", exc)
+                return
+            self.counters["zenoh_msgs"] += 1
+            self.counters["kernel_msgs"] += 1
+            self.counters["kernel_blocks_new"] += advanced
+            a = self._agent(msg.sender_sysid)
+            a.kernel_msgs += 1
+            a.kernel_t_s = max(a.kernel_t_s, float(msg.sim_time_s))
+
+    def on_zenoh_drop(self, topic: str | None = None) -> None:
+        """A payload that failed decoding or verification (``topic``: its key's last chunk)."""
         with self.lock:
             self.counters["zenoh_dropped"] += 1
+            if topic == "kernel":
+                self.counters["kernel_dropped"] += 1
 
     # ------------------------------------------------------------------ derived
     def tick(self, now_s: float) -> None:
@@ -323,7 +366,14 @@ class SwarmState:
                     self.alert(now_s, "warning", f"vehicle {v.sysid}",
                                f"heartbeat stale (> {self.cfg.stale_after_s:.0f} s)")
 
+    def kernel_map(self, fresh: bool = False) -> TeamKernelMap | None:
+        """The fused kernel map of every kernel block heard (None: none heard); recomputed only when
+        a block changed it and, unless ``fresh``, at most every ``KernelMapConfig.recompute_every_s``
+        of swarm time (``KernelTeamMap.map``)."""
+        return self.kernel.map(fresh)
+
     def maps(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """The agents' last sample sets (sample-map missions; empty in a kernel mission)."""
         with self.lock:
             return {s: (a.points_m, a.weights) for s, a in sorted(self.agents.items())
                     if a.points_m is not None and len(a.points_m) and float(np.sum(a.weights)) > 0}
@@ -374,6 +424,14 @@ class SwarmState:
     # ------------------------------------------------------------------ snapshot
     def snapshot(self, now_s: float, with_samples: bool = True) -> dict:
         """The coalesced state the dashboard draws (JSON-friendly; NaN -> None)."""
+        km = self.kernel_map()      # outside the lock: a due recomputation must not hold up ingest
+        kernel = None
+        if km is not None:
+            kernel = {**self.kernel.summary(), "map_t_s": round(km.t_s, 2), "map_version": km.version,
+                      "map_origins": list(km.origins)}
+            if with_samples:
+                kernel["points"] = np.round(km.points_m, 1).tolist()
+                kernel["weights"] = np.round(km.weights, 6).tolist()
         with self.lock:
             vehicles = []
             for s, v in sorted(self.vehicles.items()):
@@ -399,7 +457,7 @@ class SwarmState:
                      "merges": st.merges if st else 0, "dropped": st.dropped_msgs if st else 0,
                      "mlp_loss": _num(st.mlp_loss, 5) if st else None,
                      "pos_m": [round(st.sender_pos_m[0], 2), round(st.sender_pos_m[1], 2)] if st else None,
-                     "samples_version": a.samples_version,
+                     "samples_version": a.samples_version, "kernel_msgs": a.kernel_msgs,
                      "no_readings_s": _num(a.no_readings_s, 1) if a.no_readings_s is not None else None,
                      "loss_series": a.mlp_loss[-300:]}
                 if with_samples and a.points_m is not None:
@@ -419,7 +477,7 @@ class SwarmState:
                     "vehicles": vehicles, "agents": agents, "links": self.links(),
                     "series": {k: list(v) for k, v in self.series.items()},
                     "w2_agents": {str(k): list(v) for k, v in self.w2_agents.items()},
-                    "coverage_progress": round(self.coverage_progress(), 4),
+                    "coverage_progress": round(self.coverage_progress(), 4), "kernel_map": kernel,
                     "alerts": alerts, "commands": cmds, "counters": dict(self.counters)}
 
 

@@ -4,6 +4,11 @@
 ``SwarmState``); live, ``ZenohMonitor`` feeds it from a ``comms.ZenohTransport`` subscription and
 records each raw payload; in replay the recorded payloads are fed to the same ``handle``.
 Presence changes are recorded as records with key ``@alive:<token key>`` and payload 1 / 0.
+
+Topics taken: ``agent/<i>/status``, ``agent/<i>/samples`` and ``agent/<i>/kernel`` (the kernel
+estimator's statistics, joined into ``SwarmState.kernel``). Each goes through the one ``Inbox``
+(decode, validation, key/sender match, newer-sequence check): a payload it refuses changes
+nothing and is counted (``zenoh_dropped``, and ``kernel_dropped`` for the kernel topic).
 """
 from __future__ import annotations
 
@@ -13,13 +18,16 @@ from typing import Callable
 
 from comms import (AgentStatusMsg, CommandCode, DecodeLimits, Inbox, Keys, OperatorCommandMsg,
                    SampleSetMsg, encode_command)
+from comms.schema import KernelStatsMsg
 
 from .state import SwarmState
 
-__all__ = ["ZenohIngest", "ZenohMonitor", "ALIVE_PREFIX", "ACTION_CODES"]
+__all__ = ["ZenohIngest", "ZenohMonitor", "ALIVE_PREFIX", "ACTION_CODES", "TOPICS"]
 
 log = logging.getLogger(__name__)
 ALIVE_PREFIX = "@alive:"
+TOPICS = ("samples", "status", "kernel")
+"""The agents' topics the ground station takes (``cmd`` is its own)."""
 ACTION_CODES = {"hold": CommandCode.HOLD, "land": CommandCode.LAND, "rtl": CommandCode.RTL,
                 "resume": CommandCode.RESUME, "stop": CommandCode.STOP_MISSION}
 
@@ -40,15 +48,17 @@ class ZenohIngest:
             parsed = self.keys.parse(key)
         except ValueError:
             return
-        if parsed.kind != "agent" or parsed.topic not in ("samples", "status"):
+        if parsed.kind != "agent" or parsed.topic not in TOPICS:
             return
         msg = self.inbox.receive(key, payload)
         if msg is None:
-            self.state.on_zenoh_drop()
+            self.state.on_zenoh_drop(parsed.topic)
         elif isinstance(msg, SampleSetMsg):
             self.state.on_samples(msg, now_s)
         elif isinstance(msg, AgentStatusMsg):
             self.state.on_status(msg, now_s)
+        elif isinstance(msg, KernelStatsMsg):
+            self.state.on_kernel(msg, now_s)
 
     def presence(self, token_key: str, alive: bool, now_s: float) -> None:
         try:

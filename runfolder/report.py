@@ -172,6 +172,10 @@ def _merit_lines(s: RunSummary) -> list[str]:
              f"| finite-sample floor (Lloyd, N_s points) | {_fmt(s.w2_floor)} |"]
     if s.w2_map_final and s.w2_floor:
         lines.append(f"| W2 / floor | {s.w2_map_final / s.w2_floor:.2f} |")
+    gk = s.extras.get("groundstation_kernel_map")
+    if isinstance(gk, dict):      # a kernel mission: the ground station's own fusion of the blocks it heard
+        lines.append(f"| ground station's fused kernel map W2 (final; origins {gk.get('origins')}) | "
+                     f"{_fmt(gk.get('w2_final'))} |")
     for k, v in s.timings.items():
         lines.append(f"| {k} | {v:.3g} |" if isinstance(v, (int, float)) else f"| {k} | {v} |")
     if s.w2_agents_final:

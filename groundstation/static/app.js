@@ -2,7 +2,7 @@
 "use strict";
 (function () {
   const COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"];
-  const gs = { snapshots: 0, last: null, field: null, fieldImg: null, markers: {}, w2Points: 0, commandsSent: [] };
+  const gs = { snapshots: 0, last: null, field: null, fieldImg: null, markers: {}, w2Points: 0, kernelPoints: 0, commandsSent: [] };
   window.__gs = gs;
   const $ = (id) => document.getElementById(id);
   // The command token: the server put it in the page (opened with ?token=..., or with the cookie
@@ -63,6 +63,17 @@
         const p = a.samples[k], w = a.weights[k] * n;
         ctx.beginPath(); ctx.arc(X(p[0]), Y(p[1]), Math.min(5, 0.8 + 1.4 * Math.sqrt(w)), 0, 2 * Math.PI); ctx.fill();
       }
+    }
+    const km = s.kernel_map;               // kernel mission: the ground station's fused map, sized by weight
+    gs.kernelPoints = 0;
+    if (km && km.points) {
+      ctx.fillStyle = "#1b1b1bb0";
+      const n = km.points.length;
+      for (let k = 0; k < n; k++) {
+        const p = km.points[k], w = km.weights[k] * n;
+        ctx.beginPath(); ctx.arc(X(p[0]), Y(p[1]), Math.min(5, 0.8 + 1.4 * Math.sqrt(w)), 0, 2 * Math.PI); ctx.fill();
+      }
+      gs.kernelPoints = n;
     }
     const pos = {};
     for (const v of s.vehicles) { if (v.pos_m[0] !== null) pos[v.sysid] = v.pos_m; }
@@ -188,6 +199,9 @@
     const w = s.series.w2_map.filter((v) => v !== null);
     $("w2team").textContent = w.length ? fmt(w[w.length - 1], 2) + " m" : "-";
     $("coverage").textContent = fmt(100 * s.coverage_progress, 0) + " %";
+    const km = s.kernel_map;
+    $("maplayer").textContent = km ? "kernel fusion of agents " + km.map_origins.join(", ") + " at t=" + fmt(km.map_t_s, 0) + " s"
+      : (s.agents.some((a) => a.samples) ? "agents' samples" : "-");
     for (const b of document.querySelectorAll("header button.cmd")) b.disabled = !canCommand(s);
   }
 
