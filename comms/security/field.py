@@ -7,7 +7,7 @@ client authentication required and an ``access_control`` block with default deny
 - ingress, from any node whose CN is known (gcs, sim, agent<i>, vehicle<i>): subscriber and
   liveliness declarations, liveliness queries and queries under ``d2oc/<swarm>/**``;
 - ingress put/delete, queryable and reply (the late-joiner cache of zenoh's advanced publisher)
-  only on the sender's own keys: ``agent<i>`` on ``agent/<i>/samples|status`` (and their
+  only on the sender's own keys: ``agent<i>`` on ``agent/<i>/samples|status|kernel`` (and their
   ``/**`` cache sub-keys), ``gcs`` on ``agent/*/cmd``, ``sim`` on ``sim/**``;
 - egress: everything (a node only sends what it means to; the receivers' ingress rules judge).
 
@@ -37,6 +37,8 @@ _ALL_MSGS = ["put", "delete", "declare_subscriber", "query", "reply", "declare_q
 _READ_MSGS = ["declare_subscriber", "query", "liveliness_token", "liveliness_query",
               "declare_liveliness_subscriber"]
 _OWN_MSGS = ["put", "delete", "declare_queryable", "reply"]
+AGENT_TOPICS = ("samples", "status", "kernel")
+"""The topics an agent publishes on its own keys (``comms.keys``: sample sets, status, kernel statistics)."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,7 @@ def access_control_dict(sec: FieldSecurity, swarm: str) -> dict[str, Any]:
     ]
     for i in sec.agent_sysids:
         keys = []
-        for topic in ("samples", "status"):
+        for topic in AGENT_TOPICS:
             keys += [f"{p}/agent/{i}/{topic}", f"{p}/agent/{i}/{topic}/**", f"{p}/agent/{i}/{topic}/@adv/**"]
         rules.append({"id": f"own{i}", "messages": list(_OWN_MSGS), "flows": ["ingress"],
                       "permission": "allow", "key_exprs": keys})
