@@ -1,5 +1,6 @@
-"""The reported map's fine layer (``KernelConfig.fine_cells``) and the prior cap of the reported
-map (``KernelConfig.prior_cap_z``) in onboard.core.kernel."""
+"""The reported map's fine layer (``KernelConfig.fine_cells``), its prior cap
+(``KernelConfig.prior_cap_z``) and its wide kernel (``KernelConfig.wide_kernel_m``) in
+onboard.core.kernel."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +8,8 @@ import pytest
 
 from onboard.core import ConfigError, D2ocConfig
 from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fine_children, fine_config, fine_grid,
-                                 fine_parent, fine_region, fold, grid_for, ll_intercept, refined_map)
+                                 fine_parent, fine_region, fold, grid_for, ll_intercept, refined_map,
+                                 wide_prior)
 from sim_vehicle.world.metrics import w2_points
 
 CFG = D2ocConfig()
@@ -38,6 +40,9 @@ def test_config_is_validated():
         KernelConfig(fine_kernel_m=0.0)
     with pytest.raises(ConfigError):
         KernelConfig(prior_cap_z=-1.0)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError):
+            KernelConfig(wide_kernel_m=bad)
 
 
 def test_the_fine_grid_splits_each_cell_in_four():
@@ -152,3 +157,38 @@ def test_the_prior_cap_takes_out_a_prior_the_readings_contradict_and_only_in_the
     st2 = empty_stats(G)
     fold(st2, G, cfg, xy, 8.0 + 0.15 * rng.normal(size=60))
     np.testing.assert_allclose(estimate(st2, prior, cfg, report=True).mean, estimate(st2, prior, cfg).mean)
+
+
+def test_the_wide_kernel_replaces_the_prior_where_readings_are_near_and_keeps_it_beyond():
+    """Readings of nothing over x < 100 m, a uniform prior: the cells just past the readings (their
+    own kernel hardly reached them) take the wide kernel's zero instead of the prior; cells out of
+    the wide kernel's reach keep the prior exactly; a cell its own kernel is sure of keeps its
+    own reading."""
+    cfg = KernelConfig(wide_kernel_m=16.0)
+    rng = np.random.default_rng(3)
+    xy = np.column_stack([rng.uniform(0, 100, 30000), rng.uniform(0, 200, 30000)])
+    st = empty_stats(G)
+    fold(st, G, cfg, xy, 0.15 * rng.normal(size=len(xy)))
+    prior = np.ones(G.n_cells)
+    wp = wide_prior(st, prior, G, cfg)
+    x = G.centres[:, 0]
+    assert np.all((wp >= 0) & (wp <= 1 + 1e-12))         # no gas read: it only takes the prior away
+    edge = (x > 106) & (x < 114)                          # 6-14 m past the last reading
+    plain = estimate(st, prior, cfg, report=True)
+    assert plain.mean[edge].mean() > 0.5                  # their own kernel leaves most of the prior
+    wide = estimate(st, wp, cfg, report=True)
+    assert wide.mean[edge].mean() < 0.2 * plain.mean[edge].mean()
+    beyond = x > 100 + 3 * 16.0 + 3 * cfg.kernel_m * cfg.cutoff_sigmas
+    assert beyond.sum() > 100
+    np.testing.assert_array_equal(wp[beyond], prior[beyond])
+    np.testing.assert_array_equal(wide.mean[beyond], plain.mean[beyond])
+    # gas at a source: where a cell's own kernel is sure, the wide kernel changes nothing
+    p, v = _readings(rng, 20000)
+    inner = np.linalg.norm(p - SRC, axis=1) < 12       # only the source's core was read
+    st2 = empty_stats(G)
+    fold(st2, G, cfg, p[inner], v[inner])
+    zero = np.zeros(G.n_cells)
+    wp2 = wide_prior(st2, zero, G, cfg)
+    sure = estimate(st2, zero, cfg).alpha > 0.999
+    np.testing.assert_allclose(estimate(st2, wp2, cfg, report=True).mean[sure],
+                               estimate(st2, zero, cfg, report=True).mean[sure], atol=1e-3 * v.max())
