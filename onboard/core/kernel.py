@@ -102,7 +102,7 @@ class KernelConfig:
     out of the blend even while Ω, and so α, is still low. Where the readings agree with the prior,
     or the cell was never read, the prior is kept as it is. It never adds mass. The drive keeps the
     plain blend: a prior the readings doubt still draws agents to read it again. 0: off."""
-    wide_kernel_m: float = 0.0
+    wide_kernel_m: float = 16.0
     """In the reported map (not the drive's), a cell's prior value is first blended with a wider
     kernel's reading of the same statistics, α_w · r̃_w + (1 − α_w) · p, before the cell's own
     blend: the team statistics smoothed on the grid by a Gaussian of this std (m), so the kernel is
