@@ -67,7 +67,7 @@
     const km = s.kernel_map;               // kernel mission: the ground station's fused map, sized by weight
     gs.kernelPoints = 0;
     if (km && km.points) {
-      ctx.fillStyle = "#1b1b1bb0";
+      ctx.fillStyle = "#111111d0";
       const n = km.points.length;
       for (let k = 0; k < n; k++) {
         const p = km.points[k], w = km.weights[k] * n;

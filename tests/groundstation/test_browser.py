@@ -1,6 +1,7 @@
 """The dashboard in real headless Chromium (Debian's /usr/bin/chromium via Playwright) against a
 live short simulated mission: rows appear, a stale vehicle is flagged, markers move, the W2 chart
-updates, "land all" asks for confirmation and then every vehicle reports landing; no JS errors."""
+updates, "land all" asks for confirmation and then every vehicle reports landing; no JS errors.
+And a kernel mission's map layer, the state fed real encoded kernel payloads while the page is open."""
 from __future__ import annotations
 
 import os
@@ -88,3 +89,53 @@ def test_dashboard_live_mission(live_mission, tmp_path):
             assert errors == [], f"JavaScript console errors: {errors}"
         finally:
             ctx.close()
+
+
+_DARK_PIXELS_JS = """() => { const c = document.getElementById('map'), d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let n = 0; for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 128 && d[i] < 90 && d[i + 1] < 90 && d[i + 2] < 90) n++; return n; }"""
+
+
+def test_dashboard_draws_the_kernel_map_layer(tmp_path):
+    """A kernel mission's map layer: no sample set anywhere, real encoded kernel payloads into the
+    ingest while the page is open; the page draws the fused map's 300 points (dark pixels on the
+    map canvas, none before) and names the layer in the header."""
+    from playwright.sync_api import sync_playwright
+
+    from comms import DecodeLimits, Keys
+    from groundstation.kernel_map import KernelTeamMap
+    from groundstation.state import SwarmState
+    from groundstation.web import WebConfig, WebServer
+    from groundstation.zenoh_link import ZenohIngest
+    from kernel_payloads import EXTENT, origin_blocks, payload, readings
+    from sim_vehicle.world import load_scenario
+
+    sc = load_scenario()
+    state = SwarmState(kernel=KernelTeamMap(EXTENT, prior_points_m=sc.prior.points_m, prior_weights=sc.prior.weights))
+    ing = ZenohIngest(state, Keys("sim"), DecodeLimits())
+    web = WebServer(WebConfig(port=0, rate_hz=8.0), state, sc.field, commander=None, title="kernel map").start()
+    errors: list[str] = []
+    try:
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(str(tmp_path / "profile"), executable_path=CHROMIUM,
+                                                        headless=True, args=ARGS, viewport={"width": 1500, "height": 1000})
+            try:
+                page = ctx.new_page()
+                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.goto(web.base_url)
+                page.wait_for_function("window.__gs.snapshots > 2 && window.__gs.fieldImg !== null", timeout=20_000)
+                assert page.evaluate("window.__gs.kernelPoints") == 0 and page.inner_text("#maplayer") == "-"
+                before = page.evaluate(_DARK_PIXELS_JS)
+                for origin, xr in ((1, (0.0, 100.0)), (2, (100.0, 200.0))):
+                    pos, val = readings(sc.field, xr, seed=origin, step=2)
+                    ing.handle(Keys("sim").kernel(origin), payload(origin, 1, 20.0,
+                                                                  origin_blocks(origin, 1, 20.0, pos, val, sc.prior)), 1.0)
+                page.wait_for_function("window.__gs.kernelPoints === 300", timeout=20_000)
+                assert page.inner_text("#maplayer").startswith("kernel fusion of agents 1, 2"), page.inner_text("#maplayer")
+                after = page.evaluate(_DARK_PIXELS_JS)
+                assert before < 10 and after > 300, (before, after)
+                assert errors == [], f"JavaScript console errors: {errors}"
+            finally:
+                ctx.close()
+    finally:
+        web.close()

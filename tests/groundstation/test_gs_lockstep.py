@@ -281,19 +281,27 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
 # So this flies 1 200 steps (240 s of vehicle time, 240 exchange steps) and asks for 25 %: a map
 # that lost its fusion, its MLP or its flight stays near or above the prior.
 KSTEPS, KERNEL_IMPROVE_MIN = 1200, 0.25
+# The ground station's own fusion of every block it heard (groundstation.kernel_map: no range gate,
+# so it holds both origins' newest blocks where each agent may not): measured on this mission with
+# wide_kernel_m 16 m, live W2 series 32.4, 30.0, 32.6, 31.1, 31.6, 18.6, 13.9, 3.9, 3.4 m against
+# the prior's 35.3 m on the 4 m grid, final 3.23 m on the 2 m grid (the agents' team map 14.9 m);
+# with wide_kernel_m 0, last 4.1 m and final 3.97 m. The bound asks for half the prior's W2: a
+# ground station that lost the kernel topic, a layer or the prior stays at or above the prior.
+GS_KERNEL_IMPROVE_MIN = 0.5
 
 
 @pytest.mark.timeout(700)
 def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_path):
     out = tmp_path / "kernel"
-    rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", str(KSTEPS), "--seed", str(SEED),
-                                   "--estimator", "kernel", "--timeout-s", "400",
-                                   offset=30200, zenoh=17862, http=18096)
+    rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(KSTEPS), "--seed", str(SEED),
+                                       "--estimator", "kernel", "--timeout-s", "400",
+                                       offset=30200, zenoh=17862, http=18096, poll_dashboard=True)
     assert rc == 0, text[-3000:]
     s = json.loads((out / "summary.json").read_text())
     assert s["method"] == "d2oc-ai-kernel" and s["timings"]["clock"] == "lockstep"
     assert s["w2_prior"] == pytest.approx(_prior_w2(), rel=1e-6)
     assert s["w2_map_final"] <= (1.0 - KERNEL_IMPROVE_MIN) * s["w2_prior"], (s["w2_map_final"], s["w2_prior"])
+    _check_groundstation_kernel_map(out, s, snaps)
     for i, peer in ((1, 2), (2, 1)):
         a = json.loads((out / "agents" / f"agent{i}" / "summary.json").read_text())
         assert a["exit"]["code"] == 0 and a["steps_done"] == KSTEPS
@@ -314,6 +322,40 @@ def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_pat
     assert ref.w2_map_final == s["w2_map_final"]
     assert (hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest()
             == hashlib.sha256((out / "maps.npz").read_bytes()).hexdigest())
+
+
+def _check_groundstation_kernel_map(out: Path, s: dict, snaps: list) -> None:
+    """The ground station's own fusion of the kernel blocks it heard (groundstation.kernel_map):
+    the dashboard drew it while the mission flew, the live W2 series scored it, and a replay of
+    the recording rebuilds the same map."""
+    from groundstation.replay import ReplayConfig, Replayer
+    from groundstation.scoring import ScorerConfig
+    from sim_vehicle.world import load_scenario
+    from sim_vehicle.world.metrics import grid_measure, w2
+    live = [x["kernel_map"] for x in snaps if x.get("kernel_map") and x["kernel_map"].get("points")]
+    assert live, "the dashboard never had a kernel map layer"
+    assert len(live[-1]["points"]) == 300 and live[-1]["map_origins"] == [1, 2], live[-1]["map_origins"]
+    assert all(x["counters"]["kernel_dropped"] == 0 for x in snaps), snaps[-1]["counters"]
+    gk = s["extras"]["groundstation_kernel_map"]
+    assert gk["origins"] == [1, 2] and gk["fine_origins"] == [1, 2], gk
+    assert s["extras"]["counters"]["kernel_msgs"] >= 2 * (KSTEPS // 5) - 4, s["extras"]["counters"]
+    assert s["extras"]["counters"]["kernel_dropped"] == 0, s["extras"]["counters"]
+    # the live series (4 m grid, every 30 s of sim time and once at the end) scored the fused map
+    sc = load_scenario()
+    prior4 = w2(sc.prior.points_m, sc.prior.weights, grid_measure(sc.field, ScorerConfig().cell_m))
+    series = [v for v in s["series"]["w2_map"] if v is not None]
+    assert len(series) >= KSTEPS * 0.2 / ScorerConfig().eval_every_s - 1, s["series"]
+    assert series[-1] <= (1.0 - GS_KERNEL_IMPROVE_MIN) * prior4, (series, prior4)
+    assert gk["w2_final"] <= (1.0 - GS_KERNEL_IMPROVE_MIN) * s["w2_prior"], (gk["w2_final"], s["w2_prior"])
+    # a replay of the recording through the same ingest: the same blocks, the same map to the bit
+    rep = Replayer(ReplayConfig(out, speed=1000.0, prior_path=s["prior"])).start()
+    try:
+        assert rep.done.wait(120), "the replay did not finish"
+    finally:
+        rep.close()
+    assert rep.state.kernel.summary()["versions"] == gk["versions"]
+    km = rep.state.kernel_map(fresh=True)
+    assert w2(km.points_m, km.weights, grid_measure(sc.field, ScorerConfig().final_cell_m)) == gk["w2_final"]
 
 
 # The old real-time --no-ai fault mission (test_gs_mission.py) moved here: the same faults, a link
