@@ -148,6 +148,12 @@ class KernelTeamMap:
                 self.version += 1
             return advanced
 
+    @property
+    def heard(self) -> bool:
+        """Whether any coarse block was heard (there is a map to compute)."""
+        with self._lock:
+            return bool(self.known)
+
     # ------------------------------------------------------------------ the map
     def compute(self, known: dict[int, Block], known_fine: dict[int, Block]) -> tuple[np.ndarray, np.ndarray]:
         """The map (points (N_s, 2) m, weights summing to 1) of the given states (pure). The origins

@@ -81,7 +81,7 @@ class Scorer:
         t = self.state.sim_time_s
         if not force and t < self.next_t_s:
             return False
-        if not self.state.maps() and self.state.kernel_map() is None:
+        if not self.state.maps() and not self.state.kernel.heard:
             return False
         try:
             w_team, w_cov, per = score_now(self.state, self.truth)
