@@ -180,6 +180,13 @@ class WebServer:
             resp.set_cookie(self.cookie_name, self.token, httponly=True, samesite="Strict", path="/")
         return resp
 
+    async def _snapshot_json_off_loop(self) -> str:
+        """``_snapshot_json`` with a due recomputation of a kernel mission's map (tens of ms) done
+        first in a worker thread, so it never holds up the event loop (the snapshot then takes
+        the map just computed)."""
+        await asyncio.get_running_loop().run_in_executor(None, self.state.kernel_map)
+        return self._snapshot_json()
+
     def _snapshot_json(self) -> str:
         snap = self.state.snapshot(self.clock())
         snap["commands_enabled"] = self.commander is not None
@@ -187,7 +194,7 @@ class WebServer:
         return json.dumps(snap, allow_nan=False, default=_json_default)
 
     async def _state(self, request) -> web.Response:
-        return web.Response(text=self._snapshot_json(), content_type="application/json")
+        return web.Response(text=await self._snapshot_json_off_loop(), content_type="application/json")
 
     async def _field(self, request) -> web.Response:
         return web.Response(text=self.field_json, content_type="application/json")
@@ -221,7 +228,7 @@ class WebServer:
         await ws.prepare(request)
         self.clients.add(ws)
         try:
-            await ws.send_str(self._snapshot_json())
+            await ws.send_str(await self._snapshot_json_off_loop())
             async for msg in ws:
                 if msg.type in (WSMsgType.ERROR, WSMsgType.CLOSE):
                     break
@@ -240,7 +247,7 @@ class WebServer:
             if not self.clients:
                 continue
             try:
-                text = self._snapshot_json()
+                text = await self._snapshot_json_off_loop()
             except Exception:
                 log.exception("snapshot failed")
                 continue
