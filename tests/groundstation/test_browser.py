@@ -126,12 +126,15 @@ def test_dashboard_draws_the_kernel_map_layer(tmp_path):
                 page.wait_for_function("window.__gs.snapshots > 2 && window.__gs.fieldImg !== null", timeout=20_000)
                 assert page.evaluate("window.__gs.kernelPoints") == 0 and page.inner_text("#maplayer") == "-"
                 before = page.evaluate(_DARK_PIXELS_JS)
-                for origin, xr in ((1, (0.0, 100.0)), (2, (100.0, 200.0))):
+                # two exchanges 6 s of swarm time apart (the dashboard's map is recomputed at most
+                # every 5 s of it: a push between the two may show origin 1's alone first)
+                for origin, xr, t_s in ((1, (0.0, 100.0), 20.0), (2, (100.0, 200.0), 26.0)):
                     pos, val = readings(sc.field, xr, seed=origin, step=2)
-                    ing.handle(Keys("sim").kernel(origin), payload(origin, 1, 20.0,
-                                                                  origin_blocks(origin, 1, 20.0, pos, val, sc.prior)), 1.0)
+                    ing.handle(Keys("sim").kernel(origin), payload(origin, 1, t_s,
+                                                                  origin_blocks(origin, 1, t_s, pos, val, sc.prior)), 1.0)
                 page.wait_for_function("window.__gs.kernelPoints === 300", timeout=20_000)
-                assert page.inner_text("#maplayer").startswith("kernel fusion of agents 1, 2"), page.inner_text("#maplayer")
+                page.wait_for_function("document.querySelector('#maplayer').textContent"
+                                       ".startsWith('kernel fusion of agents 1, 2 at t=26')", timeout=20_000)
                 after = page.evaluate(_DARK_PIXELS_JS)
                 assert before < 10 and after > 300, (before, after)
                 assert errors == [], f"JavaScript console errors: {errors}"
