@@ -103,9 +103,9 @@ class KernelConfig:
     or the cell was never read, the prior is kept as it is. It never adds mass. The drive keeps the
     plain blend: a prior the readings doubt still draws agents to read it again. 0: off."""
     wide_kernel_m: float = 16.0
-    """In the reported map (not the drive's), a cell's prior value is first blended with a wider
-    kernel's reading of the same statistics, α_w · r̃_w + (1 − α_w) · p, before the cell's own
-    blend: the team statistics smoothed on the grid by a Gaussian of this std (m), so the kernel is
+    """In the reported map (not the drive's), a cell's prior value is first lowered to a wider
+    kernel's reading of the same statistics where that holds less, min(p, α_w · r̃_w + (1 − α_w) · p),
+    before the cell's own blend (:func:`wide_prior`; it never adds mass): the team statistics smoothed on the grid by a Gaussian of this std (m), so the kernel is
     sqrt(σ_k² + wide_kernel_m²) wide, with the same detection rule and σ_Ω. A cell its own kernel
     barely reached (the edge of the area) then takes what the readings around it say before it
     falls back on the prior; a cell no reading reached within ~3 widths keeps the prior. 0: off."""
@@ -391,9 +391,12 @@ def estimate(st: KernelStats, prior_rel: np.ndarray, cfg: KernelConfig, report: 
 
 
 def wide_prior(st: KernelStats, prior_rel: np.ndarray, g: KernelGrid, cfg: KernelConfig) -> np.ndarray:
-    """The prior blended with the wide kernel's map (``KernelConfig.wide_kernel_m``): the
-    statistics Ω, S1, S2 smoothed on ``st``'s grid by a normalized Gaussian of that std (zero
-    outside the area), then the detection rule and α of :func:`estimate` on them. A normalized
+    """The prior blended with the wide kernel's map where that holds less (``KernelConfig.
+    wide_kernel_m``): min(p, α_w · r̃_w + (1 − α_w) · p), with the statistics Ω, S1, S2 smoothed on
+    ``st``'s grid by a normalized Gaussian of that std (zero outside the area), then the detection
+    rule and α of :func:`estimate` on them. It never adds mass: a strong source's readings, smoothed
+    16 m out, would otherwise put gas in the unread cells around it until they are read (tuning seed
+    101 of ``hidden``, step 1500: 16.9 m against 2.4 m). A normalized
     smoothing scales each reading's weight by σ_k² / (σ_k² + σ_w²), as σ_Ω would scale with the
     kernel's area (:func:`fine_config`), so the same σ_Ω applies. The reported map passes this as
     the prior of ``estimate(..., report=True)``, whose cap then applies to it. (G,), relative units."""
@@ -406,7 +409,7 @@ def wide_prior(st: KernelStats, prior_rel: np.ndarray, g: KernelGrid, cfg: Kerne
     _, _, r, se2 = _mean_se2(wide, cfg)
     alpha = 1.0 - np.exp(-(wide.omega * wide.omega) / cfg.sigma_omega ** 2)
     shrunk = np.where(r > cfg.detect_z * np.sqrt(se2), np.maximum(r, 0.0), 0.0)
-    return alpha * shrunk + (1.0 - alpha) * prior_rel
+    return np.minimum(prior_rel, alpha * shrunk + (1.0 - alpha) * prior_rel)
 
 
 def prior_budget_scale(read_rel: np.ndarray, unread_prior_rel: np.ndarray) -> float:

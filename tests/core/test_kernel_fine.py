@@ -189,6 +189,8 @@ def test_the_wide_kernel_replaces_the_prior_where_readings_are_near_and_keeps_it
     fold(st2, G, cfg, p[inner], v[inner])
     zero = np.zeros(G.n_cells)
     wp2 = wide_prior(st2, zero, G, cfg)
+    np.testing.assert_array_equal(wp2, zero)             # it never adds mass, gas read or not
+    assert np.all(wide_prior(st2, prior, G, cfg) <= prior)
     sure = estimate(st2, zero, cfg).alpha > 0.999
     np.testing.assert_allclose(estimate(st2, wp2, cfg, report=True).mean[sure],
                                estimate(st2, zero, cfg, report=True).mean[sure], atol=1e-3 * v.max())
