@@ -33,6 +33,7 @@ from runfolder import RunSummary, write_run
 
 from .config import AgentConfig
 from .core import D2ocConfig, Estimator
+from .errors import AgentConfigError
 from .fence import fence_polygons
 from .flight import FlightConfig, FlightSequence, Phase, flight_state_of, stream_name
 from .framing import Framing
@@ -79,10 +80,18 @@ def load_prior(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return pts, w
 
 
+KERNEL_METHODS = ("d2oc-kernel", "d2oc-ai-kernel")
+"""The methods that fly the kernel map (``onboard.estimators.make_estimator`` names them)."""
+
+
 def _policy(cfg: AgentConfig, estimator: Estimator, method: str):
     """The D²OC policy of ``cfg.estimator``: the paper's sample map driven by ``estimator``, or the
     kernel map (``onboard.kernel_policy``, its defaults as in-process ``d2oc-kernel``), with
-    ``estimator`` as its MLP-AdaptiveStd when the method is ``d2oc-ai-kernel``."""
+    ``estimator`` as its MLP-AdaptiveStd when the method is ``d2oc-ai-kernel``. A method of the
+    other map is a one-line AgentConfigError (the config and the method must say the same)."""
+    if (cfg.estimator == "kernel") != (method in KERNEL_METHODS):
+        raise AgentConfigError(f"method {method!r} does not fly the {cfg.estimator} map (estimator "
+                               f"{cfg.estimator!r}: {'d2oc-kernel or d2oc-ai-kernel' if cfg.estimator == 'kernel' else 'd2oc or d2oc-ai'})")
     if cfg.estimator == "kernel":
         from .kernel_policy import KernelD2ocPolicy
         return KernelD2ocPolicy(virtual=estimator if method == "d2oc-ai-kernel" else None)

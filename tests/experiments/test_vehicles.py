@@ -30,7 +30,7 @@ def test_config_is_validated():
 
 def test_in_memory_lockstep_mission_is_byte_identical_twice_and_improves_the_map(tmp_path):
     field = lockstep_scenario(tmp_path)
-    cfg = VehiclesConfig(n=2, steps=STEPS, seed=0, field_path=str(field))  # d2oc-ai, shipped weights
+    cfg = VehiclesConfig(n=2, steps=STEPS, seed=0, field_path=str(field), estimator="samples")  # d2oc-ai, shipped weights
     a = run_vehicles(cfg, tmp_path / "a")
     b = run_vehicles(cfg, tmp_path / "b")
     for r in (a, b):

@@ -33,7 +33,7 @@ class MemWorld:
         self.bus = MemoryBus()
         self.agents: list[Agent] = []
         self.link_down = [False] * n
-        kw = dict(n_agents=max(n, 2), steps=50, prior_path=PRIOR)
+        kw = dict(n_agents=max(n, 2), steps=50, prior_path=PRIOR, estimator="samples")
         kw.update(agent_kw or {})
         for i in range(n):
             cfg = AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", **kw,

@@ -72,7 +72,8 @@ def sim_args(n: int, speedup: float, *extra: str) -> list[str]:
 
 def agent_args(sysid: int, zenoh_port: int | None, out: Path, *extra: str, agents: int = 2) -> list[str]:
     a = ["-m", "onboard", "--sysid", str(sysid), "--agents", str(agents),
-         "--connect", f"udpin://127.0.0.1:{API_OUT + sysid - 1}", "--out", str(out), "--no-ai"]
+         "--connect", f"udpin://127.0.0.1:{API_OUT + sysid - 1}", "--out", str(out), "--no-ai",
+         "--estimator", "samples"]
     if zenoh_port is None:
         a.append("--no-zenoh")
     else:

@@ -161,7 +161,7 @@ class LockstepSim:
 
 def _agent(steps: int = 40, **kw) -> Agent:
     cfg = AgentConfig(sysid=1, connect_url="udpin://127.0.0.1:1", prior_path=PRIOR, n_agents=1, steps=steps,
-                      lockstep=True, **kw)
+                      lockstep=True, estimator="samples", **kw)
     return Agent(cfg, EmpiricalEstimator(), "d2oc", None)
 
 

@@ -42,7 +42,7 @@ def test_networked_lockstep_d2oc_ai_mission_improves_the_map_and_equals_in_proce
     from sim_vehicle.world.metrics import grid_measure, w2
 
     field = _scenario(tmp_path)
-    ref_cfg = VehiclesConfig(n=2, steps=STEPS, seed=0, field_path=str(field))
+    ref_cfg = VehiclesConfig(n=2, steps=STEPS, seed=0, field_path=str(field), estimator="samples")
     net = tmp_path / "net"
     mc = launcher_config(ref_cfg)
     import dataclasses

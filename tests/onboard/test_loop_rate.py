@@ -42,7 +42,7 @@ class Flood:
 @pytest.mark.parametrize("rate_hz", [50.0, 200.0])
 def test_ticks_at_most_loop_rate_per_vehicle_second_and_loses_no_datagram(rate_hz):
     cfg = AgentConfig(sysid=1, connect_url="udpin://127.0.0.1:1", prior_path=PRIOR, n_agents=1,
-                      loop_rate_hz=rate_hz)
+                      loop_rate_hz=rate_hz, estimator="samples")
     agent = Agent(cfg, EmpiricalEstimator(), "d2oc", None)
     link, stop = Flood(), threading.Event()
     seen = []

@@ -72,7 +72,7 @@ def test_signed_agent_flies_a_short_mission_on_the_keyed_vehicle(keyed_sim, keyd
     cmd = [sys.executable, "-m", "onboard", "--sysid", "1", "--connect", f"udpin://127.0.0.1:{API_OUT}",
            "--zenoh-connect", "tcp/127.0.0.1:17741", "--zenoh-listen", "tcp/127.0.0.1:17742",
            "--field", "--keys-dir", str(keydir), "--field-agents", "1",
-           "--no-ai", "--agents", "1", "--steps", "15", "--takeoff-alt", "3",
+           "--no-ai", "--estimator", "samples", "--agents", "1", "--steps", "15", "--takeoff-alt", "3",
            "--signing-key", str(keydir / "mavlink.key"), "--out", str(out), "--log-level", "INFO"]
     before = _counts(keyed_sim)
     try:

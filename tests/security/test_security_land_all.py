@@ -47,7 +47,7 @@ class SignedWorld:
         self.core = SimCore(scfg.sim, field, list(scfg.vehicles))
         self.bus = MemoryBus()
         self.agents = [Agent(AgentConfig(sysid=i + 1, connect_url="udpin://127.0.0.1:1", n_agents=n,
-                                         steps=400, prior_path=PRIOR),
+                                         steps=400, prior_path=PRIOR, estimator="samples"),
                              EmpiricalEstimator(), "d2oc", MemoryTransport(self.bus)) for i in range(n)]
         for a in self.agents:
             a.link.require_signed_state()  # what onboard --signing-key does on a UDP link

@@ -56,7 +56,7 @@ def test_land_all_over_the_network_in_field_mode(keydir, tmp_path):
                 [sys.executable, "-m", "onboard", "--sysid", str(i), "--connect", f"udpin://127.0.0.1:{API_OUT + i - 1}",
                  "--zenoh-connect", f"tcp/127.0.0.1:{SEED}", "--zenoh-listen", f"tcp/127.0.0.1:{SEED + i}",
                  "--field", "--keys-dir", str(keydir), "--field-agents", f"1-{N}", "--signing-key", str(key_file),
-                 "--no-ai", "--agents", str(N), "--steps", "2000", "--takeoff-alt", "3",
+                 "--no-ai", "--estimator", "samples", "--agents", str(N), "--steps", "2000", "--takeoff-alt", "3",
                  "--out", str(tmp_path / f"agent{i}"), "--log-level", "WARNING"],
                 cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         state = SwarmState()

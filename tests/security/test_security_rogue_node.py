@@ -159,7 +159,7 @@ def _fly_and_attack(signed: bool, key_file: Path, tmp_path: Path) -> dict:
         with agent_log.open("w") as f:
             agent = subprocess.Popen(
                 [sys.executable, "-m", "onboard", "--sysid", "1", "--agents", "1", "--no-zenoh", "--no-ai",
-                 "--connect", f"udpin://127.0.0.1:{p['api_out']}", "--steps", "3000", "--takeoff-alt", "3",
+                 "--estimator", "samples", "--connect", f"udpin://127.0.0.1:{p['api_out']}", "--steps", "3000", "--takeoff-alt", "3",
                  "--link-timeout-s", str(LINK_TIMEOUT_S), "--out", str(tmp_path / "agent1"), "--log-level", "INFO", *key_args],
                 cwd=ROOT, stdout=subprocess.DEVNULL, stderr=f)
 
