@@ -4,11 +4,14 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["nonneg_int", "pos_int", "pos_float", "prob", "ESTIMATORS"]
+__all__ = ["nonneg_int", "pos_int", "pos_float", "prob", "ESTIMATORS", "DEFAULT_ESTIMATOR"]
 
 ESTIMATORS = ("samples", "kernel")
 """``--estimator`` of onboard, the mission launcher and experiments vehicles: the paper's sample
 map, or the kernel map (docs/ALGORITHM.md). One list, since the launcher passes it on."""
+DEFAULT_ESTIMATOR = "kernel"
+"""The kernel map (since session 12, when it met issue 14's bounds on the report seeds); the
+paper's sample map is ``--estimator samples``."""
 
 
 def nonneg_int(s: str) -> int:

@@ -9,7 +9,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from comms.argtypes import nonneg_int, pos_int, prob
+from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS, nonneg_int, pos_int, prob
 from comms.missionargs import EXPERIMENTS as MISSION_KEYS, add_mission_arg, area_outside, parse_with_mission
 from onboard.core import D2ocConfig
 from sim_vehicle.world import WorldError, load_scenario
@@ -67,9 +67,9 @@ def run_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="d2oc", help=f"one of: {', '.join(method_names())}")
     p.add_argument("--out", default="runs/experiment", help="run folder to write")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--estimator", choices=("samples", "kernel"), default="samples",
-                   help="the map estimator of a D2OC method: the paper's sample map (default) or the "
-                        "kernel map with per-origin fusion (docs/ALGORITHM.md)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
+                   help="the map estimator of a D2OC method: the kernel map with per-origin fusion "
+                        "(default; docs/ALGORITHM.md) or the paper's sample map (samples)")
     return p
 
 
@@ -83,6 +83,10 @@ def cmd_run(argv: list[str]) -> int:
             raise CliError(f"--estimator kernel: method {a.method!r} has no kernel variant "
                            f"(one of: {', '.join(sorted(KERNEL_METHODS))})")
         a.method = KERNEL_METHODS[a.method]
+        if a.mlp_weights:   # a file that would silently go unused is an error
+            raise CliError(f"--mlp-weights {a.mlp_weights}: the kernel map (--estimator kernel, the default) "
+                           f"flies without MLP-MeanVar and loads no weights; --estimator samples flies the "
+                           f"sample map's MeanVar")
     sc = scenario(a)
     mc = mission_config(a, a.method)
     r = run_mission(mc, sc, progress=not a.no_progress)

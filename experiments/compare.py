@@ -51,7 +51,8 @@ class CompareError(ExperimentError, ValueError):
 
 def default_methods() -> list[str]:
     names = method_names()
-    want = ["d2oc", "d2oc-ai", "d2oc-known", "lawnmower", "lawnmower-gp", "lloyd", "ergodic", "random"]
+    want = ["d2oc-ai-kernel", "d2oc", "d2oc-ai", "d2oc-known", "lawnmower", "lawnmower-gp", "lloyd", "ergodic",
+            "random"]
     return [m for m in want if m in names]
 
 
@@ -377,8 +378,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="run each --fields entry as it is and under every robustness case "
                         "(noise 0.5, 1.0; uniform, near and empty priors; gas x0.1, x10: "
                         "experiments.fields) and add the table of W2 / floor per case")
-    p.add_argument("--methods", nargs="+", default=None, help="methods (default: d2oc, d2oc-ai if "
-                   "available, d2oc-known and every baseline)")
+    p.add_argument("--methods", nargs="+", default=None, help="methods (default: d2oc-ai-kernel, d2oc, "
+                   "d2oc-ai if available, d2oc-known and every baseline)")
     p.add_argument("--seeds", type=pos_int, default=3, help="seeds 0..K-1 per method and field")
     p.add_argument("--seed-offset", type=nonneg_int, default=0, help="first seed")
     p.add_argument("--out", default="runs/compare", help="output folder")

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from comms import MemoryBus, MemoryTransport
+from comms.argtypes import DEFAULT_ESTIMATOR
 from comms.dialect import load_mavlink
 from comms.mavlink import MavDecoder
 from onboard.lockstep import answer_message
@@ -61,8 +62,9 @@ class VehiclesConfig:
     """Prior .npz (default: <field>_prior.npz)."""
     ai: bool = True
     """d2oc-ai (the MLPs) or d2oc (``--no-ai``)."""
-    estimator: str = "samples"
-    """The agents' map: samples, or kernel (d2oc-ai-kernel; d2oc-kernel without ``ai``)."""
+    estimator: str = DEFAULT_ESTIMATOR
+    """The agents' map: kernel (the default: d2oc-ai-kernel; d2oc-kernel without ``ai``), or samples
+    (the paper's: d2oc-ai; d2oc without ``ai``)."""
     comm_loss: float = 0.0
     """Emulated loss on the agents' received sets (lockstep: drawn per sender and vehicle time)."""
     dt_s: float = 0.2
@@ -271,15 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
                                             "in one process, in lockstep: SimCore vehicles, onboard Agents, MAVLink "
                                             "packed and decoded, the exchange over an in-memory bus. The in-process "
                                             "reference a networked lockstep mission matches bit for bit.")
-    from comms.argtypes import ESTIMATORS, nonneg_int, pos_int, prob
+    from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS, nonneg_int, pos_int, prob
     p.add_argument("--n", type=pos_int, default=5, help="vehicles and agents (default 5)")
     p.add_argument("--steps", type=pos_int, default=3000, help="D2OC steps (default 3000 = 600 s)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the simulator and the agents (default 0)")
     p.add_argument("--field", default=None, help="ground-truth field .npz (default: the shipped landfill scenario)")
     p.add_argument("--prior", default=None, help="prior .npz (default: <field>_prior.npz)")
     p.add_argument("--no-ai", action="store_true", help="fly d2oc without the MLPs")
-    p.add_argument("--estimator", choices=ESTIMATORS, default="samples",
-                   help="the agents' map: samples (default) or kernel (d2oc-ai-kernel; d2oc-kernel with --no-ai)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
+                   help="the agents' map: kernel (default: d2oc-ai-kernel; d2oc-kernel with --no-ai) or samples "
+                        "(the paper's: d2oc-ai; d2oc with --no-ai)")
     p.add_argument("--comm-loss", type=prob, default=0.0, help="emulated loss on received sets (default 0)")
     p.add_argument("--out", default="runs/vehicles", help="run folder to write (default runs/vehicles)")
     return p

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from comms.argtypes import ESTIMATORS, pos_int
+from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS, pos_int
 from comms.missionargs import GROUNDSTATION_MISSION as MISSION_KEYS, add_mission_arg, area_outside, parse_with_mission
 from comms.netcheck import listen_port_arg, port_arg, port_offset_arg
 
@@ -220,9 +220,9 @@ def mission_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, default=0.2, help="step of vehicle time in s (default 0.2)")
     p.add_argument("--takeoff-alt", type=float, default=10.0, help="mission altitude above home in m (default 10)")
     p.add_argument("--no-ai", action="store_true", help="fly D2OC without the MLPs (method d2oc)")
-    p.add_argument("--estimator", choices=ESTIMATORS, default="samples",
-                   help="the agents' map: samples (the paper's, default) or kernel (method d2oc-ai-kernel; "
-                        "d2oc-kernel with --no-ai)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
+                   help="the agents' map: kernel (default: method d2oc-ai-kernel; d2oc-kernel with --no-ai) "
+                        "or samples (the paper's: d2oc-ai; d2oc with --no-ai)")
     p.add_argument("--kill-agent", action="append", default=[], metavar="K@T",
                    help="kill agent K at mission time T s (repeatable)")
     p.add_argument("--comm-loss", type=float, default=0.0, metavar="P",

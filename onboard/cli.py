@@ -8,7 +8,7 @@ import sys
 import threading
 from pathlib import Path
 
-from comms.argtypes import ESTIMATORS
+from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS
 from comms.missionargs import ONBOARD as MISSION_KEYS, add_mission_arg, parse_with_mission
 
 from .config import AgentConfig, default_connect_url, default_prior_path
@@ -58,10 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     a("--comm-loss", type=float, default=0.0, help="emulated loss probability on received peer sample sets (default 0)")
     a("--out", type=Path, default=None, help="run folder written on exit (summary.json, maps.npz, trajectories.npz)")
     a("--no-ai", action="store_true", help="fly D2OC without the MLPs")
-    a("--estimator", choices=ESTIMATORS, default="samples",
-      help="the map D2OC drives on: samples (the paper's sample map, default) or kernel "
-           "(the fused kernel map: method d2oc-ai-kernel, MLP-AdaptiveStd on its drive; "
-           "d2oc-kernel with --no-ai)")
+    a("--estimator", choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
+      help="the map D2OC drives on: kernel (the fused kernel map, default: method d2oc-ai-kernel, "
+           "MLP-AdaptiveStd on its drive; d2oc-kernel with --no-ai) or samples (the paper's sample "
+           "map: d2oc-ai; d2oc with --no-ai)")
     a("--mlp-weights", type=Path, default=None, help="MLP-MeanVar weights file (default: the shipped one)")
     a("--seed", type=int, default=0, help="seed of the agent's random streams (default 0)")
     a("--dry-run", action="store_true", help="compute and log setpoints without arming or sending them")

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from comms.argtypes import ESTIMATORS
+from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS
 
 from .errors import AgentConfigError
 from .framing import FrameSettings
@@ -66,10 +66,10 @@ class AgentConfig:
     """Zenoh key namespace d2oc/<swarm>/."""
     no_ai: bool = False
     """Fly D²OC without the MLPs (empirical statistics)."""
-    estimator: str = "samples"
-    """The map D²OC drives on: "samples" (the paper's sample map; with the MLPs unless ``no_ai``)
-    or "kernel" (the fused kernel map, ``onboard.kernel_policy``: method d2oc-ai-kernel with
-    MLP-AdaptiveStd on its drive, d2oc-kernel with ``no_ai``)."""
+    estimator: str = DEFAULT_ESTIMATOR
+    """The map D²OC drives on: "kernel" (the default: the fused kernel map,
+    ``onboard.kernel_policy``: method d2oc-ai-kernel with MLP-AdaptiveStd on its drive, d2oc-kernel
+    with ``no_ai``) or "samples" (the paper's sample map; with the MLPs unless ``no_ai``)."""
     mlp_weights: Path | None = None
     """MLP-MeanVar weights file (default: the shipped one)."""
     seed: int = 0

@@ -12,6 +12,8 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from comms.argtypes import DEFAULT_ESTIMATOR
+
 from .core import EmpiricalEstimator, Estimator
 
 __all__ = ["make_estimator", "kernel_virtual", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP",
@@ -54,7 +56,7 @@ def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
 
 
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
-                   estimator: str = "samples") -> tuple[Estimator, str]:
+                   estimator: str = DEFAULT_ESTIMATOR) -> tuple[Estimator, str]:
     """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd on
     the kernel drive (:func:`kernel_virtual`; MeanVar as :data:`KERNEL_MEANVAR` says, from
     ``weights`` or the shipped kernel-view file), or 'd2oc-kernel' with ``--no-ai`` or without the
@@ -65,8 +67,10 @@ def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
     [seed, 7, sysid])."""
     if estimator == "kernel":
         if weights is not None and not KERNEL_MEANVAR:
-            log.warning("agent %d: --estimator kernel flies MLP-AdaptiveStd only (MeanVar is off on "
-                        "the kernel map); --mlp-weights is not used", sysid)
+            # an operator's file that would silently go unused is an error, not a warning
+            raise AgentConfigError(f"--mlp-weights {weights}: the kernel map (--estimator kernel, the "
+                                   f"default) flies without MLP-MeanVar and loads no weights; "
+                                   f"--estimator samples flies the sample map's MeanVar")
         if no_ai:
             return EmpiricalEstimator(), "d2oc-kernel"
         try:

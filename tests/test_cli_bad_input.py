@@ -86,6 +86,7 @@ def bad(tmp_path_factory) -> dict[str, str]:
 
 
 OB = ["onboard", "--sysid", "1", "--no-zenoh", "--dry-run"]
+OBS = OB + ["--estimator", "samples"]   # the sample map's MLP-MeanVar loads --mlp-weights
 GSM = ["groundstation", "mission", "--n", "1"]
 GS = ["groundstation", "--no-zenoh", "--duration-s", "1"]
 # (id, argv after `python -m`, the text the error line must contain); {name} = a file from `bad`
@@ -108,13 +109,14 @@ CASES = [
     ("onboard-prior-negative", OB + ["--prior", "{negative_weights}"], "negative_weights.npz"),
     ("onboard-prior-zero-sum", OB + ["--prior", "{zero_weights}"], "zero_weights.npz"),
     ("onboard-prior-size-mismatch", OB + ["--prior", "{short_weights}"], "short_weights.npz"),
-    ("onboard-weights-missing", OB + ["--mlp-weights", "{missing}"], "missing.npz"),
-    ("onboard-weights-dir", OB + ["--mlp-weights", "{dir}"], "a_directory.npz"),
-    ("onboard-weights-truncated", OB + ["--mlp-weights", "{truncated_weights}"], "truncated_weights.npz"),
-    ("onboard-weights-garbage", OB + ["--mlp-weights", "{garbage}"], "garbage.npz"),
-    ("onboard-weights-wrong-arrays", OB + ["--mlp-weights", "{wrong_arrays}"], "wrong_arrays.npz"),
-    ("onboard-weights-nan", OB + ["--mlp-weights", "{nan_layer_weights}"], "nan_layer_weights.npz"),
-    ("onboard-weights-shape", OB + ["--mlp-weights", "{wrong_shape_weights}"], "wrong_shape_weights.npz"),
+    ("onboard-weights-missing", OBS + ["--mlp-weights", "{missing}"], "missing.npz"),
+    ("onboard-weights-dir", OBS + ["--mlp-weights", "{dir}"], "a_directory.npz"),
+    ("onboard-weights-truncated", OBS + ["--mlp-weights", "{truncated_weights}"], "truncated_weights.npz"),
+    ("onboard-weights-garbage", OBS + ["--mlp-weights", "{garbage}"], "garbage.npz"),
+    ("onboard-weights-wrong-arrays", OBS + ["--mlp-weights", "{wrong_arrays}"], "wrong_arrays.npz"),
+    ("onboard-weights-nan", OBS + ["--mlp-weights", "{nan_layer_weights}"], "nan_layer_weights.npz"),
+    ("onboard-weights-shape", OBS + ["--mlp-weights", "{wrong_shape_weights}"], "wrong_shape_weights.npz"),
+    ("onboard-weights-kernel", OB + ["--mlp-weights", "{garbage}"], "garbage.npz"),   # unused: refused
     ("onboard-connect-port", OB + ["--connect", "udpin://127.0.0.1:99999"], "99999"),
     ("onboard-connect-port-neg", OB + ["--connect", "udpout://127.0.0.1:-1"], "-1"),
     ("onboard-connect-scheme", OB + ["--connect", "bogus://127.0.0.1:14540"], "bogus://127.0.0.1:14540"),
@@ -223,8 +225,10 @@ CASES = [
     ("exp-run-field", ["experiments", "run", "--field", "{truncated}"], "truncated.npz"),
     ("exp-run-field-dir", ["experiments", "run", "--field", "{dir}"], "a_directory.npz"),
     ("exp-run-prior-nan", ["experiments", "run", "--prior", "{nan_weights}"], "nan_weights.npz"),
-    ("exp-run-weights", ["experiments", "run", "--method", "d2oc-ai", "--steps", "2", "--mlp-weights",
+    ("exp-run-weights", ["experiments", "run", "--method", "d2oc-ai", "--estimator", "samples", "--steps", "2", "--mlp-weights",
                          "{garbage}", "--out", "{d}/e1"], "garbage.npz"),
+    ("exp-run-weights-kernel", ["experiments", "run", "--method", "d2oc-ai", "--steps", "2", "--mlp-weights",
+                                "{garbage}", "--out", "{d}/e2"], "garbage.npz"),     # unused: refused
     ("exp-run-mission-missing", ["experiments", "run", "--mission", "{d}/no_such_mission.toml"], "no_such_mission.toml"),
     ("exp-run-mission-malformed", ["experiments", "run", "--mission", "{mission_malformed}"], "mission_malformed.toml:"),
     ("exp-run-mission-two-areas", ["experiments", "run", "--mission", "{mission_two_areas}"], "set exactly one of"),

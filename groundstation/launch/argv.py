@@ -60,8 +60,7 @@ def agent_argv(py: str, cfg: MissionConfig, sysid: int, prior_path: str, out_dir
             *signing, *zenoh_sec, *_mission(cfg)]
     if not cfg.ai:
         argv.append("--no-ai")
-    if cfg.estimator != "samples":
-        argv += ["--estimator", cfg.estimator]
+    argv += ["--estimator", cfg.estimator]
     if cfg.comm_loss > 0:
         argv += ["--comm-loss", str(cfg.comm_loss)]
     if cfg.lockstep:

@@ -8,7 +8,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from comms.argtypes import ESTIMATORS
+from comms.argtypes import DEFAULT_ESTIMATOR, ESTIMATORS
 from sim_vehicle.config import check_speedup
 
 from ..errors import ConfigError
@@ -104,9 +104,9 @@ class MissionConfig:
     """Step of vehicle time (s)."""
     ai: bool = True
     """Fly with the MLPs (method d2oc-ai) or without (--no-ai, method d2oc)."""
-    estimator: str = "samples"
-    """The agents' map: samples (the paper's sample map) or kernel (method d2oc-ai-kernel:
-    MLP-AdaptiveStd on the kernel drive; d2oc-kernel with ``ai`` False)."""
+    estimator: str = DEFAULT_ESTIMATOR
+    """The agents' map: kernel (the default; method d2oc-ai-kernel: MLP-AdaptiveStd on the kernel
+    drive; d2oc-kernel with ``ai`` False) or samples (the paper's sample map)."""
     comm_loss: float = 0.0
     """Packet loss probability on the agents' Zenoh gate (onboard --comm-loss)."""
     faults: tuple[Fault, ...] = ()

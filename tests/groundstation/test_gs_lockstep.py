@@ -237,7 +237,7 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
     for run in (1, 2):
         out = tmp_path / f"run{run}"
         rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(STEPS), "--seed", str(SEED),
-                                           "--timeout-s", "200", offset=30000, zenoh=17860, http=18094,
+                                           "--estimator", "samples", "--timeout-s", "200", offset=30000, zenoh=17860, http=18094,
                                            poll_dashboard=run == 1)
         assert rc == 0, text[-3000:]
         assert wall_s < 240, wall_s
@@ -263,7 +263,7 @@ def test_lockstep_d2oc_ai_mission_improves_the_map_is_reproducible_and_matches_i
     assert w2s[0] == w2s[1]
     # the in-process reference of the same flags (one process, no sockets) gives the same bytes
     from experiments.vehicles import VehiclesConfig, run_vehicles
-    ref = run_vehicles(VehiclesConfig(n=2, steps=STEPS, seed=SEED), tmp_path / "inprocess")
+    ref = run_vehicles(VehiclesConfig(n=2, steps=STEPS, seed=SEED, estimator="samples"), tmp_path / "inprocess")
     assert ref.w2_map_final == w2s[0]
     assert hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest() == hashes[0]
 
@@ -293,8 +293,9 @@ GS_KERNEL_IMPROVE_MIN = 0.5
 @pytest.mark.timeout(700)
 def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_path):
     out = tmp_path / "kernel"
+    # no --estimator: the kernel map is the mission's default (session 12), so this flies the default
     rc, text, wall_s, snaps = _mission(out, "--n", "2", "--steps", str(KSTEPS), "--seed", str(SEED),
-                                       "--estimator", "kernel", "--timeout-s", "400",
+                                       "--timeout-s", "400",
                                        offset=30200, zenoh=17862, http=18096, poll_dashboard=True)
     assert rc == 0, text[-3000:]
     s = json.loads((out / "summary.json").read_text())
@@ -318,7 +319,8 @@ def test_lockstep_kernel_mission_fuses_over_zenoh_and_matches_in_process(tmp_pat
         assert waits["rounds"] == KSTEPS // 5 and waits["complete"] == waits["rounds"], waits
     _no_process_left(out, 17862)
     from experiments.vehicles import VehiclesConfig, run_vehicles
-    ref = run_vehicles(VehiclesConfig(n=2, steps=KSTEPS, seed=SEED, estimator="kernel"), tmp_path / "inprocess")
+    assert VehiclesConfig().estimator == "kernel"          # the in-process reference's default too
+    ref = run_vehicles(VehiclesConfig(n=2, steps=KSTEPS, seed=SEED), tmp_path / "inprocess")
     assert ref.w2_map_final == s["w2_map_final"]
     assert (hashlib.sha256((tmp_path / "inprocess" / "maps.npz").read_bytes()).hexdigest()
             == hashlib.sha256((out / "maps.npz").read_bytes()).hexdigest())
@@ -363,7 +365,7 @@ def _check_groundstation_kernel_map(out: Path, s: dict, snaps: list) -> None:
 @pytest.mark.timeout(300)
 def test_killed_agent_in_lockstep_others_finish_its_vehicle_fails_safe_in_sim_time(tmp_path):
     out = tmp_path / "mission"
-    rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", "150", "--kill-agent", "2@12",
+    rc, text, wall_s, _ = _mission(out, "--n", "2", "--steps", "150", "--estimator", "samples", "--kill-agent", "2@12",
                                    "--link-outage", "1@4+2", "--timeout-s", "180",
                                    offset=30100, zenoh=17861, http=18095)
     assert rc == 0, text[-3000:]

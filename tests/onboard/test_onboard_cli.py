@@ -75,3 +75,34 @@ def test_estimator_flag_and_no_ai_choose_the_method_and_its_models():
     assert kernel_virtual(4, 2, meanvar=True).meanvar.meta["view"] == "kernel"
     assert got == {("samples", False): "d2oc-ai", ("samples", True): "d2oc",
                    ("kernel", False): "d2oc-ai-kernel", ("kernel", True): "d2oc-kernel"}
+
+
+def test_the_kernel_map_is_every_harness_default_and_a_method_must_match_its_map():
+    """Session 12: the kernel map is the default of onboard, the mission, experiments run and
+    vehicles; the paper's sample map is --estimator samples. The config and the method cannot
+    disagree (an agent told 'kernel' cannot fly d2oc's sample map, nor the reverse)."""
+    from comms.argtypes import DEFAULT_ESTIMATOR
+    from experiments.cli import run_parser
+    from experiments.vehicles import VehiclesConfig, build_parser as vehicles_parser
+    from groundstation.launch.argv import agent_argv
+    from groundstation.launch.config import MissionConfig
+    from onboard.agent import _policy
+    from onboard.cli import build_parser
+    from onboard.core import EmpiricalEstimator
+    from onboard.estimators import make_estimator
+
+    assert DEFAULT_ESTIMATOR == "kernel"
+    assert build_parser().parse_args(["--sysid", "1"]).estimator == "kernel"
+    assert run_parser().parse_args([]).estimator == "kernel"
+    assert vehicles_parser().parse_args([]).estimator == "kernel"
+    assert VehiclesConfig().estimator == "kernel" and MissionConfig().estimator == "kernel"
+    assert make_estimator(False, None, 0, 1)[1] == "d2oc-ai-kernel"
+    argv = agent_argv("py", MissionConfig(n=2), 1, "/p.npz", Path("/o"), [], [])
+    assert argv[argv.index("--estimator") + 1] == "kernel"    # the launcher always says which map
+    argv = agent_argv("py", MissionConfig(n=2, estimator="samples"), 1, "/p.npz", Path("/o"), [], [])
+    assert argv[argv.index("--estimator") + 1] == "samples"
+    kw = dict(sysid=1, connect_url="udpin://127.0.0.1:14540", prior_path=Path("p.npz"))
+    with pytest.raises(AgentConfigError, match="does not fly the kernel map"):
+        _policy(AgentConfig(**kw), EmpiricalEstimator(), "d2oc")
+    with pytest.raises(AgentConfigError, match="does not fly the samples map"):
+        _policy(AgentConfig(**kw, estimator="samples"), EmpiricalEstimator(), "d2oc-kernel")
