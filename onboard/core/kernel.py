@@ -21,8 +21,11 @@ clipped; clipping noise at zero and averaging is what biases a running mean upwa
 that holds gas keeps its unbiased mean. Unread cells (Ω = 0, α = 0) keep the prior;
 read cells forget it. Values are in relative units (density / uniform density), as in the core.
 
-The reported map (not the drive's) has two more parts (session 11; docs/ALGORITHM.md):
+The reported map (not the drive's) has three more parts (sessions 11-12; docs/ALGORITHM.md):
 
+- the wide kernel (``wide_kernel_m``): a cell's prior value is first lowered to what a wider
+  kernel reads there, where that is less (``wide_prior``), so a cell its own kernel hardly reached
+  takes what the readings around it say;
 - the prior cap (``prior_cap_z``): a read cell's prior value is at most max(r_c, 0) +
   prior_cap_z · se_c, so readings that contradict the prior take it out of the blend while α_c is
   still small (``estimate(..., report=True)``);
@@ -45,8 +48,8 @@ from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
            "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
-           "MOMENTS", "detected", "wide_prior", "fine_config", "fine_grid", "fine_parent", "fine_children", "fine_region",
-           "refined_map"]
+           "MOMENTS", "detected", "wide_prior", "fine_config", "fine_grid", "fine_parent", "fine_children",
+           "fine_region", "refined_map"]
 
 
 @dataclass(frozen=True)
@@ -105,10 +108,12 @@ class KernelConfig:
     wide_kernel_m: float = 16.0
     """In the reported map (not the drive's), a cell's prior value is first lowered to a wider
     kernel's reading of the same statistics where that holds less, min(p, α_w · r̃_w + (1 − α_w) · p),
-    before the cell's own blend (:func:`wide_prior`; it never adds mass): the team statistics smoothed on the grid by a Gaussian of this std (m), so the kernel is
+    before the cell's own blend (:func:`wide_prior`; it never adds mass). The wider kernel is the
+    team statistics smoothed on the grid by a Gaussian of this std (m), so it is
     sqrt(σ_k² + wide_kernel_m²) wide, with the same detection rule and σ_Ω. A cell its own kernel
     barely reached (the edge of the area) then takes what the readings around it say before it
-    falls back on the prior; a cell no reading reached within ~3 widths keeps the prior. 0: off."""
+    falls back on the prior; a cell no reading reached within ~3 widths keeps the prior. 0: off
+    (session 12: 16 m, tuned on seeds 100-109; docs/COMPARISON.md, "Session 12")."""
     fine_cells: int = 64
     """The reported map refines this many cells (the detected cells with the highest mean) onto a
     grid of half the cell size, read with its own kernel ``fine_kernel_m``: a second, sparse layer
