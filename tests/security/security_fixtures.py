@@ -7,9 +7,13 @@ here import the fixtures by name: ``from security_fixtures import keydir``.
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
+from comms.security import FieldSecurity, field_config
 from comms.security.keygen import init_keys
+from comms.session import ZenohConfig, ZenohTransport
 
 
 @pytest.fixture(scope="session")
@@ -35,3 +39,31 @@ def start_keyed_sim(keydir, api_out: int, api_in: int, gcs_out: int, gcs_in: int
                                       "--speedup", str(speedup), "--signing-key", str(keydir / "mavlink.key")])
     cfg, field = config_from_args(args)
     return ServerThread(cfg, field).start()
+
+
+def zenoh_cfg(swarm: str, port: int, connect: tuple[int, ...], sec: FieldSecurity | None,
+              tls: bool = True) -> ZenohConfig:
+    """A loopback Zenoh config listening on ``port`` and connecting to ``connect``; with ``sec``
+    the field profile (``tls`` False: its rules on plain TCP endpoints)."""
+    base = ZenohConfig(swarm=swarm, listen_endpoints=(f"tcp/127.0.0.1:{port}",),
+                       connect_endpoints=tuple(f"tcp/127.0.0.1:{c}" for c in connect), history=False,
+                       open_retry_s=0.5, close_timeout_s=3.0)
+    if sec is None:
+        return base
+    cfg = field_config(base, sec)
+    return cfg if tls else dataclasses.replace(cfg, listen_endpoints=base.listen_endpoints,
+                                               connect_endpoints=base.connect_endpoints)
+
+
+def open_agent1_and_gcs(keydir, swarm: str, agent_port: int, gcs_port: int, made: list
+                        ) -> tuple[ZenohTransport, ZenohTransport]:
+    """agent1 (listens ``agent_port``) and gcs (``gcs_port``, connects to agent1), both with the
+    field profile, open; each is appended to ``made`` as soon as it exists (the caller closes)."""
+    a1 = ZenohTransport(zenoh_cfg(swarm, agent_port, (), FieldSecurity.from_key_dir(keydir, "agent1", "1-5")),
+                        "agent1")
+    made.append(a1)
+    gcs = ZenohTransport(zenoh_cfg(swarm, gcs_port, (agent_port,), FieldSecurity.from_key_dir(keydir, "gcs", "1-5")),
+                         "gcs")
+    made.append(gcs)
+    assert a1.wait_open(5) and gcs.wait_open(5)
+    return a1, gcs

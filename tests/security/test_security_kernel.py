@@ -14,7 +14,7 @@ import time
 import pytest
 
 from comms import DecodeLimits, Keys
-from comms.security import FieldSecurity, field_config
+from comms.security import FieldSecurity
 from comms.security.field import access_control_dict
 from comms.session import ZenohConfig, ZenohTransport
 from groundstation.kernel_map import KernelTeamMap
@@ -22,7 +22,7 @@ from groundstation.state import SwarmState
 from groundstation.zenoh_link import ZenohIngest, ZenohMonitor
 from kernel_payloads import EXTENT, origin_blocks, payload, readings
 from polling import wait_for
-from security_fixtures import keydir  # noqa: F401 (pytest fixture)
+from security_fixtures import keydir, open_agent1_and_gcs, zenoh_cfg  # noqa: F401 (keydir: a pytest fixture)
 from sim_vehicle.world import load_scenario
 
 pytestmark = pytest.mark.timeout(90)
@@ -30,10 +30,7 @@ SWARM = "seck"
 
 
 def _cfg(port: int, connect: tuple[int, ...], sec: FieldSecurity | None) -> ZenohConfig:
-    base = ZenohConfig(swarm=SWARM, listen_endpoints=(f"tcp/127.0.0.1:{port}",),
-                       connect_endpoints=tuple(f"tcp/127.0.0.1:{c}" for c in connect), history=False,
-                       open_retry_s=0.5, close_timeout_s=3.0)
-    return base if sec is None else field_config(base, sec)
+    return zenoh_cfg(SWARM, port, connect, sec)
 
 
 def test_the_rules_let_an_agent_put_its_kernel_statistics_on_its_own_key_only(keydir):
@@ -56,11 +53,7 @@ def test_field_mode_ground_station_joins_honest_kernel_blocks_and_nothing_forged
                                             prior_weights=sc.prior.weights))
     made = []
     try:
-        a1 = ZenohTransport(_cfg(17750, (), FieldSecurity.from_key_dir(keydir, "agent1", "1-5")), "agent1")
-        made.append(a1)
-        gcs = ZenohTransport(_cfg(17751, (17750,), FieldSecurity.from_key_dir(keydir, "gcs", "1-5")), "gcs")
-        made.append(gcs)
-        assert a1.wait_open(5) and gcs.wait_open(5)
+        a1, gcs = open_agent1_and_gcs(keydir, SWARM, 17750, 17751, made)
         mon = ZenohMonitor(gcs, ZenohIngest(state, keys, DecodeLimits()))
         made.append(mon)
         assert wait_for(lambda: str(gcs.session.info.zid()) in {str(z) for z in a1.session.info.peers_zid()}, 5.0)

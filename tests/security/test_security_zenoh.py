@@ -15,11 +15,11 @@ import time
 
 import pytest
 
-from comms.security import FieldSecurity, field_config
+from comms.security import FieldSecurity
 from comms.security.keygen import KeyLayout, issue_node_cert
 from comms.session import ZenohConfig, ZenohTransport
 from polling import wait_for
-from security_fixtures import keydir, other_ca_keydir  # noqa: F401 (pytest fixtures)
+from security_fixtures import keydir, open_agent1_and_gcs, other_ca_keydir, zenoh_cfg  # noqa: F401 (pytest fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 SWARM = "sec"
@@ -40,14 +40,7 @@ class Sink:
 
 
 def _cfg(port: int, connect: tuple[int, ...], sec: FieldSecurity | None, tls: bool = True) -> ZenohConfig:
-    base = ZenohConfig(swarm=SWARM, listen_endpoints=(f"tcp/127.0.0.1:{port}",),
-                       connect_endpoints=tuple(f"tcp/127.0.0.1:{c}" for c in connect), history=False,
-                       open_retry_s=0.5, close_timeout_s=3.0)
-    if sec is None:
-        return base
-    cfg = field_config(base, sec)
-    return cfg if tls else dataclasses.replace(cfg, listen_endpoints=base.listen_endpoints,
-                                               connect_endpoints=base.connect_endpoints)
+    return zenoh_cfg(SWARM, port, connect, sec, tls)
 
 
 
@@ -65,11 +58,7 @@ def honest(keydir):
     """agent1 (listens 17701) and gcs (17702, connects to agent1), both with the field profile."""
     made = []
     try:
-        a1 = ZenohTransport(_cfg(17701, (), FieldSecurity.from_key_dir(keydir, "agent1", "1-5")), "agent1")
-        made.append(a1)
-        gcs = ZenohTransport(_cfg(17702, (17701,), FieldSecurity.from_key_dir(keydir, "gcs", "1-5")), "gcs")
-        made.append(gcs)
-        assert a1.wait_open(5) and gcs.wait_open(5)
+        a1, gcs = open_agent1_and_gcs(keydir, SWARM, 17701, 17702, made)
         sinks = {"agent1": Sink(), "gcs": Sink()}
         a1.subscribe(f"d2oc/{SWARM}/**", sinks["agent1"], history=False)
         gcs.subscribe(f"d2oc/{SWARM}/**", sinks["gcs"], history=False)
