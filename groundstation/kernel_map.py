@@ -38,7 +38,7 @@ from onboard.core.fusion import Block, join
 from onboard.core.kernel import KernelConfig, fine_grid, grid_for, prior_density
 from onboard.core.kernel_drive import lloyd
 from onboard.core.kernel_report import report_cells, sum_blocks
-from onboard.kernel_policy import _from_msg as block_from_msg   # the agent's own conversion, reused
+from onboard.kernel_policy import block_from_msg   # the agent's own conversion
 
 from .errors import ConfigError, KernelGridError
 

@@ -44,11 +44,11 @@ from .core.fusion import Block, block_coverage, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
                           fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
                           prior_density)
-from .core.kernel_report import refine_cells, report_cells, sum_blocks
+from .core.kernel_report import report_cells, sum_blocks
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
 
-__all__ = ["KernelExchangeConfig", "KernelD2ocPolicy"]
+__all__ = ["KernelExchangeConfig", "KernelD2ocPolicy", "block_from_msg", "block_to_msg"]
 
 log = logging.getLogger(__name__)
 
@@ -75,12 +75,15 @@ class KernelExchangeConfig:
                               "lloyd_every_steps >= 1 and fine_every_msgs >= 1")
 
 
-def _to_msg(b: Block) -> KernelBlockMsg:
+def block_to_msg(b: Block) -> KernelBlockMsg:
+    """The wire form of a block (``comms.schema.encode_kernel_stats`` encodes it)."""
     return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov, b.ll,
                           b.fine)
 
 
-def _from_msg(m: KernelBlockMsg) -> Block:
+def block_from_msg(m: KernelBlockMsg) -> Block:
+    """A decoded wire block as the fusion's ``Block`` (the agents' and the ground station's one
+    conversion)."""
     return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine)
 
 
@@ -275,11 +278,6 @@ class KernelD2ocPolicy(Policy):
             out.sl = own.omega * ll_intercept(own, fcfg) + o.sl
         return out
 
-    def refined(self, st: KernelStats, km) -> tuple[np.ndarray, np.ndarray]:
-        """The map as cells and masses with the fine layer in the region it refines
-        (``kernel_report.refine_cells``): the fine layer's prior is the coarse map."""
-        return refine_cells(st, km, self.fine_stats(), self._g, self.kcfg)
-
     def counters(self) -> dict:
         return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
                 "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known)}
@@ -321,9 +319,9 @@ class KernelD2ocPolicy(Policy):
             taken.append((int(m.sender_sysid), float(m.sim_time_s),
                           (float(m.sender_pos_m[0]), float(m.sender_pos_m[1]))))
             self.msgs_taken += 1
-            incoming = join(incoming, {b.origin: _from_msg(b) for b in m.blocks if b.origin != me and not b.fine})
+            incoming = join(incoming, {b.origin: block_from_msg(b) for b in m.blocks if b.origin != me and not b.fine})
             if self._fine is not None:
-                fine_in = {b.origin: _from_msg(b) for b in m.blocks if b.origin != me and b.fine}
+                fine_in = {b.origin: block_from_msg(b) for b in m.blocks if b.origin != me and b.fine}
                 if fine_in:
                     self.known_fine = join(self.known_fine, fine_in)
         if incoming:
@@ -370,7 +368,7 @@ class KernelD2ocPolicy(Policy):
                 self._last_sent_fine[b.origin] = self._sent_msgs
             blocks = blocks + fine
         msg = KernelStatsMsg(agent.sysid, self._sent_msgs, agent.t_s, (float(agent.pos_m[0]), float(agent.pos_m[1])),
-                             self._g.nx, self._g.ny, tuple(_to_msg(b) for b in blocks))
+                             self._g.nx, self._g.ny, tuple(block_to_msg(b) for b in blocks))
         payload = encode_kernel_stats(msg)
         self.exchange.gate.put(self.exchange.keys.kernel(agent.sysid), payload)
         self.bytes_sent += len(payload)

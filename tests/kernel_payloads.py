@@ -12,7 +12,7 @@ from onboard.core import D2ocConfig, from_prior
 from onboard.core.fusion import Block, make_block
 from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fine_children, fine_config, fine_grid,
                                  fine_region, fold, grid_for, ll_intercept, prior_density)
-from onboard.kernel_policy import _to_msg
+from onboard.kernel_policy import block_to_msg
 
 KCFG = KernelConfig()
 EXTENT = (0.0, 200.0, 0.0, 200.0)
@@ -59,5 +59,5 @@ def payload(sender: int, seq: int, t_s: float, blocks, pos_m=(100.0, 100.0), nx:
             ny: int | None = None) -> bytes:
     """The encoded ``KernelStatsMsg`` of ``sender`` carrying ``blocks``."""
     msg = KernelStatsMsg(sender, seq, t_s, pos_m, GRID.nx if nx is None else nx, GRID.ny if ny is None else ny,
-                         tuple(_to_msg(b) for b in blocks))
+                         tuple(block_to_msg(b) for b in blocks))
     return encode_kernel_stats(msg)
