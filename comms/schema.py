@@ -34,7 +34,8 @@ __all__ = [
     "MAGIC", "Message", "MsgType", "OperatorCommandMsg", "SCHEMA_VERSION", "STATUS_NO_READINGS", "SampleSetMsg",
     "decode", "decode_command", "decode_sample_set", "decode_status", "encode",
     "encode_command", "encode_sample_set", "encode_status", "peek_header",
-    "KernelBlockMsg", "KernelStatsMsg", "encode_kernel_stats", "decode_kernel_stats",
+    "KernelBlockMsg", "KernelStatsMsg", "encode_kernel_stats", "decode_kernel_stats", "KERNEL_SIG_BYTES",
+    "kernel_block_signed_bytes",
 ]
 
 MAGIC = b"D2"
@@ -200,6 +201,7 @@ class KernelBlockMsg:
     cov: np.ndarray       # (m,) float32 consumed coverage mass >= 0
     ll: np.ndarray | None = None   # (n,) float16 local-linear intercept, or None
     fine: bool = False             # a block of the fine layer: cells of the 2nx x 2ny grid, no coverage
+    sig: bytes = b""               # field mode: the origin's signature (KERNEL_SIG_BYTES), else empty
 
 
 @dataclass(frozen=True, eq=False)
@@ -539,11 +541,61 @@ def _decode_command(payload: bytes, h: Header, limits: DecodeLimits) -> Operator
 # body: nx u16, ny u16, n_blocks u16; per block: origin u16, version u32, t_s f64, n u32, m u32,
 # flags u8 (bit 0 has_ll, bit 1 fine: a block of the fine layer, whose cells index the 2nx x 2ny
 # grid and which carries no coverage, m = 0), then idx u16[n], omega f16[n], mean f16[n],
-# var f16[n], ll f16[n] (if has_ll), cov_idx u16[m], cov f32[m]. An origin appears at most once
-# per layer.
+# var f16[n], ll f16[n] (if has_ll), cov_idx u16[m], cov f32[m], and with flags bit 2 (field
+# mode) the origin's signature, 64 bytes. An origin appears at most once per layer.
+#
+# The signature is the origin's ECDSA P-256 (r || s, 32 bytes each) over
+# ``kernel_block_signed_bytes``: a domain tag, the swarm, the grid, and the block as it goes on the
+# wire without its signature. Relays forward the block's bytes as the origin quantized them, so the
+# signature holds through any chain of peers (comms.security.blocksign).
 
 _KS_COUNTS = struct.Struct("<HHH")
 _KB_HEAD = struct.Struct("<HIdIIB")
+KERNEL_SIG_BYTES = 64
+"""Bytes of a kernel block's origin signature (ECDSA P-256, r and s as 32-byte big-endian)."""
+_KB_SIGNED = 4
+_KB_SIGN_TAG = b"d2oc/kernel-block/v1\0"
+
+
+def _kernel_block_parts(b) -> list[bytes]:
+    """A block's bytes on the wire without its signature (``KernelBlockMsg`` or
+    ``onboard.core.fusion.Block``: the same fields); the header's flags carry bit 2 when it is signed."""
+    n, m = len(b.idx), len(b.cov_idx)
+    has_ll = b.ll is not None
+    arrays = [(b.idx, "<u2", n), (b.omega, "<f2", n), (b.mean, "<f2", n), (b.var, "<f2", n)]
+    if has_ll:
+        arrays.append((b.ll, "<f2", n))
+    arrays += [(b.cov_idx, "<u2", m), (b.cov, "<f4", m)]
+    if not 1 <= int(b.origin) <= 0xFFFF or not 0 <= int(b.version) <= 0xFFFFFFFF:
+        raise EncodeError(f"kernel block origin {b.origin} / version {b.version} out of range")
+    if not (math.isfinite(float(b.t_s)) and float(b.t_s) >= 0):
+        raise EncodeError(f"kernel block t_s {b.t_s} is not a finite non-negative number")
+    fine = bool(getattr(b, "fine", False))
+    if fine and m:
+        raise EncodeError("a fine-layer kernel block carries no coverage")
+    sig = bytes(getattr(b, "sig", b"") or b"")
+    if sig and len(sig) != KERNEL_SIG_BYTES:
+        raise EncodeError(f"kernel block signature of {len(sig)} bytes, not {KERNEL_SIG_BYTES}")
+    parts = [_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m,
+                           int(has_ll) | (int(fine) << 1) | (_KB_SIGNED if sig else 0))]
+    for arr, dt, k in arrays:
+        a = np.ascontiguousarray(arr, dtype=dt)
+        if a.shape != (k,):
+            raise EncodeError(f"kernel block arrays must be ({k},), got {a.shape}")
+        parts.append(a.tobytes())
+    return parts
+
+
+def kernel_block_signed_bytes(swarm: str, nx: int, ny: int, b) -> bytes:
+    """What a kernel block's origin signs: a domain tag, the swarm's name, the grid, and the block's
+    wire bytes without the signature (its header flagged as signed). Any change to a cell, the
+    version, the time, the layer or the grid changes these bytes."""
+    sw = str(swarm).encode("utf-8")
+    parts = _kernel_block_parts(b)
+    head = bytearray(parts[0])
+    head[-1] |= _KB_SIGNED  # the same bytes whether ``b`` carries its signature yet or not
+    return b"".join([_KB_SIGN_TAG, struct.pack("<H", len(sw)), sw, struct.pack("<HH", int(nx), int(ny)),
+                     bytes(head), *parts[1:]])
 
 
 def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
@@ -554,26 +606,10 @@ def encode_kernel_stats(msg: KernelStatsMsg) -> bytes:
         raise EncodeError("too many kernel blocks")
     parts = [_KS_COUNTS.pack(nx, ny, len(msg.blocks))]
     for b in msg.blocks:
-        n, m = len(b.idx), len(b.cov_idx)
-        has_ll = b.ll is not None
-        arrays = [(b.idx, "<u2", n), (b.omega, "<f2", n), (b.mean, "<f2", n), (b.var, "<f2", n)]
-        if has_ll:
-            arrays.append((b.ll, "<f2", n))
-        arrays += [(b.cov_idx, "<u2", m), (b.cov, "<f4", m)]
-        if not 1 <= int(b.origin) <= 0xFFFF or not 0 <= int(b.version) <= 0xFFFFFFFF:
-            raise EncodeError(f"kernel block origin {b.origin} / version {b.version} out of range")
-        if not (math.isfinite(float(b.t_s)) and float(b.t_s) >= 0):
-            raise EncodeError(f"kernel block t_s {b.t_s} is not a finite non-negative number")
-        fine = bool(getattr(b, "fine", False))
-        if fine and m:
-            raise EncodeError("a fine-layer kernel block carries no coverage")
-        parts.append(_KB_HEAD.pack(int(b.origin), int(b.version), float(b.t_s), n, m,
-                                   int(has_ll) | (int(fine) << 1)))
-        for arr, dt, k in arrays:
-            a = np.ascontiguousarray(arr, dtype=dt)
-            if a.shape != (k,):
-                raise EncodeError(f"kernel block arrays must be ({k},), got {a.shape}")
-            parts.append(a.tobytes())
+        parts += _kernel_block_parts(b)
+        sig = bytes(getattr(b, "sig", b"") or b"")
+        if sig:
+            parts.append(sig)
     body = b"".join(parts)
     return _pack_header(MsgType.KERNEL_STATS, msg.sender_sysid, msg.seq, msg.sim_time_s,
                         msg.sender_pos_m, len(body)) + body
@@ -599,13 +635,14 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
             raise DecodeError(DropReason.TRUNCATED, "kernel block header past the body")
         origin, version, t_s, n, m, flags = _KB_HEAD.unpack_from(payload, off)
         off += _KB_HEAD.size
-        if flags > 3:
-            raise DecodeError(DropReason.BAD_FIELD, f"kernel block flags {flags} are not 0..3")
-        has_ll, fine = bool(flags & 1), bool(flags & 2)
+        if flags > 7:
+            raise DecodeError(DropReason.BAD_FIELD, f"kernel block flags {flags} are not 0..7")
+        has_ll, fine, signed = bool(flags & 1), bool(flags & 2), bool(flags & _KB_SIGNED)
+        n_sig = KERNEL_SIG_BYTES if signed else 0
         if fine and m:
             raise DecodeError(DropReason.BAD_FIELD, f"fine-layer kernel block from {origin} carries coverage")
         k16 = 4 if has_ll else 3
-        if off + (2 + 2 * k16) * n + 6 * m > end:
+        if off + (2 + 2 * k16) * n + 6 * m + n_sig > end:
             raise DecodeError(DropReason.BAD_LENGTH, f"kernel block of {n} cells, {m} covered past the body")
         if origin < 1 or (fine, origin) in origins:
             raise DecodeError(DropReason.BAD_SENDER, f"kernel block origin {origin} is 0 or repeated")
@@ -618,6 +655,8 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
         cov_idx = np.frombuffer(payload, "<u2", m, off).astype(np.uint16)
         cov = np.frombuffer(payload, "<f4", m, off + 2 * m).astype(np.float32)
         off += 6 * m
+        sig = bytes(payload[off: off + n_sig])
+        off += n_sig
         omega, mean, var = f16[:n], f16[n:2 * n], f16[2 * n:3 * n]
         ll = f16[3 * n:] if has_ll else None
         for name, ix, top in (("idx", idx, 4 * g if fine else g), ("cov_idx", cov_idx, g)):
@@ -628,7 +667,7 @@ def _decode_kernel_stats(payload: bytes, h: Header, limits: DecodeLimits) -> Ker
         if (n and (omega.min() < 0 or var.min() < 0)) or (m and cov.min() < 0):
             raise DecodeError(DropReason.NEGATIVE, "kernel block holds a negative weight, variance or coverage")
         blocks.append(KernelBlockMsg(int(origin), int(version), float(t_s), idx, omega, mean, var,
-                                     cov_idx, cov, ll, fine))
+                                     cov_idx, cov, ll, fine, sig))
     if off != end:
         raise DecodeError(DropReason.BAD_LENGTH, f"kernel-stats body has {end - off} bytes left over")
     return KernelStatsMsg(h.sender_sysid, h.seq, h.sim_time_s, h.sender_pos_m, int(nx), int(ny),

@@ -19,13 +19,13 @@ re-quantize. The bytes go through
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Mapping
+from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
 from .kernel import KernelGrid, KernelStats
 
-__all__ = ["Block", "make_block", "block_stats", "block_coverage", "join", "pack", "block_bytes",
+__all__ = ["Block", "make_block", "block_stats", "block_coverage", "join", "admit", "pack", "block_bytes",
            "CELL_BYTES", "LL_BYTES", "COV_BYTES", "BLOCK_HEADER_BYTES"]
 
 _F16_MAX = 65000.0
@@ -37,7 +37,7 @@ COV_BYTES = 2 + 4
 """Bytes per covered cell: index u16, consumed f32."""
 BLOCK_HEADER_BYTES = 2 + 4 + 8 + 4 + 4 + 1
 """origin u16, version u32, t_s f64, cell count u32, coverage count u32, flags u8 (bit 0: the
-intercepts follow, bit 1: a fine-layer block)."""
+intercepts follow, bit 1: a fine-layer block, bit 2: the origin's signature follows)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,11 +64,14 @@ class Block:
     fine: bool = False
     """A block of the fine layer (``kernel.fine_grid``; no coverage), kept apart from the coarse
     blocks: each layer is its own CRDT state."""
+    sig: bytes = b""
+    """Field mode: the origin's signature of the block (``comms.security.blocksign``), carried
+    unchanged by every relay; empty otherwise. Not part of the block's identity."""
     _key: bytes | None = field(default=None, repr=False, compare=False)
 
     @property
     def nbytes(self) -> int:
-        return block_bytes(len(self.idx), len(self.cov_idx), self.ll is not None)
+        return block_bytes(len(self.idx), len(self.cov_idx), self.ll is not None) + len(self.sig)
 
     def content(self) -> bytes:
         """The block's bytes (its identity beyond (origin, version))."""
@@ -149,6 +152,27 @@ def join(a: Mapping[int, Block], b: Mapping[int, Block]) -> dict[int, Block]:
         if cur is None or blk.order_key() > cur.order_key():
             out[o] = blk
     return out
+
+
+def admit(blocks: Iterable[Block], states: Iterable[Mapping[int, Block]],
+          check: Callable[[Block], bool] | None = None) -> tuple[dict[int, Block], int]:
+    """The blocks of one message that would advance every one of ``states`` (their join) and pass
+    ``check`` (None: every one), as a state to join; and how many that would have advanced it
+    ``check`` refused. Only a block that would win the join is checked: an older or repeated one
+    changes nothing, so it costs no check (in field mode ``check`` verifies the origin's
+    signature). One origin per call (a decoded message holds each origin once per layer)."""
+    states = list(states)
+    out: dict[int, Block] = {}
+    refused = 0
+    for b in blocks:
+        cur = [st[b.origin] for st in states if b.origin in st]
+        if cur and not b.order_key() > max(c.order_key() for c in cur):
+            continue
+        if check is not None and not check(b):
+            refused += 1
+            continue
+        out[b.origin] = b
+    return out, refused
 
 
 def pack(own: Block | None, known: Mapping[int, Block], last_sent: Mapping[int, int],

@@ -1,6 +1,8 @@
 """Per-origin kernel statistics as a state-based CRDT (onboard.core.fusion) and their wire codec."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -10,7 +12,7 @@ from comms.errors import DecodeError, EncodeError
 from comms.schema import (KernelBlockMsg, KernelStatsMsg, decode, decode_kernel_stats,
                           encode_kernel_stats)
 from onboard.core import D2ocConfig
-from onboard.core.fusion import (Block, block_coverage, block_stats, fold_blocks, join, make_block,
+from onboard.core.fusion import (Block, admit, block_coverage, block_stats, fold_blocks, join, make_block,
                                  pack)
 from onboard.core.kernel import (KernelConfig, empty_stats, estimate, fine_children, fine_config, fine_grid,
                                  fold, grid_for, ll_intercept)
@@ -100,11 +102,25 @@ def test_codec_round_trip_and_rejects_a_bad_body():
     bad[38 + 6 + 23: 38 + 6 + 25] = (65535).to_bytes(2, "little")  # a cell index off the grid
     with pytest.raises(DecodeError):
         decode_kernel_stats(bytes(bad), lim)
-    for flags in (4, 2):   # flags are 0..3, and a fine-layer block (bit 1) carries no coverage
+    for flags in (8, 2):   # flags are 0..7, and a fine-layer block (bit 1) carries no coverage
         bad = bytearray(payload)
         bad[38 + 6 + 22] = flags
         with pytest.raises(DecodeError, match="flags|coverage"):
             decode_kernel_stats(bytes(bad), lim)
+    bad = bytearray(payload)
+    bad[38 + 6 + 22] |= 4  # signed (bit 2), but no signature follows
+    with pytest.raises(DecodeError, match="past the body|left over"):
+        decode_kernel_stats(bytes(bad), lim)
+    # with the origin's signature (field mode): 64 bytes more per block, back as they went
+    sig = bytes(range(64))
+    signed = KernelStatsMsg(2, 9, 12.0, (50.0, 60.0), G.nx, G.ny,
+                            tuple(dataclasses.replace(m, sig=sig) for m in msg.blocks))
+    sp = encode_kernel_stats(signed)
+    assert len(sp) == len(payload) + 64 * len(bl)
+    assert [m.sig for m in decode_kernel_stats(sp, lim).blocks] == [sig] * len(bl)
+    assert [m.sig for m in back.blocks] == [b""] * len(bl)
+    with pytest.raises(EncodeError, match="signature of 10 bytes"):
+        encode_kernel_stats(dataclasses.replace(signed, blocks=(dataclasses.replace(msg.blocks[0], sig=b"x" * 10),)))
 
 
 def _fine_block(origin: int, version: int, region: np.ndarray) -> Block:
@@ -196,3 +212,21 @@ def test_relay_through_a_chain_of_peers_counts_every_origin_once():
                 if nb in msgs:
                     state[a] = join(state[a], msgs[nb])
     assert all(s[1].same(newer) for s in state.values())
+
+
+def test_admit_checks_only_the_blocks_that_would_advance_the_state_and_counts_the_refused():
+    old, new, other = _block(1, 2, 0), _block(1, 5, 0), _block(3, 1, 1)
+    state = {1: old}
+    checked = []
+
+    def check(b):
+        checked.append((b.origin, b.version))
+        return b.origin != 3
+    got, refused = admit([_block(1, 1, 0), old, new, other], (state,), check)
+    assert checked == [(1, 5), (3, 1)]           # older and repeated blocks of origin 1 unchecked
+    assert set(got) == {1} and got[1] is new and refused == 1
+    assert admit([new, other], (state, {1: new}))[0] == {3: other}   # advancing over every state
+    # without a check, the admitted blocks joined give what joining every block gives
+    everything = [_block(1, 1, 0), old, new, other]
+    assert all(join(state, admit(everything, (state,))[0])[o].same(join(state, fold_blocks(everything))[o])
+               for o in (1, 3))
