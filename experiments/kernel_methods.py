@@ -11,9 +11,12 @@ fields), ``kernel_exchange`` (dict of :class:`onboard.kernel_policy.KernelExchan
 ``adaptive`` (d2oc-ai-kernel: dict of :class:`onboard.mlp.AdaptiveStdConfig` fields over the kernel
 drive's defaults), ``kernel_meanvar`` (MLP-MeanVar's μ of unread points as the blend's prior
 value; default ``onboard.estimators.KERNEL_MEANVAR``, off), ``mlp_weights`` (its weights file;
-default the shipped kernel-view file).
-The summary's extras carry ``kernel_bytes_sent`` and ``kernel_msgs_sent`` per agent. The kernel
-message is the agent's only exchange message (no sample set goes out).
+default the shipped kernel-view file), ``kernel_keys_dir`` (a directory of ``python -m comms keys
+init`` for the agents: field mode's origin signatures, every agent signing its blocks and
+verifying every other origin's as ``onboard --field`` does; default none).
+The summary's extras carry ``kernel_bytes_sent``, ``kernel_msgs_sent`` and
+``kernel_blocks_unverified`` per agent. The kernel message is the agent's only exchange message
+(no sample set goes out).
 """
 from __future__ import annotations
 
@@ -41,12 +44,21 @@ def kernel_plan(ctx: MissionContext, ai: bool = False) -> TeamPlan:
         typed_options(AdaptiveStdConfig, aopts, "adaptive")   # names checked before any agent is built
     mv = bool(ctx.options.get("kernel_meanvar", KERNEL_MEANVAR))
     weights = ctx.options.get("mlp_weights")
-    pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts, weights, mv) if ai else None)
-            for i in range(len(ctx.start_positions_m))]
+    n = len(ctx.start_positions_m)
+    signing = [None] * n
+    keys_dir = ctx.options.get("kernel_keys_dir")
+    if keys_dir:
+        from comms.security.blocksign import BlockSigning
+        signing = [BlockSigning.from_key_dir(keys_dir, "sim", f"agent{i + 1}", tuple(range(1, n + 1)))
+                   for i in range(n)]
+    pols = [KernelD2ocPolicy(kcfg, xcfg, kernel_virtual(ctx.seed, i + 1, aopts, weights, mv) if ai else None,
+                             signing[i])
+            for i in range(n)]
 
     def extras() -> dict:
         return {"kernel_bytes_sent": [p.bytes_sent for p in pols],
-                "kernel_msgs_sent": [p.msgs_sent for p in pols]}
+                "kernel_msgs_sent": [p.msgs_sent for p in pols],
+                "kernel_blocks_unverified": [p.blocks_unverified for p in pols]}
 
     return TeamPlan(pols, sample_maps=False, extras=extras)
 

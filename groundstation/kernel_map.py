@@ -29,12 +29,13 @@ import logging
 import math
 import threading
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from comms.schema import KernelStatsMsg
 from onboard.core import D2ocConfig, from_prior
-from onboard.core.fusion import Block, join
+from onboard.core.fusion import Block, admit, join
 from onboard.core.kernel import KernelConfig, fine_grid, grid_for, prior_density
 from onboard.core.kernel_drive import lloyd
 from onboard.core.kernel_report import report_cells, sum_blocks
@@ -92,10 +93,16 @@ class KernelTeamMap:
     """The per-origin CRDT states of the kernel blocks heard and the team map they give."""
 
     def __init__(self, extent_m, cfg: KernelMapConfig = KernelMapConfig(),
-                 prior_points_m: np.ndarray | None = None, prior_weights: np.ndarray | None = None) -> None:
+                 prior_points_m: np.ndarray | None = None, prior_weights: np.ndarray | None = None,
+                 verify: Callable[[int, int, Block], bool] | None = None) -> None:
         """``prior_points_m`` / ``prior_weights``: the mission's prior, the one the agents were given
-        (``onboard --prior``); None: a uniform prior (a monitor that was not told the prior)."""
+        (``onboard --prior``); None: a uniform prior (a monitor that was not told the prior).
+        ``verify`` (field mode: ``comms.security.blocksign.BlockSigning.verify``): a block that
+        would change a state is joined only if ``verify(nx, ny, block)``; one that fails changes
+        nothing and counts in ``unverified``. None: every block is taken as its origin's."""
         self.cfg = cfg
+        self.verify = verify
+        self.unverified = 0
         kcfg = cfg.estimator
         d2 = D2ocConfig(domain_m=tuple(float(v) for v in extent_m))
         self.grid = grid_for(d2.domain_m, kcfg.cell_m)
@@ -124,21 +131,26 @@ class KernelTeamMap:
     # ------------------------------------------------------------------ ingest
     def take(self, msg: KernelStatsMsg) -> int:
         """Join the blocks of one decoded message; returns how many origins' blocks it advanced
-        (0: an older or repeated state, nothing changed). KernelGridError when the message's grid is
-        not ours (nothing changes)."""
+        (0: an older or repeated state, or in field mode one without its origin's valid signature:
+        nothing changed). KernelGridError when the message's grid is not ours (nothing changes)."""
         g = self.grid
         if (int(msg.nx), int(msg.ny)) != (g.nx, g.ny):
             raise KernelGridError(f"kernel grid {msg.nx}x{msg.ny} from agent {msg.sender_sysid} is not the ground "
                                   f"station's {g.nx}x{g.ny} (area {list(g.domain_m)}, {self.cfg.estimator.cell_m:g} m cells)")
-        coarse = {b.origin: block_from_msg(b) for b in msg.blocks if not b.fine}
-        fine = {b.origin: block_from_msg(b) for b in msg.blocks if b.fine} if self.fine_grid is not None else {}
+        coarse = [block_from_msg(b) for b in msg.blocks if not b.fine]
+        fine = [block_from_msg(b) for b in msg.blocks if b.fine] if self.fine_grid is not None else []
+        check = None if self.verify is None else (lambda b: self.verify(g.nx, g.ny, b))
         with self._lock:
             self.newest_t_s = max(self.newest_t_s, float(msg.sim_time_s))
             advanced = 0
-            for name, incoming in (("known", coarse), ("known_fine", fine)):
-                if not incoming:
+            for name, blocks in (("known", coarse), ("known_fine", fine)):
+                if not blocks:
                     continue
                 cur = getattr(self, name)
+                incoming, refused = admit(blocks, (cur,), check)
+                self.unverified += refused
+                if not incoming:
+                    continue
                 new = join(cur, incoming)
                 moved = sum(1 for o in incoming if o not in cur or not new[o].same(cur[o]))
                 if moved:
@@ -210,4 +222,5 @@ class KernelTeamMap:
                     "versions": {str(o): int(b.version) for o, b in sorted(self.known.items())},
                     "state_version": self.version, "t_s": round(self.newest_t_s, 2), "computes": self.computes,
                     "compute_errors": self.compute_errors, "prior": self.prior_source,
+                    "unverified": self.unverified,
                     "grid": [self.grid.nx, self.grid.ny]}

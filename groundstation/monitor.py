@@ -19,7 +19,7 @@ import numpy as np
 from comms import DecodeLimits
 from runfolder import RunSummary, team_map, write_report, write_run
 
-from .errors import CommandError
+from .errors import CommandError, GroundStationError
 from .gcs_link import ACTIONS, GcsLink, GcsLinkConfig
 from .kernel_map import KernelMapConfig, KernelTeamMap
 from .recorder import TlogWriter, ZenohLogWriter, next_segment_path
@@ -78,6 +78,20 @@ class MonitorConfig:
     """comms.security.FieldSecurity: Zenoh field profile (mTLS + CN access control); None = off."""
 
 
+def _block_verifier(cfg: MonitorConfig):
+    """Field mode: the roster's verifier of kernel-block signatures, from the directory of the
+    ground station's certificates (``comms.security.blocksign``); None otherwise."""
+    sec = cfg.zenoh_security
+    if sec is None or not cfg.zenoh_enabled:
+        return None
+    from comms.security.blocksign import BlockSigning
+    from comms.security import SecurityError
+    try:
+        return BlockSigning.from_key_dir(Path(sec.root_ca_path).parent, cfg.swarm, "gcs", sec.agent_sysids).verify
+    except SecurityError as exc:
+        raise GroundStationError(f"field profile: {exc}") from exc
+
+
 @dataclass
 class _Parts:
     gcs: GcsLink | None = None
@@ -103,7 +117,8 @@ class Monitor:
             from sim_vehicle.world import load_prior
             self.prior = load_prior(cfg.prior_path)
         kernel = KernelTeamMap(cfg.extent_m, cfg.kernel_map,
-                               *((self.prior.points_m, self.prior.weights) if self.prior is not None else ()))
+                               *((self.prior.points_m, self.prior.weights) if self.prior is not None else (None, None)),
+                               verify=_block_verifier(cfg))
         self.state = SwarmState(cfg.state, cfg.extent_m, kernel)
         self.state.lockstep = cfg.lockstep
         self.p = _Parts()

@@ -84,17 +84,18 @@ KERNEL_METHODS = ("d2oc-kernel", "d2oc-ai-kernel")
 """The methods that fly the kernel map (``onboard.estimators.make_estimator`` names them)."""
 
 
-def _policy(cfg: AgentConfig, estimator: Estimator, method: str):
+def _policy(cfg: AgentConfig, estimator: Estimator, method: str, signing=None):
     """The D²OC policy of ``cfg.estimator``: the paper's sample map driven by ``estimator``, or the
     kernel map (``onboard.kernel_policy``, its defaults as in-process ``d2oc-kernel``), with
     ``estimator`` as its MLP-AdaptiveStd when the method is ``d2oc-ai-kernel``. A method of the
-    other map is a one-line AgentConfigError (the config and the method must say the same)."""
+    other map is a one-line AgentConfigError (the config and the method must say the same).
+    ``signing``: field mode's origin signatures of kernel blocks (``comms.security.blocksign``)."""
     if (cfg.estimator == "kernel") != (method in KERNEL_METHODS):
         raise AgentConfigError(f"method {method!r} does not fly the {cfg.estimator} map (estimator "
                                f"{cfg.estimator!r}: {'d2oc-kernel or d2oc-ai-kernel' if cfg.estimator == 'kernel' else 'd2oc or d2oc-ai'})")
     if cfg.estimator == "kernel":
         from .kernel_policy import KernelD2ocPolicy
-        return KernelD2ocPolicy(virtual=estimator if method == "d2oc-ai-kernel" else None)
+        return KernelD2ocPolicy(virtual=estimator if method == "d2oc-ai-kernel" else None, signing=signing)
     return D2ocPolicy(estimator)
 
 
@@ -102,7 +103,9 @@ class Agent:
     """One drone's agent. Build it, then ``run`` it (or drive ``tick`` in tests)."""
 
     def __init__(self, cfg: AgentConfig, estimator: Estimator, method: str,
-                 transport: Transport | None = None):
+                 transport: Transport | None = None, signing=None):
+        """``signing`` (field mode, kernel map): ``comms.security.blocksign.BlockSigning`` for this
+        agent, so its kernel blocks go out signed and only verified blocks of other origins count."""
         self.cfg = cfg
         self.method = method
         self.d2oc = D2ocConfig(domain_m=cfg.domain_m, n_agents=cfg.n_agents, dt_s=cfg.dt_s, n_samples=cfg.n_samples,
@@ -148,7 +151,7 @@ class Agent:
             except (AttributeError, NotImplementedError) as exc:
                 log.warning("agent %d: no presence token on this transport (%s)", cfg.sysid, exc)
         pts, w = load_prior(cfg.prior_path)
-        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, _policy(cfg, estimator, method), cfg.steps,
+        self.mission = Mission(self.d2oc, cfg.sysid, pts, w, _policy(cfg, estimator, method, signing), cfg.steps,
                                self.exchange)
         self._next_step_t: float | None = None
         self._rate_ref: tuple[float, float] | None = None

@@ -170,6 +170,15 @@ class _Stop(threading.Event):
     reason = ""
 
 
+def _block_signing(args, cfg):
+    """Field mode with the kernel map: this agent's signer and the roster's verifier of kernel
+    blocks (``comms.security.blocksign``); None otherwise. SecurityError on bad key material."""
+    if not getattr(args, "field_profile", False) or cfg.estimator != "kernel":
+        return None
+    from comms.security.blocksign import BlockSigning
+    return BlockSigning.from_key_dir(args.keys_dir, cfg.swarm, f"agent{cfg.sysid}", args.field_agents)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -181,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         stop.set()
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    transport = conn = agent = None
+    transport = conn = agent = signing = None
     try:
         cfg = config_from_args(args)
         from comms import ConfigError as CommsConfigError
@@ -199,10 +208,11 @@ def main(argv: list[str] | None = None) -> int:
             from comms.security import SecurityError, field_zenoh_config
             try:
                 zc = field_zenoh_config(args, zc, f"agent{cfg.sysid}")
+                signing = _block_signing(args, cfg)
             except SecurityError as exc:
                 raise AgentConfigError(f"field profile: {exc}") from exc
             transport = ZenohTransport(zc, name=f"agent{cfg.sysid}")
-        agent = Agent(cfg, estimator, method, transport)
+        agent = Agent(cfg, estimator, method, transport, signing)
         try:
             conn = MavConnection(cfg.connect_url, cfg.sysid)
             if args.signing_key is not None and _sign_link(conn, args.signing_key, cfg):

@@ -23,14 +23,16 @@ kernel map instead of the paper's sample map.
 This is the agent's one exchange message (``shares_sample_sets`` False: the Mission publishes
 no sample set). The mission's ``PeerExchange`` gives the range gate and keys, and each message
 heard is recorded with ``PeerExchange.heard``: lockstep waits for these, and the emulated loss
-drops them as it would a sample set.
+drops them as it would a sample set. In field mode (``signing``) our blocks carry our signature
+and another origin's block is joined only with a valid signature of that origin
+(``comms.security.blocksign``, docs/SECURITY.md).
 """
 from __future__ import annotations
 
 import logging
 import threading
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, replace
+from typing import Protocol, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -40,7 +42,7 @@ from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
 
 from .core import AgentState, AgentView, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet
 from .core.errors import ConfigError
-from .core.fusion import Block, block_coverage, join, make_block, pack
+from .core.fusion import Block, admit, block_coverage, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
                           fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
                           prior_density)
@@ -78,13 +80,22 @@ class KernelExchangeConfig:
 def block_to_msg(b: Block) -> KernelBlockMsg:
     """The wire form of a block (``comms.schema.encode_kernel_stats`` encodes it)."""
     return KernelBlockMsg(b.origin, b.version, b.t_s, b.idx, b.omega, b.mean, b.var, b.cov_idx, b.cov, b.ll,
-                          b.fine)
+                          b.fine, b.sig)
 
 
 def block_from_msg(m: KernelBlockMsg) -> Block:
     """A decoded wire block as the fusion's ``Block`` (the agents' and the ground station's one
     conversion)."""
-    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine)
+    return Block(m.origin, m.version, m.t_s, m.idx, m.omega, m.mean, m.var, m.cov_idx, m.cov, m.ll, m.fine,
+                 m.sig)
+
+
+class BlockSigner(Protocol):
+    """Field mode's origin signatures of kernel blocks (``comms.security.blocksign.BlockSigning``)."""
+
+    def sign(self, nx: int, ny: int, block: Block) -> bytes: ...
+
+    def verify(self, nx: int, ny: int, block: Block) -> bool: ...
 
 
 class KernelD2ocPolicy(Policy):
@@ -93,12 +104,20 @@ class KernelD2ocPolicy(Policy):
     shares_sample_sets = False
 
     def __init__(self, kcfg: KernelConfig | None = None, xcfg: KernelExchangeConfig | None = None,
-                 virtual: Estimator | None = None):
+                 virtual: Estimator | None = None, signing: BlockSigner | None = None):
         """``virtual``: the MLPs on the drive's points (``onboard.estimators.kernel_virtual``):
         ``update_virtual`` gives each point's virtual std as a share of its bound
         (MLP-AdaptiveStd) and, when ``virtual`` carries MLP-MeanVar (its ``meanvar``),
         ``estimate`` gives an unread point's μ, which replaces the prior value of its cells in
-        the blend: ``d2oc-ai-kernel``. None: neither (``d2oc-kernel``)."""
+        the blend: ``d2oc-ai-kernel``. None: neither (``d2oc-kernel``).
+
+        ``signing`` (field mode, ``comms.security.blocksign.BlockSigning``): our blocks go out
+        signed, and a block of another origin that would change our state is joined only if its
+        origin's signature verifies (else it changes nothing and counts in
+        ``kernel_blocks_unverified``). None: no signatures, as in-process."""
+        self.signing = signing
+        self.blocks_unverified = 0
+        self._unverified_logged: set[tuple[int, int]] = set()
         self.kcfg = kcfg or KernelConfig()
         self.xcfg = xcfg or KernelExchangeConfig()
         self.virtual = virtual
@@ -280,7 +299,8 @@ class KernelD2ocPolicy(Policy):
 
     def counters(self) -> dict:
         return {"kernel_msgs_sent": self.msgs_sent, "kernel_bytes_sent": self.bytes_sent,
-                "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known)}
+                "kernel_msgs_taken": self.msgs_taken, "kernel_origins_known": sorted(self.known),
+                "kernel_blocks_unverified": self.blocks_unverified}
 
     # ------------------------------------------------------------------ fusion
     def team_stats(self) -> tuple[KernelStats, np.ndarray]:
@@ -319,9 +339,11 @@ class KernelD2ocPolicy(Policy):
             taken.append((int(m.sender_sysid), float(m.sim_time_s),
                           (float(m.sender_pos_m[0]), float(m.sender_pos_m[1]))))
             self.msgs_taken += 1
-            incoming = join(incoming, {b.origin: block_from_msg(b) for b in m.blocks if b.origin != me and not b.fine})
+            coarse = [block_from_msg(b) for b in m.blocks if b.origin != me and not b.fine]
+            incoming = join(incoming, self._admit(m, coarse, (self.known, incoming)))
             if self._fine is not None:
-                fine_in = {b.origin: block_from_msg(b) for b in m.blocks if b.origin != me and b.fine}
+                fine = [block_from_msg(b) for b in m.blocks if b.origin != me and b.fine]
+                fine_in = self._admit(m, fine, (self.known_fine,))
                 if fine_in:
                     self.known_fine = join(self.known_fine, fine_in)
         if incoming:
@@ -331,10 +353,39 @@ class KernelD2ocPolicy(Policy):
                 self._others = None
         return taken
 
+    def _admit(self, m: KernelStatsMsg, blocks: list[Block], states) -> dict[int, Block]:
+        """The blocks of message ``m`` that would advance ``states``, with a valid origin signature
+        in field mode (``fusion.admit``; a refused one is counted and logged once per sender and
+        origin)."""
+        if self.signing is None:
+            return admit(blocks, states)[0]
+        g = self._g
+        refused: list[int] = []
+
+        def check(b: Block) -> bool:
+            ok = self.signing.verify(g.nx, g.ny, b)
+            if not ok:
+                refused.append(b.origin)
+            return ok
+        out, n_bad = admit(blocks, states, check)
+        self.blocks_unverified += n_bad
+        for o in refused:
+            if (int(m.sender_sysid), o) not in self._unverified_logged:
+                self._unverified_logged.add((int(m.sender_sysid), o))
+                log.warning("agent %d: a kernel block of origin %d from agent %d has no valid signature of "
+                            "its origin; it changes nothing (counted in kernel_blocks_unverified)",
+                            self.exchange.sysid, o, m.sender_sysid)
+        return out
+
+    def _signed(self, b: Block) -> Block:
+        if self.signing is None:
+            return b
+        return replace(b, sig=self.signing.sign(self._g.nx, self._g.ny, b))
+
     def own_block(self, agent: AgentState) -> Block:
         self._version += 1
-        return make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov,
-                          self._own_ll if self.kcfg.local_linear else None)
+        return self._signed(make_block(agent.sysid, self._version, agent.t_s, self._own, self._own_cov,
+                                       self._own_ll if self.kcfg.local_linear else None))
 
     def own_fine_block(self, agent: AgentState) -> Block:
         """Our fine-layer block: our fine statistics on the children of the cells the team map
@@ -347,7 +398,8 @@ class KernelD2ocPolicy(Policy):
         if fcfg.local_linear:
             ll = np.zeros(fg.n_cells)
             ll[kids] = ll_intercept(self._own_f, fcfg, kids)
-        return make_block(agent.sysid, self._version, agent.t_s, self._own_f, None, ll, cells=kids, fine=True)
+        return self._signed(make_block(agent.sysid, self._version, agent.t_s, self._own_f, None, ll, cells=kids,
+                                       fine=True))
 
     def _fine_step(self, agent: AgentState, cfg: D2ocConfig) -> bool:
         """Whether this merge step folds the buffered readings into the fine layer and sends fine

@@ -58,21 +58,28 @@ def test_groundstation_signs_commands_and_an_unkeyed_one_is_refused(keyed_sim, k
 
 
 def test_signed_agent_flies_a_short_mission_on_the_keyed_vehicle(keyed_sim, keydir, tmp_path):
-    """onboard --signing-key --field: signed MAVLink to the vehicle, status over mTLS Zenoh to the gcs."""
+    """onboard --signing-key --field: signed MAVLink to the vehicle, status over mTLS Zenoh to the
+    gcs, and (the kernel map, the default) its kernel blocks signed by its key
+    (comms.security.blocksign). One flight: the keyed vehicle is not re-armed after it landed."""
     from comms import DecodeLimits, Keys, decode_status
+    from comms.schema import decode_kernel_stats
     from comms.security import FieldSecurity, field_config
+    from comms.security.blocksign import BlockSigning
     from comms.session import ZenohConfig, ZenohTransport
+    from onboard.kernel_policy import block_from_msg
 
     out = tmp_path / "agent1"
     gcs_cfg = field_config(ZenohConfig(listen_endpoints=("tcp/127.0.0.1:17741",), connect_endpoints=(),
                                        history=False), FieldSecurity.from_key_dir(keydir, "gcs", "1"))
     gcs = ZenohTransport(gcs_cfg, "gcs")
-    statuses = []
+    statuses, kernel = [], []
     gcs.subscribe(Keys("sim").status(1), lambda k, p: statuses.append(decode_status(p, DecodeLimits())), history=False)
+    gcs.subscribe(Keys("sim").kernel(1), lambda k, p: kernel.append(decode_kernel_stats(p, DecodeLimits())),
+                  history=False)
     cmd = [sys.executable, "-m", "onboard", "--sysid", "1", "--connect", f"udpin://127.0.0.1:{API_OUT}",
            "--zenoh-connect", "tcp/127.0.0.1:17741", "--zenoh-listen", "tcp/127.0.0.1:17742",
            "--field", "--keys-dir", str(keydir), "--field-agents", "1",
-           "--no-ai", "--estimator", "samples", "--agents", "1", "--steps", "15", "--takeoff-alt", "3",
+           "--no-ai", "--agents", "1", "--steps", "15", "--takeoff-alt", "3",
            "--signing-key", str(keydir / "mavlink.key"), "--out", str(out), "--log-level", "INFO"]
     before = _counts(keyed_sim)
     try:
@@ -93,6 +100,9 @@ def test_signed_agent_flies_a_short_mission_on_the_keyed_vehicle(keyed_sim, keyd
     assert after.get("signed_ok", 0) - before.get("signed_ok", 0) > 50  # its setpoints and commands
     assert after.get("unsigned", 0) == before.get("unsigned", 0)  # the agent sent nothing unsigned
     assert statuses and statuses[-1].sender_sysid == 1, "agent status must reach the gcs over mTLS"
+    verify = BlockSigning.from_key_dir(keydir, "sim", "gcs", "1").verify
+    blocks = [block_from_msg(b) for m in kernel for b in m.blocks]
+    assert blocks and all(b.origin == 1 and verify(m.nx, m.ny, b) for m in kernel for b in map(block_from_msg, m.blocks))
 
 
 @pytest.mark.parametrize("prog, argv, words", [
