@@ -8,7 +8,8 @@ accounting); only the Zenoh configuration differs: every peer runs the field pro
 (``tls/`` endpoints, mutual TLS, access control keyed on the certificate CN, default deny) from
 a fresh key directory, and the seed too. ``--plain`` adds the plain-TCP run for comparison.
 Signing: median time of pymavlink ``pack`` of a SET_POSITION_TARGET_LOCAL_NED with and without
-signing, and of our verifier on a signed frame.
+signing, and of our verifier on a signed frame; and the kernel blocks' origin signatures
+(``comms.security.blocksign``) against encoding one kernel message in the same run.
 """
 
 from __future__ import annotations
@@ -114,6 +115,46 @@ def signing_times(repeats: int = 15, number: int = 20000) -> dict[str, float]:
     return out
 
 
+def kernel_block_times(repeats: int = 15, number: int = 50) -> dict[str, float]:
+    """Field mode's kernel-block signatures (comms.security.blocksign), ms, median of ``repeats``:
+    signing our own block, verifying one, and, in the same run, encoding one kernel message of
+    five such blocks (an agent's own and four relayed, each sent once per second)."""
+    import dataclasses
+
+    import numpy as np
+
+    from comms.schema import KernelStatsMsg, encode_kernel_stats
+    from comms.security.blocksign import BlockSigning
+    from comms.security.keygen import init_keys
+    from onboard.core.fusion import make_block
+    from onboard.core.kernel import KernelConfig, empty_stats, fold, grid_for, ll_intercept
+    from onboard.kernel_policy import block_to_msg
+
+    kc = KernelConfig()
+    g = grid_for((0.0, 200.0, 0.0, 200.0), kc.cell_m)
+    rng = np.random.default_rng(0)
+    st = empty_stats(g)
+    fold(st, g, kc, rng.uniform(0, 200, (3000, 2)), rng.normal(1.0, 0.5, 3000))  # about 600 s of one agent
+    with tempfile.TemporaryDirectory() as d:
+        init_keys(d, (1, 2, 3, 4, 5), vehicles=False)
+        signers = [BlockSigning.from_key_dir(d, "bench", f"agent{i}", "1-5") for i in range(1, 6)]
+    blocks = []
+    for i, sg in enumerate(signers, start=1):
+        b = make_block(i, 7, 60.0, st, rng.uniform(0, 1e-4, g.n_cells), ll_intercept(st, kc))
+        blocks.append(dataclasses.replace(b, sig=sg.sign(g.nx, g.ny, b)))
+    msg = KernelStatsMsg(1, 1, 60.0, (100.0, 100.0), g.nx, g.ny, tuple(block_to_msg(b) for b in blocks))
+    own, other = signers[0], blocks[1]
+    runs: dict[str, list[float]] = {"sign own block": [], "verify one block": [], "encode a 5-block message": []}
+    for _ in range(repeats):  # interleaved, so a busy neighbour slows all alike
+        runs["sign own block"].append(timeit.timeit(lambda: own.sign(g.nx, g.ny, blocks[0]), number=number) / number * 1e3)
+        runs["verify one block"].append(timeit.timeit(lambda: own.verify(g.nx, g.ny, other), number=number) / number * 1e3)
+        runs["encode a 5-block message"].append(timeit.timeit(lambda: encode_kernel_stats(msg), number=number)
+                                                / number * 1e3)
+    out = {k: statistics.median(v) for k, v in runs.items()}
+    out["cells per block"] = float(len(blocks[0].idx))
+    return out
+
+
 def _row(label: str, r: dict) -> str:
     return (f"{label:22s} peers {r['peers']} reported {r['reported']} meshed {r['meshed_min']} sent {r['sent']} "
             f"delivered {r['delivered']:.4f} p50 {r['p50_ms']:.2f} ms p99 {r['p99_ms']:.2f} ms "
@@ -140,6 +181,12 @@ def main(argv: list[str] | None = None) -> int:
         print("MAVLink 2 signing (us per message, median of 15):")
         for k, v in signing_times().items():
             print(f"  {k:18s} {v:7.2f} us")
+        k = kernel_block_times()
+        print(f"kernel-block signatures (ms, median of 15; blocks of {k['cells per block']:.0f} cells):")
+        for name in ("sign own block", "verify one block", "encode a 5-block message"):
+            print(f"  {name:26s} {k[name]:7.3f} ms")
+        print(f"  one message's signatures (1 sign + 4 verifies) / encoding it: "
+              f"{(k['sign own block'] + 4 * k['verify one block']) / k['encode a 5-block message']:.1f}x (same run)")
     if args.signing_only:
         return 0
     label = "mTLS" if args.no_acl else "mTLS + CN ACL"
