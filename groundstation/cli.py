@@ -159,6 +159,11 @@ def run_replay(argv: list[str]) -> int:
     p.add_argument("--prior", default=None,
                    help="the agents' prior, for a kernel mission's fused map (default: summary.json's)")
     p.add_argument("--swarm", default="sim")
+    p.add_argument("--keys-dir", default=None, metavar="DIR",
+                   help="a field mission's key directory: join kernel blocks only with their origin's valid "
+                        "signature, as the live field-mode monitor did (default: every recorded block)")
+    p.add_argument("--field-agents", default="1-5", metavar="RANGE",
+                   help="with --keys-dir: the agents whose certificates verify the blocks (default 1-5)")
     p.add_argument("--exit-at-end", action="store_true", help="exit when the recording ends")
     a = p.parse_args(argv)
     _setup_logging(a.log_level)
@@ -183,7 +188,8 @@ def run_replay(argv: list[str]) -> int:
     from .errors import RecordingError
     if not (run_dir / TLOG_NAME).is_file() and not (run_dir / ZLOG_NAME).is_file():
         raise RecordingError(f"{run_dir}: no {TLOG_NAME} or {ZLOG_NAME} to replay")
-    rep = Replayer(ReplayConfig(run_dir, a.speed, a.swarm, prior_path=pp), StateConfig(stale_after_s=a.stale_after_s))
+    rep = Replayer(ReplayConfig(run_dir, a.speed, a.swarm, prior_path=pp, keys_dir=a.keys_dir,
+                                field_agents=a.field_agents), StateConfig(stale_after_s=a.stale_after_s))
     scorer = Scorer(rep.state, field).start() if field is not None else None
     web = WebServer(WebConfig(a.http_host, a.http_port), rep.state, field, commander=None,
                     clock=rep.clock.now, title=f"replay of {run_dir.name}").start()

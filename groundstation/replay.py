@@ -47,6 +47,12 @@ class ReplayConfig:
     """The agents' prior .npz, for the fused kernel map of a kernel mission (None: a uniform prior)."""
     kernel_map: KernelMapConfig = KernelMapConfig()
     """How the kernel map is formed (as the live ground station did)."""
+    keys_dir: str | None = None
+    """Key directory of a field mission (``python -m comms keys init``): kernel blocks are joined
+    only with a valid signature of their origin, as the live field-mode monitor joined them
+    (``comms.security.blocksign``). None: every recorded block is taken as its origin's."""
+    field_agents: str = "1-5"
+    """The roster whose certificates verify the blocks (with ``keys_dir``)."""
 
 
 def merged_records(run_dir: Path):
@@ -94,7 +100,16 @@ class Replayer:
             from sim_vehicle.world import load_prior
             p = load_prior(cfg.prior_path)
             prior = (p.points_m, p.weights)
-        self.state = SwarmState(state_cfg, cfg.extent_m, KernelTeamMap(cfg.extent_m, cfg.kernel_map, *prior))
+        verify = None
+        if cfg.keys_dir is not None:
+            from comms.security import SecurityError
+            from comms.security.blocksign import BlockSigning
+            try:
+                verify = BlockSigning.from_key_dir(cfg.keys_dir, cfg.swarm, "gcs", cfg.field_agents).verify
+            except SecurityError as exc:
+                raise RecordingError(f"replay --keys-dir: {exc}") from exc
+        self.state = SwarmState(state_cfg, cfg.extent_m, KernelTeamMap(cfg.extent_m, cfg.kernel_map,
+                                                                       *(prior or (None, None)), verify=verify))
         self.clock = ReplayClock(cfg.speed)
         keys = Keys(cfg.swarm)
         self.ingest = ZenohIngest(self.state, keys, DecodeLimits(extent_m=cfg.extent_m))

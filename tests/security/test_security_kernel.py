@@ -170,3 +170,34 @@ def test_a_field_mode_monitor_verifies_kernel_blocks_and_refuses_an_incomplete_k
     with pytest.raises(GroundStationError, match="field profile: .*agent5.pem: no such file"):
         Monitor(MonitorConfig(out_dir=str(tmp_path / "x"), swarm=SWARM,
                               zenoh_security=FieldSecurity.from_key_dir(d, "gcs", "1-5")))
+
+
+def test_a_replay_with_the_key_directory_joins_what_the_field_monitor_joined(keydir, tmp_path):
+    import time
+
+    from groundstation.errors import RecordingError
+    from groundstation.recorder import ZenohLogWriter
+    from groundstation.replay import ReplayConfig, Replayer
+    sc = load_scenario()
+    keys = Keys("sim")
+    sign1 = BlockSigning.from_key_dir(keydir, "sim", "agent1", "1-5")
+    pos, val = readings(sc.field, (0.0, 100.0), seed=1, step=4)
+    genuine = [dataclasses.replace(b, sig=sign1.sign(GRID.nx, GRID.ny, b))
+               for b in origin_blocks(1, 1, 10.0, pos, val, sc.prior)]
+    made_up = list(origin_blocks(1, 99, 20.0, pos, val * 5.0 + 3.0, sc.prior))
+    zl = ZenohLogWriter(tmp_path / "zenoh.log")
+    t0 = time.time() - 50
+    zl.write(keys.kernel(1), payload(1, 1, 10.0, genuine), t0)
+    zl.write(keys.kernel(2), payload(2, 1, 20.0, made_up), t0 + 0.1)    # agent 2 relays a forgery
+    zl.close()
+    got = {}
+    for name, kd in (("plain", None), ("field", str(keydir))):
+        rep = Replayer(ReplayConfig(tmp_path, speed=50.0, keys_dir=kd)).start()
+        assert rep.done.wait(20)
+        rep.close()
+        got[name] = rep.state.kernel
+    assert got["field"].known[1].same(genuine[0]) and got["field"].unverified == 2   # coarse and fine
+    assert got["plain"].known[1].version == 99 and got["plain"].unverified == 0
+    (tmp_path / "k").mkdir()
+    with pytest.raises(RecordingError, match="replay --keys-dir: .*ca.pem: no such file"):
+        Replayer(ReplayConfig(tmp_path, keys_dir=str(tmp_path / "k")))
