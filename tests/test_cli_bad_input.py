@@ -81,7 +81,11 @@ def bad(tmp_path_factory) -> dict[str, str]:
     (d / "mission_big.toml").write_text(landfill.replace("x_max_m = 200.0", "x_max_m = 400.0"))
     out.update({p.stem: p for p in d.glob("mission_*.toml")})
     out.update({p.stem: p for p in d.glob("*.npz") if p.is_file()})
-    out.update({"short_key": d / "short.key", "good_key": d / "good.key", "rundir": d / "rundir", "d": d})
+    from comms.security.keygen import init_keys
+    init_keys(d / "keys_no_agent2", (1, 2), vehicles=False)
+    (d / "keys_no_agent2" / "agent2.pem").unlink()   # field mode verifies agent 2's kernel blocks with it
+    out.update({"short_key": d / "short.key", "good_key": d / "good.key", "rundir": d / "rundir", "d": d,
+                "keys_no_agent2": d / "keys_no_agent2"})
     return {k: str(v) for k, v in out.items()}
 
 
@@ -123,6 +127,8 @@ CASES = [
     ("onboard-connect-no-port", OB + ["--connect", "udpin://127.0.0.1"], "udpin://127.0.0.1"),
     ("onboard-zenoh-port", ["onboard", "--sysid", "1", "--dry-run", "--zenoh-connect", "tcp/127.0.0.1:99999"],
      "99999"),
+    ("onboard-field-roster-cert", ["onboard", "--sysid", "1", "--no-ai", "--dry-run", "--field", "--keys-dir",
+                                   "{keys_no_agent2}", "--field-agents", "1-2"], "agent2.pem: no such file"),
     ("onboard-signing-key-short", OB + ["--signing-key", "{short_key}"], "short.key"),
     ("onboard-signing-key-missing", OB + ["--signing-key", "{missing}"], "missing.npz"),
     ("onboard-mission-origin-parts", OB + ["--mission-origin", "47.4,8.5"], "47.4,8.5"),
