@@ -300,6 +300,47 @@ def win_counts(rows: list[dict], fields: list[str], methods: list[str]) -> list[
     return out
 
 
+def _final_w2_figure(plt, out: Path, rows: list[dict], fields: list[str], methods: list[str]) -> Path:
+    """``final_w2.png``: per field, each method's final team-map W2, a bar at the mean over its
+    seeds and a dot per seed (log scale: the methods span two decades), the Lloyd floor dotted."""
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+    ok = [r for r in rows if not r.get("error") and r.get("w2_map_final") is not None]
+    ncols = min(3, len(fields))
+    nrows = -(-len(fields) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(max(3.0, 0.45 * len(methods) + 1.2) * ncols, 3.9 * nrows),
+                             squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax in axes.ravel()[len(fields):]:
+        ax.set_visible(False)
+    for ax, f in zip(axes.ravel(), fields):
+        for i, m in enumerate(methods):
+            v = np.array([r["w2_map_final"] for r in ok if r["field"] == f and r["method"] == m], float)
+            if not len(v):
+                continue
+            c = colors[i % len(colors)]
+            ax.bar(i, v.mean(), color=c, alpha=0.55, width=0.7)
+            ax.plot(np.full(len(v), i) + np.linspace(-0.18, 0.18, len(v)), v, ".", color=c, ms=3)
+        fr = [r for r in ok if r["field"] == f and r.get("w2_floor")]
+        if fr:
+            ax.axhline(fr[0]["w2_floor"], color="k", ls=":", lw=1)
+        ax.set_yscale("log")
+        lo, hi = ax.get_ylim()
+        ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0) if hi < 300 * lo else (1.0,)))
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+        ax.tick_params(axis="y", which="both", labelsize=7)
+        ax.set_xticks(range(len(methods)))
+        ax.set_xticklabels(methods, rotation=60, ha="right", fontsize=7)
+        ax.set_title(f)
+        ax.set_ylabel("final team-map W2 (m)")
+        ax.grid(alpha=0.3, axis="y", which="both")
+    fig.tight_layout()
+    p = out / "final_w2.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
 def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str]) -> list[Path]:
     import matplotlib  # matplotlib loads only for the figures (start-up time of the workers)
     matplotlib.use("Agg")
@@ -335,6 +376,7 @@ def _figures(out: Path, rows: list[dict], fields: list[str], methods: list[str])
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
+    paths.append(_final_w2_figure(plt, out, rows, fields, methods))
     for f in fields:
         rs = {r["method"]: r for r in rows if r["field"] == f and "map_points" in r}
         if not rs:

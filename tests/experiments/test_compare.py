@@ -91,6 +91,7 @@ def test_compare_end_to_end_over_the_process_pool(tmp_path):
     table = (out / "table.md").read_text()
     assert "| compact | random | 2 |" in table and "| ring2 | lawnmower | 2 |" in table
     assert (out / "w2_vs_time.png").stat().st_size > 5000
+    assert (out / "final_w2.png").stat().st_size > 5000
     assert (out / "final_maps_compact.png").is_file() and (out / "final_maps_ring2.png").is_file()
     series = [json.loads(x) for x in (out / "series.jsonl").read_text().splitlines()]
     assert len(series) == 8 and all(len(s["w2_map_series"]) == 3 for s in series)
