@@ -83,10 +83,10 @@ def cmd_run(argv: list[str]) -> int:
             raise CliError(f"--estimator kernel: method {a.method!r} has no kernel variant "
                            f"(one of: {', '.join(sorted(KERNEL_METHODS))})")
         a.method = KERNEL_METHODS[a.method]
-        if a.mlp_weights:   # a file that would silently go unused is an error
-            raise CliError(f"--mlp-weights {a.mlp_weights}: the kernel map (--estimator kernel, the default) "
-                           f"flies without MLP-MeanVar and loads no weights; --estimator samples flies the "
-                           f"sample map's MeanVar")
+        from onboard.estimators import unused_kernel_weights
+        unused = unused_kernel_weights(a.mlp_weights)
+        if unused:
+            raise CliError(unused)
     sc = scenario(a)
     mc = mission_config(a, a.method)
     r = run_mission(mc, sc, progress=not a.no_progress)

@@ -16,7 +16,7 @@ from comms.argtypes import DEFAULT_ESTIMATOR
 
 from .core import EmpiricalEstimator, Estimator
 
-__all__ = ["make_estimator", "kernel_virtual", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP",
+__all__ = ["make_estimator", "kernel_virtual", "unused_kernel_weights", "KERNEL_SIGMA_MAX", "KERNEL_GROWTH_PER_STEP",
            "KERNEL_MEANVAR"]
 
 from .errors import AgentConfigError
@@ -55,6 +55,16 @@ def kernel_virtual(seed: int, sysid: int, adaptive_options: dict | None = None,
     return mlp.AiEstimator([int(seed), 7, int(sysid)], w, mlp.AdaptiveStdConfig(**opts), meanvar=meanvar)
 
 
+def unused_kernel_weights(weights) -> str | None:
+    """The one-line refusal of an ``--mlp-weights`` file the kernel map would not load (MeanVar is
+    off there: :data:`KERNEL_MEANVAR`), or None. An operator's file that would silently go unused
+    is an error, not a warning; ``onboard`` and ``experiments run`` both refuse it."""
+    if weights is None or KERNEL_MEANVAR:
+        return None
+    return (f"--mlp-weights {weights}: the kernel map (--estimator kernel, the default) flies without "
+            f"MLP-MeanVar and loads no weights; --estimator samples flies the sample map's MeanVar")
+
+
 def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
                    estimator: str = DEFAULT_ESTIMATOR) -> tuple[Estimator, str]:
     """(estimator, method name). ``estimator="kernel"``: 'd2oc-ai-kernel' with MLP-AdaptiveStd on
@@ -66,11 +76,9 @@ def make_estimator(no_ai: bool, weights: Path | None, seed: int, sysid: int,
     the in-process harness builds it (``experiments.ai_methods``: torch generator seeded from
     [seed, 7, sysid])."""
     if estimator == "kernel":
-        if weights is not None and not KERNEL_MEANVAR:
-            # an operator's file that would silently go unused is an error, not a warning
-            raise AgentConfigError(f"--mlp-weights {weights}: the kernel map (--estimator kernel, the "
-                                   f"default) flies without MLP-MeanVar and loads no weights; "
-                                   f"--estimator samples flies the sample map's MeanVar")
+        unused = unused_kernel_weights(weights)
+        if unused:
+            raise AgentConfigError(unused)
         if no_ai:
             return EmpiricalEstimator(), "d2oc-kernel"
         try:

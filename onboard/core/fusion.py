@@ -160,7 +160,8 @@ def admit(blocks: Iterable[Block], states: Iterable[Mapping[int, Block]],
     ``check`` (None: every one), as a state to join; and how many that would have advanced it
     ``check`` refused. Only a block that would win the join is checked: an older or repeated one
     changes nothing, so it costs no check (in field mode ``check`` verifies the origin's
-    signature). One origin per call (a decoded message holds each origin once per layer)."""
+    signature). Each origin appears at most once in ``blocks`` (a decoded message holds each
+    origin once per layer)."""
     states = list(states)
     out: dict[int, Block] = {}
     refused = 0

@@ -24,14 +24,6 @@ def test_short_mission_explores_learns_and_exchanges():
     the team), their map already beats the prior, and every agent has heard of another origin."""
     bf = build_field("compact")
     budget = 20000
-    teams = []
-    import experiments.harness as harness
-    orig = harness.make_team
-
-    def keep(*a, **kw):
-        teams.append(orig(*a, **kw))
-        return teams[-1]
-
     # the reported map without its wide kernel: at 60 s the wide kernel has already taken out the
     # prior's blob the agents read empty, which on compact leaves the prior's rest farther from
     # the source (72.8 against 64.2 m for the prior; docs/COMPARISON.md, "Session 12"); this test
@@ -39,15 +31,12 @@ def test_short_mission_explores_learns_and_exchanges():
     mc = MissionConfig(method="d2oc-kernel", n_agents=5, steps=300, seed=101, eval_every_steps=0,
                        final_cell_m=4.0, options={"kernel_exchange": {"budget_bytes": budget},
                                                   "kernel": {"wide_kernel_m": 0.0}})
-    harness.make_team = keep
-    try:
-        r = run_mission(mc, bf.scenario)
-    finally:
-        harness.make_team = orig
+    seen = {}
+    r = run_mission(mc, bf.scenario, observer=lambda k, frames, team: seen.setdefault("team", team))
     assert r.step_errors == 0
     assert r.w2_map_final < r.w2_prior, (r.w2_map_final, r.w2_prior)
     from onboard.core.kernel import estimate, ll_intercept
-    pols = teams[0].plan.policies
+    pols = seen["team"].plan.policies
     read = []
     for p in pols:
         # the intercepts the agent refreshes on the cells each fold changed are the full fit's
@@ -187,24 +176,14 @@ def test_d2oc_ai_kernel_grows_the_virtual_std_where_read_long_ago_and_resets_it_
     from onboard.core.kernel_drive import point_view
     assert "d2oc-ai-kernel" in method_names()
     bf = build_field("plumes")
-    teams = []
-    import experiments.harness as harness
-    orig = harness.make_team
-
-    def keep(*a, **kw):
-        teams.append(orig(*a, **kw))
-        return teams[-1]
-
-    harness.make_team = keep
-    try:
-        r = run_mission(MissionConfig(method="d2oc-ai-kernel", n_agents=3, steps=400, seed=102,
-                                      eval_every_steps=0, final_cell_m=4.0), bf.scenario)
-    finally:
-        harness.make_team = orig
+    seen = {}
+    r = run_mission(MissionConfig(method="d2oc-ai-kernel", n_agents=3, steps=400, seed=102,
+                                  eval_every_steps=0, final_cell_m=4.0), bf.scenario,
+                    observer=lambda k, frames, team: seen.setdefault("team", team))
     assert r.step_errors == 0
     losses = r.extras["mlp_loss"]["agent1"]
     assert len(losses) == 399 // 10 and all(np.isfinite(l) for _, l in losses)
-    p = teams[0].plan.policies[0]
+    p = seen["team"].plan.policies[0]
     share = p._sigma_v_rel
     assert share.min() >= 0.0 and share.max() <= 1.0
     t_now = 399 * 0.2
@@ -285,29 +264,20 @@ def test_the_fine_layer_travels_with_the_blocks_and_reading_the_map_changes_noth
     """60 s on ``compact`` with the fine layer: every fifth message carries fine blocks, each agent
     holds other origins' fine blocks of at most ``fine_cells`` cells' children, and ``map()`` is a
     pure read (asking for it mid-mission leaves the agent's state and the flight unchanged)."""
-    import experiments.harness as harness
     bf = build_field("compact")
     opts = {"kernel": {"fine_cells": 16}}
     runs = []
-    orig = harness.make_team
     for ask in (False, True):
-        teams = []
-
-        def keep(*a, **kw):
-            teams.append(orig(*a, **kw))
-            return teams[-1]
+        seen = {}
 
         def observer(k, frames, team):
+            seen.setdefault("team", team)
             if ask and k % 37 == 0:
                 team.maps()
 
         mc = MissionConfig(method="d2oc-ai-kernel", n_agents=5, steps=300, seed=102, eval_every_steps=0,
                            final_cell_m=4.0, options=opts)
-        harness.make_team = keep
-        try:
-            runs.append((run_mission(mc, bf.scenario, observer=observer), teams[0].plan.policies))
-        finally:
-            harness.make_team = orig
+        runs.append((run_mission(mc, bf.scenario, observer=observer), seen["team"].plan.policies))
     (r0, p0), (r1, p1) = runs
     np.testing.assert_array_equal(r0.trajectories_m, r1.trajectories_m)
     for a, b in zip(p0, p1):

@@ -103,32 +103,21 @@ def test_the_key_directory_is_checked_with_one_line_errors(keydir, other_ca_keyd
 
 
 def test_a_signed_in_process_mission_maps_as_the_unsigned_one_and_joins_no_forgery(keydir):
-    import experiments.harness as harness
     from experiments.fields import build_field
     from experiments.harness import MissionConfig, run_mission
     bf = build_field("compact")
-    teams = []
-    orig = harness.make_team
-
-    def keep(*a, **kw):
-        teams.append(orig(*a, **kw))
-        return teams[-1]
-
-    results = {}
-    harness.make_team = keep
-    try:
-        for name, opts in (("plain", {}), ("signed", {"kernel_keys_dir": str(keydir)})):
-            mc = MissionConfig(method="d2oc-kernel", n_agents=3, steps=100, seed=3, eval_every_steps=0,
-                               final_cell_m=4.0, options=opts)
-            results[name] = run_mission(mc, bf.scenario)
-    finally:
-        harness.make_team = orig
+    results, teams = {}, {}
+    for name, opts in (("plain", {}), ("signed", {"kernel_keys_dir": str(keydir)})):
+        mc = MissionConfig(method="d2oc-kernel", n_agents=3, steps=100, seed=3, eval_every_steps=0,
+                           final_cell_m=4.0, options=opts)
+        results[name] = run_mission(mc, bf.scenario,
+                                    observer=lambda k, frames, team, name=name: teams.setdefault(name, team))
     plain, signed = results["plain"], results["signed"]
     assert signed.step_errors == 0 and signed.w2_map_final == plain.w2_map_final
     assert signed.extras["kernel_blocks_unverified"] == [0, 0, 0]
     # every signed message carries one 64-byte signature per block more than its unsigned twin
     assert all(s > p for s, p in zip(signed.extras["kernel_bytes_sent"], plain.extras["kernel_bytes_sent"]))
-    pols = teams[1].plan.policies
+    pols = teams["signed"].plan.policies
     assert all(b.sig for p in pols for b in p.known.values())
     # agent 2, after the mission: agent 3 relays made-up blocks of origin 1 with a higher version
     p2 = pols[1]

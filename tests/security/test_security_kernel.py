@@ -37,6 +37,24 @@ def _cfg(port: int, connect: tuple[int, ...], sec: FieldSecurity | None) -> Zeno
     return zenoh_cfg(SWARM, port, connect, sec)
 
 
+def _meshed(a: ZenohTransport, b: ZenohTransport) -> bool:
+    """Whether ``b``'s session has ``a``'s as a peer."""
+    return str(a.session.info.zid()) in {str(z) for z in b.session.info.peers_zid()}
+
+
+def _monitor_hears_agent1(keydir, state, keys, a1_port: int, gcs_port: int, made: list, blocks):
+    """agent1 and a field-mode gcs whose monitor feeds ``state`` (each appended to ``made``), once
+    agent 1's kernel message of ``blocks`` has reached the state; returns (agent1, gcs, the
+    sequence numbers left for agent 1's messages)."""
+    a1, gcs = open_agent1_and_gcs(keydir, SWARM, a1_port, gcs_port, made)
+    made.append(ZenohMonitor(gcs, ZenohIngest(state, keys, DecodeLimits())))
+    assert wait_for(lambda: _meshed(gcs, a1), 5.0)
+    seq = iter(range(1, 1000))
+    assert wait_for(lambda: (a1.put(keys.kernel(1), payload(1, next(seq), 10.0, blocks)) or
+                             1 in state.kernel.known), 10.0, 0.2), "the honest agent's kernel blocks never arrived"
+    return a1, gcs, seq
+
+
 def test_the_rules_let_an_agent_put_its_kernel_statistics_on_its_own_key_only(keydir):
     acl = access_control_dict(FieldSecurity.from_key_dir(keydir, "gcs", "1-3"), SWARM)
     own = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["id"].startswith("own")}
@@ -57,13 +75,7 @@ def test_field_mode_ground_station_joins_honest_kernel_blocks_and_nothing_forged
                                             prior_weights=sc.prior.weights))
     made = []
     try:
-        a1, gcs = open_agent1_and_gcs(keydir, SWARM, 17750, 17751, made)
-        mon = ZenohMonitor(gcs, ZenohIngest(state, keys, DecodeLimits()))
-        made.append(mon)
-        assert wait_for(lambda: str(gcs.session.info.zid()) in {str(z) for z in a1.session.info.peers_zid()}, 5.0)
-        seq = iter(range(1, 1000))
-        assert wait_for(lambda: (a1.put(keys.kernel(1), payload(1, next(seq), 10.0, b1v1)) or
-                                 1 in state.kernel.known), 10.0, 0.2), "the honest agent's kernel blocks never arrived"
+        a1, gcs, seq = _monitor_hears_agent1(keydir, state, keys, 17750, 17751, made, b1v1)
         genuine = state.kernel.known[1].order_key()
         # intruders: a plain-TCP node (no certificate: no session), and agent2 compromised (its own
         # rules off) putting on agent 1's key and claiming to be agent 1 on its own key
@@ -73,7 +85,7 @@ def test_field_mode_ground_station_joins_honest_kernel_blocks_and_nothing_forged
         agent2 = ZenohTransport(_cfg(17753, (17750, 17751), sec2), "agent2")
         made.append(agent2)
         assert agent2.wait_open(5)
-        assert wait_for(lambda: str(agent2.session.info.zid()) in {str(z) for z in gcs.session.info.peers_zid()}, 5.0)
+        assert wait_for(lambda: _meshed(agent2, gcs), 5.0)
         dropped0 = state.counters["kernel_dropped"]
         for k in range(5):
             plain.put(keys.kernel(1), payload(1, 500 + k, 30.0, forged))
@@ -116,18 +128,12 @@ def test_field_mode_ground_station_joins_only_blocks_their_origin_signed_whoever
                                             prior_weights=sc.prior.weights, verify=verify))
     made = []
     try:
-        a1, gcs = open_agent1_and_gcs(keydir, SWARM, 17754, 17755, made)
-        mon = ZenohMonitor(gcs, ZenohIngest(state, keys, DecodeLimits()))
-        made.append(mon)
-        assert wait_for(lambda: str(gcs.session.info.zid()) in {str(z) for z in a1.session.info.peers_zid()}, 5.0)
-        seq = iter(range(1, 1000))
-        assert wait_for(lambda: (a1.put(keys.kernel(1), payload(1, next(seq), 10.0, b1v1)) or
-                                 1 in state.kernel.known), 10.0, 0.2), "the honest agent's kernel blocks never arrived"
+        _, gcs, _ = _monitor_hears_agent1(keydir, state, keys, 17754, 17755, made, b1v1)
         agent2 = ZenohTransport(_cfg(17756, (17754, 17755), FieldSecurity.from_key_dir(keydir, "agent2", "1-5")),
                                 "agent2")
         made.append(agent2)
         assert agent2.wait_open(5)
-        assert wait_for(lambda: str(agent2.session.info.zid()) in {str(z) for z in gcs.session.info.peers_zid()}, 5.0)
+        assert wait_for(lambda: _meshed(agent2, gcs), 5.0)
         # agent 2 is certified and puts on its own key as itself: its own block with made-up
         # relays of origin 1 (unsigned, or with origin 1's genuine signatures of another version)
         seq2 = iter(range(1, 1000))
