@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from .core import AgentState, D2ocConfig, Estimator, Readings, RenewalStats, SampleSet, d2oc_step
+from .core.stage_c import warm as warm_stage_c
 
 __all__ = ["Move", "Policy", "D2ocPolicy"]
 
@@ -81,6 +82,7 @@ class D2ocPolicy(Policy):
     def __init__(self, estimator: Estimator | None = None, renewal: bool = True):
         self.estimator = estimator
         self.renewal = renewal
+        warm_stage_c()  # compile or load Stage C's loops now, not inside the first merge
 
     def act(self, agent, samples, frame, peers, cfg) -> Move:
         r = d2oc_step(agent, samples, cfg, self.estimator, frame, peers, renewal=self.renewal)

@@ -75,54 +75,28 @@ def areas(cm: CellMap, n: int, cfg: D2ocConfig) -> np.ndarray:
     return np.maximum(a, 0.25 * g.cell_area_m2)
 
 
-def _cells_near(points: np.ndarray, r: float, g: Grid) -> tuple[np.ndarray, np.ndarray]:
-    """(cell indices, point indices) of the cells whose centre may lie within r of each point."""
-    kx = int(np.ceil(r / g.dx)) + 1
-    ky = int(np.ceil(r / g.dy)) + 1
-    cx = np.floor((points[:, 0] - g.x0) / g.dx).astype(int)
-    cy = np.floor((points[:, 1] - g.y0) / g.dy).astype(int)
-    ox, oy = np.meshgrid(np.arange(-kx, kx + 1), np.arange(-ky, ky + 1))
-    ix = cx[:, None] + ox.ravel()[None, :]
-    iy = cy[:, None] + oy.ravel()[None, :]
-    ok = (ix >= 0) & (ix < g.nx) & (iy >= 0) & (iy < g.ny)
-    pidx = np.broadcast_to(np.arange(len(points))[:, None], ix.shape)[ok]
-    return (iy[ok] * g.nx + ix[ok]), pidx
-
-
 def update(cm: CellMap, remap: np.ndarray, pos_new: np.ndarray, new_idx: np.ndarray,
            cfg: D2ocConfig) -> CellMap:
     """Cell map for ``pos_new`` from the map of an older set: ``remap[i]`` is the new index of old
     sample i (−1 when it is gone); ``new_idx`` lists the samples of ``pos_new`` that did not exist
-    in the old set. Gives the same assignment as :func:`build` (up to ties)."""
+    in the old set. A cell whose owner is gone goes to its nearest sample within the support
+    radius; a new sample takes the cells within the radius it is nearer to than their owners.
+    Gives the same assignment as :func:`build` (up to ties). The loops are compiled
+    (``cells_loops``)."""
+    from . import cells_loops  # numba, imported on first use (only the sample map needs it)
     g = grid_for(cfg)
-    r = cfg.support_radius_m
-    remap = np.append(np.asarray(remap, np.intp), -1)  # owner −1 stays −1
-    owner = remap[cm.owner]
-    dist = cm.dist.copy()
-    lost = (cm.owner >= 0) & (owner < 0)
-    n = len(pos_new)
-    if lost.any() and n:
-        d, idx = cKDTree(pos_new).query(g.centres[lost], distance_upper_bound=r)
-        owner[lost] = np.where(idx < n, idx, -1)
-        dist[lost] = d
-    elif lost.any():
-        dist[lost] = np.inf
-    new_idx = np.asarray(new_idx, np.intp)
-    if len(new_idx):
-        born = pos_new[new_idx]
-        cells, p = _cells_near(born, r, g)
-        d = np.hypot(*(g.centres[cells] - born[p]).T)
-        ok = d <= r
-        cells, p, d = cells[ok], p[ok], d[ok]
-        # several new samples may reach one cell: keep the nearest of them
-        order = np.lexsort((d, cells))
-        cells, p, d = cells[order], p[order], d[order]
-        first = np.ones(len(cells), bool)
-        first[1:] = cells[1:] != cells[:-1]
-        cells, p, d = cells[first], p[first], d[first]
-        win = d < dist[cells]
-        owner[cells[win]] = new_idx[p[win]]
-        dist[cells[win]] = d[win]
+    r = float(cfg.support_radius_m)
+    pos = np.ascontiguousarray(pos_new, dtype=np.float64).reshape(-1, 2)
+    new_idx = np.ascontiguousarray(new_idx, dtype=np.intp)
+    args = (pos, new_idx, g.centres, float(g.x0), float(g.y0), float(g.dx), float(g.dy), g.nx, g.ny, r)
+    owner, dist, ask = cells_loops.update(np.ascontiguousarray(cm.owner, dtype=np.intp),
+                                          np.ascontiguousarray(cm.dist, dtype=np.float64),
+                                          np.ascontiguousarray(remap, dtype=np.intp), *args)
+    if len(ask):  # exact ties or the radius within rounding: the tree decides, as a rebuild does
+        d, idx = cKDTree(pos).query(g.centres[ask], distance_upper_bound=r)
+        owner[ask] = np.where(idx < len(pos), idx, -1)
+        dist[ask] = d
+        cells_loops.claim(owner, dist, *args)
     return CellMap(owner, dist)
 
 

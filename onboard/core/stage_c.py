@@ -15,60 +15,64 @@
   is thinned by its closest pairs instead, the less-observed member going (``samples.thin_idx``,
   as after births). A dropped sample's consumed coverage moves to its nearest kept one.
 - Projection: map weights and ledger are re-derived (non-negative, Σ map = 1, Σ ledger = 1 − Σ c).
+- The loops are compiled (``stage_c_loops.merge_all``, numba) and give what the numpy code they
+  replaced gave, to the bit (docs/ALGORITHM.md, item 9).
 """
 from __future__ import annotations
 
+import logging
+import time
 from dataclasses import replace
 
 import numpy as np
-from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist
 
 from . import cells as _cells
 from .config import D2ocConfig
-from .samples import SampleSet, concat, derive, drop_to, take, thin_idx
+from .errors import SampleSetError
+from .samples import SampleSet, derive, take, thin_idx
 
-__all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices", "nearest_within"]
+__all__ = ["merge", "downsample", "downsample_idx", "farthest_point_indices", "nearest_within", "warm"]
+
+log = logging.getLogger(__name__)
 
 
-_FULL_MATRIX_MAX_POINTS = 800
-"""Up to this many points the squared distances are computed all at once (one C pass, then two
-numpy calls per pick); above it row by row (the n × n matrix would cost more than it saves)."""
+def _loops():
+    """The compiled loops (``stage_c_loops``), imported on first use: numba costs ~0.4 s to import,
+    and only the sample map's agents merge."""
+    from . import stage_c_loops
+    return stage_c_loops
+
+
+_WARM = False
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) Stage C's loops now, not inside the first merge: a
+    compile takes ~40 s once per install (``scripts/install.sh`` does it), a load ~0.5 s per
+    process."""
+    global _WARM
+    if _WARM:
+        return
+    t0 = time.perf_counter()
+    _loops().warm()
+    _WARM = True
+    dt = time.perf_counter() - t0
+    (log.info if dt > 5.0 else log.debug)("Stage C's compiled loops ready in %.1f s%s", dt,
+                                           " (compiled; cached for later runs)" if dt > 5.0 else "")
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def farthest_point_indices(pos_m: np.ndarray, k: int, seed_index: int = 0) -> np.ndarray:
-    """Indices of k points chosen by greedy farthest-point selection starting at ``seed_index``.
-
-    Both code paths compute each squared distance as (x_i − x_j)² + (y_i − y_j)² in float64, so
-    they choose the same points (ties go to the lowest index, ``argmax``'s rule)."""
+    """Indices (sorted) of k points chosen by greedy farthest-point selection starting at
+    ``seed_index``. Squared distances are (x_i − x_j)² + (y_i − y_j)² in float64; ties go to the
+    lowest index (``argmax``'s rule)."""
     n = len(pos_m)
     if k >= n:
         return np.arange(n)
-    chosen = np.empty(k, np.intp)
-    chosen[0] = seed_index
-    if n <= _FULL_MATRIX_MAX_POINTS:
-        p = np.ascontiguousarray(pos_m, dtype=float)
-        dmat = cdist(p, p, "sqeuclidean")
-        d = dmat[seed_index].copy()
-        for i in range(1, k):
-            j = int(d.argmax())
-            chosen[i] = j
-            np.minimum(d, dmat[j], out=d)
-        return np.sort(chosen)
-    x = np.ascontiguousarray(pos_m[:, 0], dtype=float)
-    y = np.ascontiguousarray(pos_m[:, 1], dtype=float)
-    d = (x - x[seed_index]) ** 2 + (y - y[seed_index]) ** 2
-    tx, ty = np.empty_like(d), np.empty_like(d)
-    for i in range(1, k):
-        j = int(d.argmax())
-        chosen[i] = j
-        np.subtract(x, x[j], out=tx)
-        np.multiply(tx, tx, out=tx)
-        np.subtract(y, y[j], out=ty)
-        np.multiply(ty, ty, out=ty)
-        tx += ty
-        np.minimum(d, tx, out=d)
-    return np.sort(chosen)
+    return _loops().farthest_point(_f64(pos_m).reshape(n, 2), int(k), int(seed_index))
 
 
 def downsample(s: SampleSet, k: int) -> SampleSet:
@@ -78,12 +82,12 @@ def downsample(s: SampleSet, k: int) -> SampleSet:
 
 
 def downsample_idx(s: SampleSet, k: int) -> tuple[SampleSet, np.ndarray]:
-    """:func:`downsample` that also returns the kept indices (sorted)."""
+    """:func:`downsample` that also returns the kept indices (sorted). The selection is seeded at
+    the sample of largest max(μ, 0)."""
     if s.n <= k:
         return s, np.arange(s.n)
-    mass = np.maximum(s.mu, 0.0)
-    keep_idx = farthest_point_indices(s.pos_m, k, int(np.argmax(mass)))
-    return drop_to(s, keep_idx), keep_idx
+    keep_idx, consumed = _loops().downsample(_f64(s.pos_m), _f64(s.mu), _f64(s.consumed), int(k))
+    return replace(take(s, keep_idx), consumed=consumed), keep_idx
 
 
 def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
@@ -96,112 +100,100 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
     peers = [p for p in peers if p.n > 0]
     if not peers:
         return own
-    # the best-known coverage total of each agent's column: counters only grow, so the largest
-    # report is the freshest one
-    col_target = np.max(np.stack([own.consumed.sum(axis=0)] + [p.consumed.sum(axis=0) for p in peers]), axis=0)
+    L = _loops()
     n_own = own.n
-    acc = own
-    for peer in peers:
-        if acc.n == 0:
-            acc = peer
-            continue
-        hit, near = nearest_within(acc.pos_m, peer.pos_m, cfg.dedupe_radius_m)
-        if hit.any():
-            acc = _unify(acc, peer, np.flatnonzero(hit), near[hit])
-        if (~hit).any():
-            acc = concat([acc, take(peer, np.flatnonzero(~hit))])
-    keep_idx = np.arange(acc.n)
-    excess = acc.n - cfg.n_samples
-    if cfg.merge_thin_excess and 0 < excess <= int(cfg.n_samples * cfg.birth_buffer):
-        # a few over (peers mostly send back what we hold): thin as renewal does after births
-        acc, keep_idx = thin_idx(acc, cfg.n_samples)
-    elif excess > 0:
-        acc, keep_idx = downsample_idx(acc, cfg.n_samples)
-    acc = _rescale_columns(acc, col_target)
-    if own.cells is not None and n_own and (keep_idx >= n_own).sum() <= 64:
-        # own samples keep their cells; a few appended peer samples claim theirs incrementally
-        # (for many, the rebuild in derive is cheaper)
-        remap = np.full(n_own, -1, np.intp)
-        is_own = keep_idx < n_own
-        remap[keep_idx[is_own]] = np.flatnonzero(is_own)
-        acc = replace(acc, cells=_cells.update(own.cells, remap, acc.pos_m, np.flatnonzero(~is_own), cfg))
+    n_agents = own.consumed.shape[1] if own.consumed.ndim == 2 else -1
+    for s in [own] + peers:  # the compiled loops trust shapes: a wrong one must not reach them
+        _check_shapes(s, n_agents)
+    if len(peers) == 1:
+        p = peers[0]
+        cat = [getattr(p, k) for k in _MERGED]
+    else:
+        cat = [np.concatenate([getattr(p, k) for p in peers]) for k in _MERGED]
+    ends = [0]
+    for p in peers:
+        ends.append(ends[-1] + p.n)
+    offsets = np.array(ends, np.int64)
+    thin = cfg.merge_thin_excess
+    grid = _grid_args(cfg)
+    cm = own.cells
+    has_cells = cm is not None and len(cm.owner) == len(grid[0])
+    owner = np.ascontiguousarray(cm.owner, dtype=np.intp) if has_cells else _NO_CELLS
+    dist = np.ascontiguousarray(cm.dist, dtype=np.float64) if has_cells else _NO_DIST
+    # the best-known coverage total of each agent's column comes back as ``target``: counters only
+    # grow, so the largest report is the freshest one
+    pos, fl, ints, consumed, owner, dist, keep_idx, target, status = L.merge_all(
+        *_typed([getattr(own, k) for k in _MERGED]), owner, dist, has_cells, *_typed(cat), offsets,
+        float(cfg.dedupe_radius_m), 0 if thin else cfg.n_samples, *grid)
+    mu, var, sigma_v, last, area, map_w, ledger = fl
+    n_obs, prov = ints
+    if status == L.MERGED:
+        return SampleSet(pos, mu, var, n_obs, sigma_v, last, prov, consumed, area, map_w, ledger,
+                         _cells.CellMap(owner, dist))
+    acc = SampleSet(pos, mu, var, n_obs, sigma_v, last, prov, consumed, area, map_w, ledger)
+    if status == L.FOLDED:  # merge_thin_excess: a union a few over is thinned, not downsampled
+        excess = acc.n - cfg.n_samples
+        if 0 < excess <= int(cfg.n_samples * cfg.birth_buffer):
+            # a few over (peers mostly send back what we hold): thin as renewal does after births
+            acc, keep_idx = thin_idx(acc, cfg.n_samples)
+        elif excess > 0:
+            acc, keep_idx = downsample_idx(acc, cfg.n_samples)
+        acc = replace(acc, consumed=L.rescale_columns(_f64(acc.consumed), target))
+    if has_cells and n_own and (keep_idx >= n_own).sum() <= L.MAX_INCREMENTAL_NEW:
+        acc = replace(acc, cells=_cells_after(cm, n_own, keep_idx, acc.pos_m, cfg))
     return derive(acc, cfg)
 
 
-_BRUTE_FORCE_MAX_PAIRS = 40_000
-"""Up to this many (query, reference) pairs the distances are computed directly, not through a tree."""
+def _check_shapes(s: SampleSet, n_agents: int) -> None:
+    n = s.pos_m.shape[0] if s.pos_m.ndim == 2 else -1
+    if n < 0 or s.pos_m.shape[1] != 2 or s.consumed.shape != (n, n_agents) or any(
+            getattr(s, k).shape != (n,) for k in _MERGED[1:7]):
+        raise SampleSetError(f"merge: a sample set's arrays disagree in shape (pos {s.pos_m.shape}, "
+                             f"consumed {s.consumed.shape}, {n_agents} agents expected)")
+
+
+_GRID_ARGS: dict[tuple, tuple] = {}
+
+
+def _grid_args(cfg: D2ocConfig) -> tuple:
+    """The support-area grid as ``stage_c_loops.merge_all`` takes it (centres, x0, y0, dx, dy, nx,
+    ny, support radius, cell area), once per grid."""
+    key = (cfg.domain_m, cfg.area_cell_m, cfg.support_radius_m)
+    a = _GRID_ARGS.get(key)
+    if a is None:
+        g = _cells.grid_for(cfg)
+        a = (g.centres, float(g.x0), float(g.y0), float(g.dx), float(g.dy), g.nx, g.ny,
+             float(cfg.support_radius_m), float(g.cell_area_m2))
+        _GRID_ARGS[key] = a
+    return a
+
+
+_NO_CELLS = np.zeros(0, np.intp)
+_NO_DIST = np.zeros(0)
+_MERGED = ("pos_m", "mu", "var", "n_obs", "sigma_v", "last_visit_s", "provenance", "consumed")
+"""The fields a merge folds, in ``stage_c_loops.fold``'s order (the rest are derived after)."""
+_INT_FIELDS = (3, 6)
+
+
+def _typed(arrays: list) -> list:
+    """``_MERGED`` arrays as the compiled loops take them: C-ordered float64, int64 counts."""
+    return [np.ascontiguousarray(a, dtype=np.int64 if i in _INT_FIELDS else np.float64)
+            for i, a in enumerate(arrays)]
+
+
+def _cells_after(cm, n_own: int, keep_idx: np.ndarray, pos_m: np.ndarray, cfg: D2ocConfig):
+    """The merged set's cell map from one's own: own samples keep their cells and a few appended
+    peer samples claim theirs incrementally (for many, the rebuild in ``derive`` is cheaper)."""
+    remap = np.full(n_own, -1, np.intp)
+    is_own = keep_idx < n_own
+    remap[keep_idx[is_own]] = np.flatnonzero(is_own)
+    return _cells.update(cm, remap, pos_m, np.flatnonzero(~is_own), cfg)
 
 
 def nearest_within(ref_m: np.ndarray, query_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """For each query point: whether a reference point lies closer than ``radius_m``, and the
-    index of the nearest one (meaningless where there is none). The same answer as
-    ``cKDTree(ref_m).query(query_m, distance_upper_bound=radius_m)`` up to exact ties.
-
-    Peers mostly send back samples we hold, at bit-identical positions (they travel as float64),
-    so those are matched on their exact coordinates by one sort and a binary search; only the rest
-    are measured, directly when they are few, else through a k-d tree."""
-    n, m = len(ref_m), len(query_m)
-    hit = np.zeros(m, bool)
-    near = np.zeros(m, np.intp)
-    if n == 0 or m == 0:
-        return hit, near
-    kr = np.ascontiguousarray(ref_m, dtype=np.float64).view(np.complex128).ravel()
-    kq = np.ascontiguousarray(query_m, dtype=np.float64).view(np.complex128).ravel()
-    order = np.argsort(kr, kind="stable")
-    j = np.minimum(np.searchsorted(kr[order], kq), n - 1)
-    same = (kr[order[j]] == kq) & (radius_m > 0)
-    hit[same] = True
-    near[same] = order[j[same]]
-    rest = np.flatnonzero(~same)
-    if len(rest) == 0:
-        return hit, near
-    if len(rest) * n <= _BRUTE_FORCE_MAX_PAIRS:
-        d2 = cdist(np.asarray(query_m, float)[rest], np.asarray(ref_m, float), "sqeuclidean")
-        best = d2.argmin(axis=1)
-        dist = np.sqrt(d2[np.arange(len(rest)), best])
-    else:
-        dist, best = cKDTree(ref_m).query(np.asarray(query_m, float)[rest])
-    ok = dist < radius_m  # strict, as the tree's distance_upper_bound
-    hit[rest[ok]] = True
-    near[rest[ok]] = best[ok]
-    return hit, near
-
-
-def _rescale_columns(s: SampleSet, target: np.ndarray) -> SampleSet:
-    """Scale each agent's column of ``consumed`` to its best-known total. Appending a peer's
-    sample next to one that already absorbed the peer's coverage (after a downsample) would
-    otherwise count that coverage twice; unifying different lineages by max would lose some."""
-    cur = s.consumed.sum(axis=0)
-    scale = np.where(cur > 0, target / np.where(cur > 0, cur, 1.0), 1.0)
-    return replace(s, consumed=s.consumed * scale[None, :])
-
-
-def _unify(acc: SampleSet, peer: SampleSet, pi: np.ndarray, ai: np.ndarray) -> SampleSet:
-    """Unify peer samples ``pi`` with accumulated samples ``ai`` (several may map to one)."""
-    consumed = acc.consumed.copy()
-    last_visit = acc.last_visit_s.copy()
-    newer = peer.last_visit_s[pi] > last_visit[ai]
-    sigma_v = acc.sigma_v.copy()
-    sigma_v[ai[newer]] = peer.sigma_v[pi[newer]]
-    mu, var, n_obs = acc.mu.copy(), acc.var.copy(), acc.n_obs.copy()
-    better = peer.n_obs[pi] > n_obs[ai]  # most-observed wins (idempotent under re-exchange)
-    one_to_one = len(ai) < 2 or bool(np.all(np.diff(np.sort(ai)) > 0))
-    if one_to_one:  # the usual case: plain gathers and scatters
-        consumed[ai] = np.maximum(consumed[ai], peer.consumed[pi])
-        last_visit[ai] = np.maximum(last_visit[ai], peer.last_visit_s[pi])
-        aj, pk = ai[better], pi[better]
-        mu[aj], var[aj], n_obs[aj] = peer.mu[pk], peer.var[pk], peer.n_obs[pk]
-        return replace(acc, consumed=consumed, last_visit_s=last_visit, sigma_v=sigma_v, mu=mu,
-                       var=var, n_obs=n_obs)
-    np.maximum.at(consumed, ai, peer.consumed[pi])
-    np.maximum.at(last_visit, ai, peer.last_visit_s[pi])
-    if better.any():
-        aj, pk = ai[better], pi[better]
-        order = np.lexsort((-peer.n_obs[pk], aj))  # per target, the most-observed peer first
-        aj, pk = aj[order], pk[order]
-        first = np.ones(len(aj), bool)
-        first[1:] = aj[1:] != aj[:-1]
-        aj, pk = aj[first], pk[first]
-        mu[aj], var[aj], n_obs[aj] = peer.mu[pk], peer.var[pk], peer.n_obs[pk]
-    return replace(acc, consumed=consumed, last_visit_s=last_visit, sigma_v=sigma_v, mu=mu,
-                   var=var, n_obs=n_obs)
+    index of the nearest one (lowest index on a tie; meaningless where there is none). The same
+    answer as ``cKDTree(ref_m).query(query_m, distance_upper_bound=radius_m)`` up to exact ties.
+    Peers mostly send back samples we hold, at bit-identical positions (distance 0)."""
+    ref, q = _f64(ref_m).reshape(-1, 2), _f64(query_m).reshape(-1, 2)
+    return _loops().nearest_within(ref, q, float(radius_m))

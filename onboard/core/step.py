@@ -98,7 +98,8 @@ def d2oc_step(agent: AgentState, samples: SampleSet, cfg: D2ocConfig,
         n_peers = len(peers)
         if samples is not before:
             est = estimator.estimate(samples, view, cfg)
-            samples = derive(samples, cfg, mu_est=est.mu)
+            if est.mu is not samples.mu:  # the merge derived the map from samples.mu already
+                samples = derive(samples, cfg, mu_est=est.mu)
     phi = est.mu + cfg.c1 * est.var + cfg.c2 * samples.sigma_v ** 2
     sel = select_samples(samples.pos_m, pos, phi, samples.ledger, cfg.mass_budget, cfg)
     if sel.centroid_m is None:

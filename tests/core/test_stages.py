@@ -99,10 +99,8 @@ def _fps_reference(pts: np.ndarray, k: int, seed: int) -> np.ndarray:
     return np.sort(np.array(chosen))
 
 
-@pytest.mark.parametrize("n", [120, 900])  # the full-matrix path (n <= 800) and the row path
-def test_farthest_point_selection_matches_the_plain_greedy_rule_on_both_paths(n):
-    from onboard.core.stage_c import _FULL_MATRIX_MAX_POINTS
-    assert (n <= _FULL_MATRIX_MAX_POINTS) == (n == 120)
+@pytest.mark.parametrize("n", [120, 900])
+def test_farthest_point_selection_matches_the_plain_greedy_rule(n):
     rng = np.random.default_rng(n)
     pts = np.round(rng.uniform(0, 50, (n, 2)), 0)  # a coarse lattice: many exact ties
     pts[: n // 4] = pts[n // 4: 2 * (n // 4)]  # and duplicates
@@ -175,9 +173,9 @@ def _unify_reference(acc, peer, pi, ai):
     return consumed, last, sig, mu, var, n_obs
 
 
-@pytest.mark.parametrize("repeated_targets", [False, True])  # the gather path and the ufunc.at path
+@pytest.mark.parametrize("repeated_targets", [False, True])  # one-to-one, and several onto one
 def test_unify_follows_the_rule_sample_by_sample(repeated_targets):
-    from onboard.core.stage_c import _unify
+    from onboard.core import stage_c_loops as L
     rng = np.random.default_rng(3 + repeated_targets)
     a = from_prior(rng.uniform(0, 200, (60, 2)), rng.random(60), CFG)
     b = from_prior(rng.uniform(0, 200, (40, 2)), rng.random(40), CFG)
@@ -187,10 +185,13 @@ def test_unify_follows_the_rule_sample_by_sample(repeated_targets):
                 consumed=rng.uniform(0, 1e-3, (40, 2)), sigma_v=rng.random(40), mu=rng.random(40) * 9)
     pi = np.arange(40)
     ai = rng.integers(0, 20, 40) if repeated_targets else rng.permutation(60)[:40]
-    m = _unify(a, b, pi, ai)
+    got = [a.consumed.copy(), a.last_visit_s.copy(), a.sigma_v.copy(), a.mu.copy(), a.var.copy(),
+           a.n_obs.astype(np.int64)]
+    L.unify(*got, a.last_visit_s, a.n_obs.astype(np.int64), b.consumed, b.last_visit_s, b.sigma_v,
+            b.mu, b.var, b.n_obs.astype(np.int64), pi.astype(np.int64), ai.astype(np.int64))
     want = _unify_reference(a, b, pi, ai)
-    for got, exp in zip((m.consumed, m.last_visit_s, m.sigma_v, m.mu, m.var, m.n_obs), want):
-        assert np.array_equal(got, exp)
+    for g, exp in zip(got, want):
+        assert np.array_equal(g, exp)
 
 
 def test_merge_a_few_over_thins_the_closest_pairs_and_keeps_the_better_observed():
