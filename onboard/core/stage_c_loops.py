@@ -285,10 +285,21 @@ def farthest_point(pos: np.ndarray, k: int, seed_index: int) -> np.ndarray:
         bx = min(g - 1, int(np.floor((xj + w - x0) / cw)))
         ay = max(0, int(np.floor((yj - w - y0) / cw)))
         by = min(g - 1, int(np.floor((yj + w - y0) / cw)))
+        slack = 1e-9 * (abs(xj) + abs(yj) + cw)
         for yy in range(ay, by + 1):
             row_changed = False
+            gy = max(0.0, y0 + yy * cw - yj, yj - (y0 + (yy + 1) * cw)) - slack
+            gy = gy * gy if gy > 0.0 else 0.0
             for xx in range(ax, bx + 1):
                 cell = yy * g + xx
+                b = cell_best[cell]
+                if b < 0:
+                    continue
+                # no point of this cell can come nearer when even the cell's nearest corner is
+                # farther from the pick than the cell's farthest point is from the chosen set
+                gx = max(0.0, x0 + xx * cw - xj, xj - (x0 + (xx + 1) * cw)) - slack
+                if (gx * gx if gx > 0.0 else 0.0) + gy > d[b] * (1.0 + 1e-9):
+                    continue
                 changed = False
                 for t in range(start[cell], start[cell + 1]):
                     i = members[t]
