@@ -157,17 +157,32 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks step", description=__doc__)
     p.add_argument("--steps", type=int, default=3000, help="mission steps (default 3000)")
     p.add_argument("--repeats", type=int, default=3, help="mission repeats for the wall time")
+    p.add_argument("--rounds", type=int, default=2,
+                   help="alternating rounds of the d2oc and d2oc-kernel step missions (default 2)")
     a = p.parse_args(argv)
+    if a.rounds < 1 or a.steps < 1 or a.repeats < 1:
+        p.error("--steps, --repeats and --rounds must be >= 1")
     pieces = _pieces(200)
     print("isolated pieces (median of 200):")
     for k, v in pieces.items():
         print(f"  {k:32s} {v * 1e3:8.3f} ms")
-    t, t_bytes = _step_times(min(a.steps, 1500), 0)
-    print(f"full agent step inside a mission (median of {len(t['all'])}):")
-    for k in ("all", "no_merge", "with_merge"):
-        if t[k]:
-            print(f"  {k:28s} {statistics.median(t[k]) * 1e3:8.3f} ms   (mean {statistics.mean(t[k]) * 1e3:.3f} ms, n={len(t[k])})")
-    k, k_bytes = _kernel_step_times(min(a.steps, 1500), 0)
+    # the two missions alternate, round by round: a shared VM's speed drifts by 1.5x within
+    # minutes, and alternating keeps that drift out of the ratio between them
+    t: dict[str, list[float]] = {}
+    k: dict[str, list[float]] = {}
+    per_round = []
+    for _ in range(a.rounds):
+        tr, t_bytes = _step_times(min(a.steps, 1500), 0)
+        kr, k_bytes = _kernel_step_times(min(a.steps, 1500), 0)
+        for src_, dst in ((tr, t), (kr, k)):
+            for name, v in src_.items():
+                dst.setdefault(name, []).extend(v)
+        med_r = lambda d, x: statistics.median(d[x]) if d.get(x) else float("nan")  # noqa: E731
+        per_round.append((med_r(tr, "with_merge") / med_r(tr, "no_merge"), med_r(kr, "all") / med_r(tr, "all")))
+    print(f"full agent step inside a mission (median of {len(t['all'])}, {a.rounds} round(s)):")
+    for name in ("all", "no_merge", "with_merge"):
+        if t[name]:
+            print(f"  {name:28s} {statistics.median(t[name]) * 1e3:8.3f} ms   (mean {statistics.mean(t[name]) * 1e3:.3f} ms, n={len(t[name])})")
     print(f"kernel estimator's agent step inside a d2oc-kernel mission (median of {len(k['all'])}):")
     for name in ("all", "no_merge", "with_merge", "join"):
         if k[name]:
@@ -177,7 +192,9 @@ def main(argv: list[str] | None = None) -> int:
               + f" B per agent per s (total {sum(b.values()):,.0f})")
     med = {n: statistics.median(v) for src in (("d2oc", t), ("kernel", k)) for n, v in
            ((f"{src[0]}:{x}", src[1][x]) for x in src[1]) if v}
-    print("ratios (same run, same machine):")
+    print("per round: today's step with merge / without " + " ".join(f"{r[0]:.2f}x" for r in per_round)
+          + "; kernel step / today's " + " ".join(f"{r[1]:.2f}x" for r in per_round))
+    print("ratios (same run, same machine, rounds pooled):")
     print(f"  kernel step / today's step (median)        {med['kernel:all'] / med['d2oc:all']:6.2f}x")
     if "d2oc:with_merge" in med and "d2oc:no_merge" in med:
         print(f"  today: step with merge / without           {med['d2oc:with_merge'] / med['d2oc:no_merge']:6.2f}x")
