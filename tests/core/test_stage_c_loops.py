@@ -28,7 +28,8 @@ def _assert_same_set(got, want):
         a, b = getattr(got, k), getattr(want, k)
         assert a.shape == b.shape, k
         assert np.array_equal(a, b), k
-        assert np.array_equal(np.signbit(a), np.signbit(b)) if a.dtype.kind == "f" else True, k
+        if a.dtype.kind == "f":  # −0.0 and 0.0 compare equal; their bits must agree too
+            assert np.array_equal(np.signbit(a), np.signbit(b)), k
     assert (got.cells is None) == (want.cells is None)
     if got.cells is not None:
         assert np.array_equal(got.cells.owner, want.cells.owner)
@@ -83,7 +84,7 @@ CASES = ["echo", "two echoes", "disjoint", "near misses", "lattice ties", "empty
 @pytest.mark.parametrize("thin", [False, True])
 @pytest.mark.parametrize("name", CASES)
 def test_merge_equals_the_numpy_merge_bit_for_bit(name, thin):
-    rng = np.random.default_rng(abs(hash(name)) % 2**32)
+    rng = np.random.default_rng(CASES.index(name))
     cfg = replace(CFG, merge_thin_excess=thin)
     own, peers = _case(name, rng)
     _assert_same_set(merge(own, peers, cfg), ref.merge(own, peers, cfg))
