@@ -153,6 +153,10 @@ def _pieces(repeats: int) -> dict[str, float]:
     return out
 
 
+def _median(times: dict[str, list[float]], key: str) -> float:
+    return statistics.median(times[key]) if times.get(key) else float("nan")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks step", description=__doc__)
     p.add_argument("--steps", type=int, default=3000, help="mission steps (default 3000)")
@@ -177,8 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         for src_, dst in ((tr, t), (kr, k)):
             for name, v in src_.items():
                 dst.setdefault(name, []).extend(v)
-        med_r = lambda d, x: statistics.median(d[x]) if d.get(x) else float("nan")  # noqa: E731
-        per_round.append((med_r(tr, "with_merge") / med_r(tr, "no_merge"), med_r(kr, "all") / med_r(tr, "all")))
+        per_round.append((_median(tr, "with_merge") / _median(tr, "no_merge"), _median(kr, "all") / _median(tr, "all")))
     print(f"full agent step inside a mission (median of {len(t['all'])}, {a.rounds} round(s)):")
     for name in ("all", "no_merge", "with_merge"):
         if t[name]:

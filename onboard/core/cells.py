@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from .config import D2ocConfig
 
-__all__ = ["CellMap", "Grid", "grid_for", "build", "update", "update_after_renewal", "areas"]
+__all__ = ["CellMap", "Grid", "grid_for", "loop_grid", "build", "update", "update_after_renewal", "areas"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,22 @@ def grid_for(cfg: D2ocConfig) -> Grid:
     return g
 
 
+_LOOP_GRIDS: dict[tuple, tuple] = {}
+
+
+def loop_grid(cfg: D2ocConfig) -> tuple:
+    """The grid as the compiled loops take it (centres, x0, y0, dx, dy, nx, ny, support radius,
+    cell area), built once per grid."""
+    key = (cfg.domain_m, cfg.area_cell_m, cfg.support_radius_m)
+    a = _LOOP_GRIDS.get(key)
+    if a is None:
+        g = grid_for(cfg)
+        a = (g.centres, float(g.x0), float(g.y0), float(g.dx), float(g.dy), g.nx, g.ny,
+             float(cfg.support_radius_m), float(g.cell_area_m2))
+        _LOOP_GRIDS[key] = a
+    return a
+
+
 def build(pos_m: np.ndarray, cfg: D2ocConfig) -> CellMap:
     g = grid_for(cfg)
     n = len(pos_m)
@@ -84,16 +100,16 @@ def update(cm: CellMap, remap: np.ndarray, pos_new: np.ndarray, new_idx: np.ndar
     Gives the same assignment as :func:`build` (up to ties). The loops are compiled
     (``cells_loops``)."""
     from . import cells_loops  # numba, imported on first use (only the sample map needs it)
-    g = grid_for(cfg)
-    r = float(cfg.support_radius_m)
+    grid = loop_grid(cfg)
+    centres, r = grid[0], grid[7]
     pos = np.ascontiguousarray(pos_new, dtype=np.float64).reshape(-1, 2)
     new_idx = np.ascontiguousarray(new_idx, dtype=np.intp)
-    args = (pos, new_idx, g.centres, float(g.x0), float(g.y0), float(g.dx), float(g.dy), g.nx, g.ny, r)
+    args = (pos, new_idx) + grid[:8]
     owner, dist, ask = cells_loops.update(np.ascontiguousarray(cm.owner, dtype=np.intp),
                                           np.ascontiguousarray(cm.dist, dtype=np.float64),
                                           np.ascontiguousarray(remap, dtype=np.intp), *args)
     if len(ask):  # exact ties or the radius within rounding: the tree decides, as a rebuild does
-        d, idx = cKDTree(pos).query(g.centres[ask], distance_upper_bound=r)
+        d, idx = cKDTree(pos).query(centres[ask], distance_upper_bound=r)
         owner[ask] = np.where(idx < len(pos), idx, -1)
         dist[ask] = d
         cells_loops.claim(owner, dist, *args)

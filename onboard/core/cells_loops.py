@@ -13,7 +13,30 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["update", "claim"]
+__all__ = ["update", "claim", "bucket_points"]
+
+
+@njit(cache=True)
+def bucket_points(pos, x0, y0, w, bx, by):
+    """The points on a bx × by grid of w-wide buckets from (x0, y0), those outside clamped into the
+    edge buckets: bucket b (= row · bx + column) holds ``members[start[b]:start[b + 1]]``, in index
+    order."""
+    n = pos.shape[0]
+    bucket = np.empty(n, np.int64)
+    start = np.zeros(bx * by + 1, np.int64)
+    for i in range(n):
+        ix = min(bx - 1, max(0, int(np.floor((pos[i, 0] - x0) / w))))
+        iy = min(by - 1, max(0, int(np.floor((pos[i, 1] - y0) / w))))
+        bucket[i] = iy * bx + ix
+        start[bucket[i] + 1] += 1
+    for b in range(bx * by):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    members = np.empty(n, np.int64)
+    for i in range(n):
+        members[fill[bucket[i]]] = i
+        fill[bucket[i]] += 1
+    return start, members
 
 
 @njit(cache=True)
@@ -42,20 +65,7 @@ def update(owner_old, dist_old, remap, pos_new, new_idx, centres, x0, y0, dx, dy
         # the samples bucketed by r: every sample within r of a point lies in its 3 x 3 buckets
         bx = max(1, int(np.ceil(nx * dx / r)))
         by = max(1, int(np.ceil(ny * dy / r)))
-        bucket = np.empty(n, np.int64)
-        start = np.zeros(bx * by + 1, np.int64)
-        for i in range(n):
-            ix = min(bx - 1, max(0, int(np.floor((pos_new[i, 0] - x0) / r))))
-            iy = min(by - 1, max(0, int(np.floor((pos_new[i, 1] - y0) / r))))
-            bucket[i] = iy * bx + ix
-            start[bucket[i] + 1] += 1
-        for b in range(bx * by):
-            start[b + 1] += start[b]
-        fill = start[:-1].copy()
-        members = np.empty(n, np.int64)
-        for i in range(n):
-            members[fill[bucket[i]]] = i
-            fill[bucket[i]] += 1
+        start, members = bucket_points(pos_new, x0, y0, r, bx, by)
         r2 = r * r
         for c in range(g):
             if not (owner_old[c] >= 0 and owner[c] < 0):

@@ -115,7 +115,7 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
         ends.append(ends[-1] + p.n)
     offsets = np.array(ends, np.int64)
     thin = cfg.merge_thin_excess
-    grid = _grid_args(cfg)
+    grid = _cells.loop_grid(cfg)
     cm = own.cells
     has_cells = cm is not None and len(cm.owner) == len(grid[0])
     owner = np.ascontiguousarray(cm.owner, dtype=np.intp) if has_cells else _NO_CELLS
@@ -150,22 +150,6 @@ def _check_shapes(s: SampleSet, n_agents: int) -> None:
             getattr(s, k).shape != (n,) for k in _MERGED[1:7]):
         raise SampleSetError(f"merge: a sample set's arrays disagree in shape (pos {s.pos_m.shape}, "
                              f"consumed {s.consumed.shape}, {n_agents} agents expected)")
-
-
-_GRID_ARGS: dict[tuple, tuple] = {}
-
-
-def _grid_args(cfg: D2ocConfig) -> tuple:
-    """The support-area grid as ``stage_c_loops.merge_all`` takes it (centres, x0, y0, dx, dy, nx,
-    ny, support radius, cell area), once per grid."""
-    key = (cfg.domain_m, cfg.area_cell_m, cfg.support_radius_m)
-    a = _GRID_ARGS.get(key)
-    if a is None:
-        g = _cells.grid_for(cfg)
-        a = (g.centres, float(g.x0), float(g.y0), float(g.dx), float(g.dy), g.nx, g.ny,
-             float(cfg.support_radius_m), float(g.cell_area_m2))
-        _GRID_ARGS[key] = a
-    return a
 
 
 _NO_CELLS = np.zeros(0, np.intp)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .cells_loops import update as _cells_update
+from .cells_loops import bucket_points, update as _cells_update
 
 __all__ = ["merge_all", "fold", "nearest_within", "unify", "farthest_point", "downsample",
            "column_sums", "rescale_columns", "pairwise_sum", "derive_map", "warm"]
@@ -70,6 +70,22 @@ def _find(table, bits, qbits, r, mask) -> int:
             return t
         s = (s + 1) & mask
     return -1
+
+
+@njit(cache=True)
+def _lookup(table, bits, qbits, q0, q1, mask, hit, near, miss) -> int:
+    """Queries q0..q1−1 found at exact coordinates go into hit/near (offset by q0); the others
+    into ``miss``, whose length this returns."""
+    n_miss = 0
+    for r in range(q0, q1):
+        t = _find(table, bits, qbits, r, mask)
+        if t >= 0:
+            hit[r - q0] = True
+            near[r - q0] = t
+        else:
+            miss[n_miss] = r
+            n_miss += 1
+    return n_miss
 
 
 _BRUTE_FORCE_MAX_PAIRS = 32768
@@ -147,15 +163,7 @@ def nearest_within(ref: np.ndarray, q: np.ndarray, radius: float) -> tuple[np.nd
     for i in range(n):
         _insert(table, rbits, i, size - 1)
     miss = np.empty(m, np.int64)
-    n_miss = 0
-    for r in range(m):
-        t = _find(table, rbits, qbits, r, size - 1)
-        if t >= 0:
-            hit[r] = True
-            near[r] = t
-        else:
-            miss[n_miss] = r
-            n_miss += 1
+    n_miss = _lookup(table, rbits, qbits, 0, m, size - 1, hit, near, miss)
     _nearest_measured(ref, n, q, miss, n_miss, radius, hit, near, 0)
     return hit, near
 
@@ -245,20 +253,7 @@ def farthest_point(pos: np.ndarray, k: int, seed_index: int) -> np.ndarray:
     # rows re-read than they save in points measured)
     g = max(1, int(np.ceil(0.5 * np.sqrt(n))))
     cw = max(max(x1 - x0, y1 - y0) / g, 1e-9)
-    cell_of = np.empty(n, np.int64)
-    start = np.zeros(g * g + 1, np.int64)
-    for i in range(n):
-        cx = min(g - 1, int(np.floor((pos[i, 0] - x0) / cw)))
-        cy = min(g - 1, int(np.floor((pos[i, 1] - y0) / cw)))
-        cell_of[i] = cy * g + cx
-        start[cell_of[i] + 1] += 1
-    for c in range(g * g):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    members = np.empty(n, np.int64)
-    for i in range(n):  # in index order, so each cell lists its points by index
-        members[fill[cell_of[i]]] = i
-        fill[cell_of[i]] += 1
+    start, members = bucket_points(pos, x0, y0, cw, g, g)  # each cell lists its points by index
     d = np.empty(n)
     qx, qy = pos[seed_index, 0], pos[seed_index, 1]
     for i in range(n):
@@ -434,15 +429,7 @@ def fold(pos, mu, var, n_obs, sigma_v, last_visit, provenance, consumed,
         hit = np.zeros(hi - lo, np.bool_)
         near = np.zeros(hi - lo, np.intp)
         if m > 0 and match:
-            n_miss = 0
-            for r in range(lo, hi):
-                t = _find(table, a_bits, p_bits, r, mask)
-                if t >= 0:
-                    hit[r - lo] = True
-                    near[r - lo] = t
-                else:
-                    miss[n_miss] = r
-                    n_miss += 1
+            n_miss = _lookup(table, a_bits, p_bits, lo, hi, mask, hit, near, miss)
             _nearest_measured(a_pos, m, p_pos, miss, n_miss, radius, hit, near, lo)
             pi = np.flatnonzero(hit)
             if pi.shape[0]:

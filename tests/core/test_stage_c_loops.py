@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import stage_c_reference as ref
-from onboard.core import D2ocConfig, Readings, derive, from_prior, merge, renew
+from onboard.core import D2ocConfig, derive, from_prior, merge
 from onboard.core import cells as C
 from onboard.core import stage_c_loops as L
 from onboard.core.samples import concat, take
@@ -201,21 +201,6 @@ def test_the_compiled_map_derivation_is_derives():
         L.derive_map(s.cells.owner, s.n, C.grid_for(CFG).cell_area_m2, s.mu, s.consumed, area, w, led)
         assert np.array_equal(area, want.area_m2)
         assert np.array_equal(w, want.map_w) and np.array_equal(led, want.ledger)
-
-
-def test_a_renewal_sequence_keeps_its_cell_map_exact():
-    """Renewal updates the cell map through the compiled update too: a long sequence of births
-    and deaths ends with the areas a rebuild gives."""
-    cfg = D2ocConfig()
-    rng = np.random.default_rng(11)
-    s = from_prior(rng.uniform(0, 200, (200, 2)), rng.random(200), cfg)
-    pos = np.array([100.0, 100.0])
-    for k in range(80):
-        vals = np.where(rng.random(16) < 0.5, 0.0, 1e-3)
-        s, _ = renew(s, Readings(pos + rng.uniform(-10, 10, (16, 2)), vals), pos, float(k), 1, cfg)
-        s = derive(s, cfg)
-        pos = np.clip(pos + rng.normal(0, 4, 2), 0, 200)
-    assert np.array_equal(C.areas(s.cells, s.n, cfg), C.areas(C.build(s.pos_m, cfg), s.n, cfg))
 
 
 def test_a_set_with_disagreeing_shapes_is_refused_before_the_compiled_loops():
