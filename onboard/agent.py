@@ -161,6 +161,7 @@ class Agent:
         self._last_status_wall = -math.inf
         self._status_seq = 0
         self._last_pos_t = -1.0
+        self._clock_restarts = 0
         self.setpoint_counters = {"sent": 0, "fenced": 0, "speed_limited": 0, "non_finite": 0,
                                   "dry_run": 0}
         self.tick_wall_s: deque[float] = deque(maxlen=20000)
@@ -199,6 +200,8 @@ class Agent:
             link.feed(m, now_s)
             self.flight.feed(m, now_s)
         self.framing.poll(now_s)
+        if st.clock_restarts != self._clock_restarts:
+            self._vehicle_clock_restarted()
         if st.last_position_s != self._last_pos_wall:  # every new LOCAL_POSITION_NED (a rebooted
             self._last_pos_wall = st.last_position_s   # vehicle's clock restarts: not by its time)
             self._pos_m = self.framing.position(st.pos_m)
@@ -251,6 +254,19 @@ class Agent:
         self._publish_status(now_s, t, out.phase)
         self.tick_wall_s[-1] += time.perf_counter() - w0
         return self.link.poll(now_s) + self.flight.poll(now_s)
+
+    def _vehicle_clock_restarted(self) -> None:
+        """The vehicle rebooted and its clock began again near 0: the marks stamped in its old
+        time would hold back setpoints, status, positions for the sensor and D²OC steps until the
+        new clock passed them (after a restart late in a flight: long enough for the vehicle to
+        refuse OFFBOARD for want of setpoints)."""
+        self._clock_restarts = self.link.state.clock_restarts
+        self._last_sp_t = self._last_status_t = -math.inf
+        self._last_pos_t = -1.0
+        self._next_step_t = None
+        if self._sensor_warned_t is not None:
+            self._sensor_warned_t = -math.inf   # warn again on the new clock if still silent
+        self.sensor.clock_restarted()
 
     def _watch_sensor(self, t: float) -> bool:
         """Drain the sensor; the loud no-readings warning (log, STATUSTEXT, status). True = readings

@@ -125,6 +125,8 @@ class VehicleState:
     """Vehicle time of the latest position (s)."""
     vehicle_time_s: float = -1.0
     """Latest vehicle time seen (s since the vehicle booted); -1 before any."""
+    clock_restarts: int = 0
+    """Times the vehicle's clock went back (a reboot): anything stamped in its old time is stale."""
     landed_state: int = 0
     gps_healthy: bool | None = None
     """SYS_STATUS GPS health bit (None before any SYS_STATUS)."""
@@ -202,6 +204,7 @@ class VehicleLink:
             log.warning("sysid %d: vehicle time went back from %.1f to %.1f s (reboot?)",
                         self.cfg.sysid, st.vehicle_time_s, t_s)
             st.vehicle_time_s = t_s
+            st.clock_restarts += 1
         st.vehicle_time_s = max(st.vehicle_time_s, t_s)
 
     def _on_heartbeat(self, msg, now_s: float) -> None:

@@ -128,6 +128,11 @@ class SensorFeed:
         return Readings(positions_m=np.concatenate([p for _, p, _ in items]),
                         values=np.concatenate([v for _, _, v in items]))
 
+    def clock_restarted(self) -> None:
+        """The vehicle's clock began again (a reboot): silence counts from the next poll."""
+        self.last_arrival_s = None
+        self._t_first = None
+
     def silent_s(self, vehicle_time_s: float) -> float:
         """Vehicle time since the last reading arrived (since the first poll if none ever did)."""
         ref = self.last_arrival_s if self.last_arrival_s is not None else self._t_first

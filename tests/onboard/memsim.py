@@ -28,7 +28,10 @@ class MemWorld:
         args = build_parser().parse_args(["--n", str(n), "--autopilot", autopilot, *sim_args])
         scfg, field = config_from_args(args)
         vcfgs = [replace(vc, **(vehicle_kw[i] if vehicle_kw else {})) for i, vc in enumerate(scfg.vehicles)]
-        self.core = SimCore(scfg.sim, field, vcfgs)
+        self._make_core = lambda: SimCore(scfg.sim, field, vcfgs)
+        self.core = self._make_core()
+        self.wall_offset_s = 0.0
+        """The agents' wall clock minus the simulator's time (grows when the simulator restarts)."""
         self.field = field
         self.bus = MemoryBus()
         self.agents: list[Agent] = []
@@ -58,7 +61,7 @@ class MemWorld:
         for i, out in core.take_outgoing():
             if out.link in (None, "api") and not self.link_down[i]:
                 self.inbox[i].extend(self._wire(out.msg, self._venc[i]))
-        now = core.now_s
+        now = core.now_s + self.wall_offset_s
         for i, ag in enumerate(self.agents):
             msgs, self.inbox[i] = self.inbox[i], []
             for m in ag.tick(now, msgs):
@@ -66,10 +69,17 @@ class MemWorld:
                 if self.link_down[i] or m.get_type() in self.drop_types:
                     continue
                 for parsed in self._wire(m, self._aenc[i]):
-                    core.vehicles[i].handle(parsed, "api", now)
+                    core.vehicles[i].handle(parsed, "api", core.now_s)
+
+    def restart_simulator(self) -> None:
+        """The simulator crashed and came back: fresh vehicles on the ground, disarmed, their
+        clocks from 0; the agents' wall clock runs on."""
+        self.wall_offset_s += self.core.now_s
+        self.core = self._make_core()
+        self.inbox = [[] for _ in self.agents]
 
     def run_until(self, cond, max_s: float) -> bool:
-        end = self.core.now_s + max_s
+        end = self.core.now_s + max_s       # simulator time
         while self.core.now_s < end:
             self.step()
             if cond():

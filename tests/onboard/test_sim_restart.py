@@ -81,3 +81,31 @@ def test_sim_restart_holds_then_resumes_on_operator_command(procs, tmp_path, ope
     assert ph[-1] == "done" and s["steps_done"] == STEPS, (ph, s["steps_done"])
     assert step_at_crash >= 15 and [c["command"] for c in s["operator_commands"]] == ["RESUME"]
     assert (out / "maps.npz").is_file() and (out / "trajectories.npz").is_file()
+
+
+def test_a_restart_late_in_a_flight_resumes_on_the_new_clock():
+    """The same restart in memory (the agent against the simulator's core), 120 s of vehicle time
+    into the flight: the marks the agent stamped in the old vehicle time (last setpoint, status,
+    position, step) must not hold back the setpoints on the new clock, which starts near 0. They
+    did: after RESUME the restarted vehicle refused OFFBOARD for want of setpoints, and the agent
+    paused again ("vehicle stays in hold"); the CI run above flakes the same way when the agent's
+    start-up is slow enough to put its crash late in vehicle time."""
+    from memsim import MemWorld
+    from onboard.flight import Phase
+    from sim_vehicle.modes import FlightMode
+    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=3000, n_agents=1, pause_timeout_s=3600.0))
+    a = w.agents[0]
+    assert w.run_until(lambda: a.flight.phase == Phase.MISSION and w.core.now_s > 120.0, 300)
+    steps_before = a.mission.k
+    w.link_down[0] = True                                  # the simulator crashes
+    assert w.run_until(lambda: a.flight.phase == Phase.LINK_LOST, 30)
+    w.restart_simulator()
+    w.link_down[0] = False
+    assert w.run_until(lambda: a.flight.phase == Phase.PAUSED, 30)
+    assert a.link.state.clock_restarts == 1 and a.link.state.vehicle_time_s < 30.0
+    assert not w.vehicle().armed
+    a.operator(CommandCode.RESUME, "pytest")
+    assert w.run_until(lambda: w.vehicle().mode == FlightMode.OFFBOARD, 60), (a.flight.phase, w.vehicle().mode)
+    assert w.vehicle().counters["accepted_setpoint"] > 0
+    assert w.run_until(lambda: a.mission.k >= steps_before + 25, 30), (a.mission.k, steps_before)
+    assert a.flight.phase == Phase.MISSION
