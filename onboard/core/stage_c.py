@@ -145,9 +145,11 @@ def merge(own: SampleSet, peers: list[SampleSet], cfg: D2ocConfig) -> SampleSet:
 
 
 def _check_shapes(s: SampleSet, n_agents: int) -> None:
-    n = s.pos_m.shape[0] if s.pos_m.ndim == 2 else -1
-    if n < 0 or s.pos_m.shape[1] != 2 or s.consumed.shape != (n, n_agents) or any(
-            getattr(s, k).shape != (n,) for k in _MERGED[1:7]):
+    shape = s.pos_m.shape
+    n1 = shape[:1]
+    if not (len(shape) == 2 and shape[1] == 2 and s.consumed.shape == (shape[0], n_agents)
+            and s.mu.shape == n1 and s.var.shape == n1 and s.n_obs.shape == n1
+            and s.sigma_v.shape == n1 and s.last_visit_s.shape == n1 and s.provenance.shape == n1):
         raise SampleSetError(f"merge: a sample set's arrays disagree in shape (pos {s.pos_m.shape}, "
                              f"consumed {s.consumed.shape}, {n_agents} agents expected)")
 

@@ -203,29 +203,29 @@ def column_sums(c: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _better(d, a, b) -> bool:
-    """Point a before point b: the larger distance, the lower index on a tie (−1: none)."""
+def _better(d, idx, a, b) -> bool:
+    """Slot a before slot b: the larger distance, the lower point index on a tie (−1: none)."""
     if b < 0:
         return a >= 0
     if a < 0:
         return False
-    return d[a] > d[b] or (d[a] == d[b] and a < b)
+    return d[a] > d[b] or (d[a] == d[b] and idx[a] < idx[b])
 
 
 @njit(cache=True, inline="always")
-def _cell_best(d, members, start, cell) -> int:
+def _cell_best(d, idx, start, cell) -> int:
     best = -1
     for t in range(start[cell], start[cell + 1]):
-        if _better(d, members[t], best):
-            best = members[t]
+        if _better(d, idx, t, best):
+            best = t
     return best
 
 
 @njit(cache=True, inline="always")
-def _row_best(d, cell_best, g, row) -> int:
+def _row_best(d, idx, cell_best, g, row) -> int:
     best = -1
     for c in range(row * g, (row + 1) * g):
-        if _better(d, cell_best[c], best):
+        if _better(d, idx, cell_best[c], best):
             best = cell_best[c]
     return best
 
@@ -237,11 +237,11 @@ def farthest_point(pos: np.ndarray, k: int, seed_index: int) -> np.ndarray:
     included, as the plain loop does).
 
     Exact, with less work than the plain loop, which measures every point after every pick. The
-    points sit on a grid of a few points per cell; each cell knows its farthest point and each
-    row of cells its farthest, so a pick reads one value per row and then per cell of one row. A
-    pick at squared distance r² can only bring nearer the points within r of it (every other is
-    within r² of the chosen set already): only the cells within r are measured and only their
-    rows re-read."""
+    points sit on a grid of a few points per cell, copied in cell order (a cell's points are
+    contiguous); each cell knows its farthest point and each row of cells its farthest, so a pick
+    reads one value per row and then per cell of one row. A pick at squared distance r² can only
+    bring nearer the points within r of it (every other is within r² of the chosen set already):
+    only the cells within r are measured and only their rows re-read."""
     n = pos.shape[0]
     if k >= n:
         return np.arange(n)
@@ -253,28 +253,31 @@ def farthest_point(pos: np.ndarray, k: int, seed_index: int) -> np.ndarray:
     # rows re-read than they save in points measured)
     g = max(1, int(np.ceil(0.5 * np.sqrt(n))))
     cw = max(max(x1 - x0, y1 - y0) / g, 1e-9)
-    start, members = bucket_points(pos, x0, y0, cw, g, g)  # each cell lists its points by index
-    d = np.empty(n)
+    start, idx = bucket_points(pos, x0, y0, cw, g, g)  # slot t (cell order) holds point idx[t]
+    px = np.empty(n)
+    py = np.empty(n)
+    d = np.empty(n)  # by slot: squared distance to the chosen set
     qx, qy = pos[seed_index, 0], pos[seed_index, 1]
-    for i in range(n):
-        dx = pos[i, 0] - qx
-        dy = pos[i, 1] - qy
-        d[i] = dx * dx + dy * dy
-    cell_best = np.empty(g * g, np.int64)
+    for t in range(n):
+        px[t], py[t] = pos[idx[t], 0], pos[idx[t], 1]
+        dx = px[t] - qx
+        dy = py[t] - qy
+        d[t] = dx * dx + dy * dy
+    cell_best = np.empty(g * g, np.int64)  # slots
     for c in range(g * g):
-        cell_best[c] = _cell_best(d, members, start, c)
+        cell_best[c] = _cell_best(d, idx, start, c)
     row_best = np.empty(g, np.int64)
     for r in range(g):
-        row_best[r] = _row_best(d, cell_best, g, r)
+        row_best[r] = _row_best(d, idx, cell_best, g, r)
     chosen = np.empty(k, np.int64)
     chosen[0] = seed_index
     for c in range(1, k):
         j = -1
         for r in range(g):
-            if _better(d, row_best[r], j):
+            if _better(d, idx, row_best[r], j):
                 j = row_best[r]
-        chosen[c] = j
-        xj, yj = pos[j, 0], pos[j, 1]
+        chosen[c] = idx[j]
+        xj, yj = px[j], py[j]
         w = _band(np.sqrt(d[j]), max(abs(xj), abs(yj)))
         ax = max(0, int(np.floor((xj - w - x0) / cw)))
         bx = min(g - 1, int(np.floor((xj + w - x0) / cw)))
@@ -297,18 +300,17 @@ def farthest_point(pos: np.ndarray, k: int, seed_index: int) -> np.ndarray:
                     continue
                 changed = False
                 for t in range(start[cell], start[cell + 1]):
-                    i = members[t]
-                    dx = pos[i, 0] - xj
-                    dy = pos[i, 1] - yj
+                    dx = px[t] - xj
+                    dy = py[t] - yj
                     q = dx * dx + dy * dy
-                    if q < d[i]:
-                        d[i] = q
+                    if q < d[t]:
+                        d[t] = q
                         changed = True
                 if changed:
-                    cell_best[cell] = _cell_best(d, members, start, cell)
+                    cell_best[cell] = _cell_best(d, idx, start, cell)
                     row_changed = True
             if row_changed:
-                row_best[yy] = _row_best(d, cell_best, g, yy)
+                row_best[yy] = _row_best(d, idx, cell_best, g, yy)
     return np.sort(chosen)
 
 
