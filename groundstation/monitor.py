@@ -123,6 +123,7 @@ class Monitor:
         self.state.lockstep = cfg.lockstep
         self.p = _Parts()
         self.started_wall_s = 0.0
+        self._links_closed = False
 
     def start(self) -> "Monitor":
         self.out.mkdir(parents=True, exist_ok=True)
@@ -180,6 +181,10 @@ class Monitor:
 
     # ---------------------------------------------------------------- end
     def close_links(self) -> None:
+        """Close the links, the scorer, the web server and the recordings (once; again is a no-op)."""
+        if self._links_closed:
+            return
+        self._links_closed = True
         p = self.p
         for part in (p.scorer, p.web, p.zmon, p.gcs):
             if part is not None:
