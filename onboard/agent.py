@@ -264,8 +264,8 @@ class Agent:
         self._last_sp_t = self._last_status_t = -math.inf
         self._last_pos_t = -1.0
         self._next_step_t = None
-        if self._sensor_warned_t is not None:
-            self._sensor_warned_t = -math.inf   # warn again on the new clock if still silent
+        if self._sensor_warned_t is not None:   # warn again on the new clock if still silent (and
+            self._sensor_warned_t = -math.inf   # say "back" only once a reading arrives)
         self.sensor.clock_restarted()
 
     def _watch_sensor(self, t: float) -> bool:
@@ -280,7 +280,7 @@ class Agent:
         silent = self.sensor.silent_s(t)
         warn_s = self.cfg.sensor.no_readings_warn_s
         if silent < warn_s:
-            if self._sensor_warned_t is not None:
+            if self._sensor_warned_t is not None and self.sensor.last_arrival_s is not None:
                 log.warning("agent %d: gas readings back from %s", self.cfg.sysid, self.cfg.sensor.url)
                 self.link.statustext(5, "D2OC: gas readings back")
                 self._sensor_warned_t = None

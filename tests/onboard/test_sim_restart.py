@@ -109,3 +109,22 @@ def test_a_restart_late_in_a_flight_resumes_on_the_new_clock():
     assert w.vehicle().counters["accepted_setpoint"] > 0
     assert w.run_until(lambda: a.mission.k >= steps_before + 25, 30), (a.mission.k, steps_before)
     assert a.flight.phase == Phase.MISSION
+
+
+def test_a_restart_while_the_sensor_is_silent_does_not_claim_the_readings_back(caplog):
+    """A vehicle that reboots while its agent warns of no gas readings: silence counts again from
+    the new clock, and "gas readings back" waits for a reading."""
+    import logging
+
+    from memsim import MemWorld
+    w = MemWorld(n=1, transport=False, agent_kw=dict(steps=50, n_agents=1))
+    a = w.agents[0]
+    a._sensor_warned_t = 40.0                     # warned at vehicle time 40 s; then the reboot
+    a.link.state.clock_restarts += 1
+    a._vehicle_clock_restarted()
+    with caplog.at_level(logging.WARNING, logger="onboard.agent"):
+        assert a._watch_sensor(0.5) is False      # no reading yet on the new clock
+        assert "gas readings back" not in caplog.text
+        warn_s = a.cfg.sensor.no_readings_warn_s
+        assert a._watch_sensor(0.5 + warn_s + 1.0) is False
+        assert "NO GAS READINGS" in caplog.text   # warned again on the new clock
