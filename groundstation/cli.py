@@ -94,7 +94,9 @@ def _stop_event(duration_s: float = 0.0) -> threading.Event:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: ev.set())
     if duration_s > 0:
-        threading.Timer(duration_s, ev.set).start()
+        t = threading.Timer(duration_s, ev.set)
+        t.daemon = True             # an error before the end must not wait for it
+        t.start()
     return ev
 
 

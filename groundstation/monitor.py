@@ -126,6 +126,16 @@ class Monitor:
         self._links_closed = False
 
     def start(self) -> "Monitor":
+        """Open the recordings, the links, the scorer and the web server. If one fails, the ones
+        already open are closed before the error goes on (an open Zenoh session's callback
+        threads would keep the process alive after it)."""
+        try:
+            return self._start()
+        except BaseException:
+            self.close_links()
+            raise
+
+    def _start(self) -> "Monitor":
         self.out.mkdir(parents=True, exist_ok=True)
         self.started_wall_s = time.time()
         p = self.p

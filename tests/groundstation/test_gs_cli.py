@@ -149,3 +149,21 @@ def test_replay_cli_serves_a_recording(tmp_path):
             p.kill()
             p.wait(5)
     assert p.returncode == 0 and "replayed 40 MAVLink messages" in out, err
+
+
+def test_monitor_with_its_http_port_taken_exits_2_at_once(tmp_path):
+    """The dashboard's port is taken after the MAVLink and Zenoh links opened: one line naming the
+    port, exit 2, right away. It used to print that line and then hang for good (the open Zenoh
+    session's callback threads, and the --duration-s timer, kept the process alive; SIGTERM only
+    set an event nobody waited on)."""
+    import socket
+    with socket.socket() as taken:
+        taken.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        taken.bind(("127.0.0.1", 18098))
+        taken.listen()
+        t0 = time.monotonic()
+        r = _run("monitor", "--http-port", "18098", "--mavlink-port", "44998", "--zenoh-connect",
+                 "tcp/127.0.0.1:17698", "--out", str(tmp_path / "mon"), "--duration-s", "60", timeout=45)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "cannot open the monitor's sockets" in r.stderr and "18098" in r.stderr and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 45
