@@ -46,6 +46,7 @@ from .core.fusion import Block, admit, block_coverage, join, make_block, pack
 from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine_children, fine_config,
                           fine_grid, fine_parent, fine_region, fold, fold_window, grid_for, ll_intercept,
                           prior_density)
+from .core.kernel import warm as kernel_warm
 from .core.kernel_report import report_cells, sum_blocks
 from .core.kernel_drive import kernel_step, lloyd, point_view
 from .policy import Move, Policy
@@ -115,6 +116,7 @@ class KernelD2ocPolicy(Policy):
         signed, and a block of another origin that would change our state is joined only if its
         origin's signature verifies (else it changes nothing and counts in
         ``kernel_blocks_unverified``). None: no signatures, as in-process."""
+        kernel_warm()  # compile or load the kernel map's compiled fold now, not inside the first frame
         self.signing = signing
         self.blocks_unverified = 0
         self._unverified_logged: set[tuple[int, int]] = set()

@@ -284,7 +284,10 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
 def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
                 values_rel: np.ndarray) -> tuple[int, slice]:
     """:func:`fold`, also returning the slice of cells it may have changed (every cell outside it
-    is untouched; empty when no reading was used)."""
+    is untouched; empty when no reading was used). Each reading spreads over the stencil cells
+    within ``cutoff_sigmas`` kernel widths with weight exp(−d² / 2σ²): Ω, Σwr, Σwr² (and the
+    position moments ``mom``) per cell. The loop is compiled (``kernel_loops.fold_into``) and
+    gives what the numpy code before it gave, to the bit."""
     p = np.asarray(positions_m, float).reshape(-1, 2)
     v = np.asarray(values_rel, float).ravel()
     x0, x1, y0, y1 = g.domain_m
@@ -295,42 +298,30 @@ def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: 
     if len(v) == 0:
         return 0, slice(0, 0)
     ox, oy = _stencil(g, cfg)
-    # inside the domain the cell index is >= 0; only a reading on the far edge needs the clip
-    cx = np.minimum(np.floor((p[:, 0] - x0) / g.dx).astype(int), g.nx - 1)
-    cy = np.minimum(np.floor((p[:, 1] - y0) / g.dy).astype(int), g.ny - 1)
-    ix = cx[:, None] + ox[None, :]
-    iy = cy[:, None] + oy[None, :]
-    inside = (ix >= 0) & (ix < g.nx) & (iy >= 0) & (iy < g.ny)
-    px = x0 + (ix + 0.5) * g.dx - p[:, :1]
-    py = y0 + (iy + 0.5) * g.dy - p[:, 1:]
-    d2 = px * px + py * py
-    inside &= d2 <= (cfg.cutoff_sigmas * cfg.kernel_m) ** 2
-    w = np.exp(-d2[inside] / (2.0 * cfg.kernel_m ** 2))
-    cell = (iy * g.nx + ix)[inside]
-    vv = np.broadcast_to(v[:, None], ix.shape)[inside]
-    if len(cell) == 0:
-        return int(len(v)), slice(0, 0)
-    # the sums go to the window of cells the readings reach (a few grid rows), not the whole grid
-    lo, hi = int(cell.min()), int(cell.max()) + 1
-    cell = cell - lo
-    n = hi - lo
-    wv = w * vv
-    rows = [w, wv, wv * vv]
-    if st.mom is not None:
-        # the reading's offset from the cell centre is minus (px, py)
-        ddx, ddy = -px[inside], -py[inside]
-        wx, wy = w * ddx, w * ddy
-        rows += [wx, wy, wx * ddx, wx * ddy, wy * ddy, wx * vv, wy * vv]
-    # one bincount over all the sums (each bin adds its readings in the same order as one call per sum)
-    k = len(rows)
-    sums = np.bincount((cell[None, :] + n * np.arange(k)[:, None]).ravel(),
-                       weights=np.concatenate(rows), minlength=k * n).reshape(k, n)
-    st.omega[lo:hi] += sums[0]
-    st.s1[lo:hi] += sums[1]
-    st.s2[lo:hi] += sums[2]
-    if st.mom is not None:
-        st.mom[:, lo:hi] += sums[3:]
+    with_mom = st.mom is not None
+    lo, hi = _loops().fold_into(
+        np.ascontiguousarray(p), np.ascontiguousarray(v), ox, oy, float(x0), float(y0), float(g.dx),
+        float(g.dy), int(g.nx), int(g.ny), float((cfg.cutoff_sigmas * cfg.kernel_m) ** 2),
+        float(2.0 * cfg.kernel_m ** 2), st.omega, st.s1, st.s2, st.mom if with_mom else _NO_MOM, with_mom)
     return int(len(v)), slice(lo, hi)
+
+
+_NO_MOM = np.zeros((7, 0))
+
+
+def _loops():
+    """The compiled fold (``kernel_loops``), imported on first use (numba costs ~0.4 s to import)."""
+    from . import kernel_loops
+    return kernel_loops
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) the fold now, not inside the first frame."""
+    st = KernelStats(np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((7, 4)))
+    ox = oy = np.zeros(1, np.int64)
+    for mom, with_mom in ((st.mom, True), (_NO_MOM, False)):
+        _loops().fold_into(np.ones((1, 2)), np.ones(1), ox, oy, 0.0, 0.0, 1.0, 1.0, 2, 2, 1.0, 1.0,
+                           st.omega, st.s1, st.s2, mom, with_mom)
 
 
 @dataclass(frozen=True)
