@@ -40,7 +40,10 @@ def gs_transport(seed_port: int, swarm: str = SWARM, congestion: str = "drop") -
 
 @pytest.fixture(scope="module")
 def swarm():
-    """A seed in this process and 5 agent processes that publish for 4 s, then linger."""
+    """A seed in this process and 5 agent processes that publish for 4 s, then linger (until this
+    fixture's teardown kills them: their linger outlasts every test of the module, which a 30 s
+    linger did not when the suite ran beside other tests; a thawed peer then found its time up
+    and left)."""
     ctx = mp.get_context("spawn")
     seed_port = free_port(17430, 17469)
     seed = open_seed(f"tcp/127.0.0.1:{seed_port}")
@@ -49,7 +52,7 @@ def swarm():
     try:
         for sysid in range(1, N_PEERS + 1):
             p = ctx.Process(target=agent_peer, daemon=True,
-                            args=(sysid, seed_port, free_port(17430, 17469), SWARM, 4.0, 30.0, out_q))
+                            args=(sysid, seed_port, free_port(17430, 17469), SWARM, 4.0, 240.0, out_q))
             p.start()
             procs[sysid] = p
         reports = {}
@@ -122,7 +125,9 @@ def test_presence_drops_for_killed_and_frozen_peers(swarm):
         assert dt_freeze <= 4.0  # lease 2000 ms; allow routing stalls on a loaded 2-core box
         assert set(mon.sysids()) == {3, 4, 5}
         os.kill(procs[2].pid, signal.SIGCONT)  # it thaws: links re-form, its token comes back
-        assert wait_for(lambda: set(mon.sysids()) == {2, 3, 4, 5}, 10.0), mon.sysids()
+        # (its session reconnects on Zenoh's retry schedule: 20 s allows for a loaded machine; it
+        # once missed 10 s with the suite on two workers)
+        assert wait_for(lambda: set(mon.sysids()) == {2, 3, 4, 5}, 20.0), mon.sysids()
         mon.close()
 
 
