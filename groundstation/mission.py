@@ -79,34 +79,30 @@ def launch_mission(cfg: MissionConfig, out=sys.stdout) -> Path:
     exits: dict[int, int] = {}
     mon = None
     t_wall0 = time.time()
-    flown = False
-    with Supervisor(out_dir / "logs", dict(os.environ, PYTHONUNBUFFERED="1")) as sup:
-        try:
-            sup.spawn("zenoh_seed", seed_argv(sys.executable, cfg, zen_sec))
-            if not wait_port(cfg.zenoh_port, 20.0):
-                raise LaunchError(f"zenoh seed did not open {cfg.zenoh_endpoint}: {sup.tail('zenoh_seed')}")
-            mon = _start_monitor(cfg, out_dir, field_path, prior_path, mon_sec)
-            print(f"[mission] dashboard: {mon.url}   output: {out_dir}", file=out, flush=True)
-            sup.spawn("sim_vehicle", sim_argv(sys.executable, cfg, field_path, signing))
-            for i in range(1, cfg.n + 1):
-                sup.spawn(agent_name(i), agent_argv(sys.executable, cfg, i, prior_path, out_dir, signing, zen_sec))
-            _supervise(cfg, sup, mon, clock, watch, exits, event, t_wall0, out)
-            flown = True
-        finally:
-            if mon is not None:
-                mon.state.frozen = True
-            sup.terminate([agent_name(i) for i in range(1, cfg.n + 1)], AGENT_STOP_S)
-            sup.terminate(["sim_vehicle"])
-            sup.terminate(["zenoh_seed"])
-            if not flown and mon is not None:
-                # an error ends the mission: the monitor will not finish, and its open Zenoh
-                # session's callback threads would keep this process alive after the error
-                mon.close_links()
     try:
+        with Supervisor(out_dir / "logs", dict(os.environ, PYTHONUNBUFFERED="1")) as sup:
+            try:
+                sup.spawn("zenoh_seed", seed_argv(sys.executable, cfg, zen_sec))
+                if not wait_port(cfg.zenoh_port, 20.0):
+                    raise LaunchError(f"zenoh seed did not open {cfg.zenoh_endpoint}: {sup.tail('zenoh_seed')}")
+                mon = _start_monitor(cfg, out_dir, field_path, prior_path, mon_sec)
+                print(f"[mission] dashboard: {mon.url}   output: {out_dir}", file=out, flush=True)
+                sup.spawn("sim_vehicle", sim_argv(sys.executable, cfg, field_path, signing))
+                for i in range(1, cfg.n + 1):
+                    sup.spawn(agent_name(i), agent_argv(sys.executable, cfg, i, prior_path, out_dir, signing, zen_sec))
+                _supervise(cfg, sup, mon, clock, watch, exits, event, t_wall0, out)
+            finally:
+                if mon is not None:
+                    mon.state.frozen = True
+                sup.terminate([agent_name(i) for i in range(1, cfg.n + 1)], AGENT_STOP_S)
+                sup.terminate(["sim_vehicle"])
+                sup.terminate(["zenoh_seed"])
         return _finish(cfg, mon, event.events, out_dir, exits, clock, watch, t_wall0, field_path, prior_path, out)
     finally:
         if mon is not None:
-            mon.close_links()       # finish() closed them already unless it failed first
+            # every way out, after the processes stopped: finish() closed them already; after an
+            # error the monitor's open Zenoh session's callback threads would keep this process alive
+            mon.close_links()
 
 
 def _inputs(cfg: MissionConfig) -> tuple[str, str]:
