@@ -1,7 +1,9 @@
 """Metrics against the ground truth: exact 2-Wasserstein distance and the finite-sample floor.
 
-W2 is computed exactly with POT's network simplex (``ot.emd2``) between a weighted point set and
-the field discretized on a regular grid (4 m for time series, 2 m for final figures). Grid cells
+W2 is computed exactly, by network simplex, between a weighted point set and the field
+discretized on a regular grid (4 m for time series, 2 m for final figures): small problems in one
+dense solve (POT's ``ot.emd2``), large ones multiscale with a dual certificate of optimality
+(``transport.py``; the same optimum, a few times faster). Grid cells
 holding less than ``prune_rel`` of the largest cell's mass are dropped before solving (their mass,
 reported as ``pruned_mass``, is < 1e-3 of the total for plume fields); this keeps a 300-point map
 against a 4 m grid near 0.1 s. Sinkhorn and sliced W2 are biased and are deliberately not offered.
@@ -14,6 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from .field import Field
+from .transport import transport_cost
 
 __all__ = ["GridMeasure", "grid_measure", "w2", "w2_points", "lloyd_floor", "LloydResult"]
 
@@ -49,11 +52,8 @@ def w2_points(a_pts: np.ndarray, a_w: np.ndarray, b_pts: np.ndarray, b_w: np.nda
     keep_b = b_w > 0
     a_pts, a_w = _merge_coincident(np.asarray(a_pts, float)[keep_a], a_w[keep_a] / a_w[keep_a].sum())
     b_pts, b_w = _merge_coincident(np.asarray(b_pts, float)[keep_b], b_w[keep_b] / b_w[keep_b].sum())
-    import ot  # POT loads torch through its backends (~3 s): only when a W2 is computed
-
-    cost = ot.dist(a_pts, b_pts, metric="sqeuclidean")
-    val = ot.emd2(a_w, b_w, cost, numItermax=20_000_000)
-    return float(np.sqrt(max(float(val), 0.0)))
+    val = transport_cost(a_pts, a_w, b_pts, b_w)
+    return float(np.sqrt(max(val, 0.0)))
 
 
 def _merge_coincident(pts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
