@@ -35,7 +35,6 @@ from dataclasses import dataclass, replace
 from typing import Protocol, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from comms import DecodeLimits, Inbox
 from comms.schema import KernelBlockMsg, KernelStatsMsg, encode_kernel_stats
@@ -48,7 +47,7 @@ from .core.kernel import (KernelConfig, KernelStats, empty_stats, estimate, fine
                           prior_density)
 from .core.kernel import warm as kernel_warm
 from .core.kernel_report import report_cells, sum_blocks
-from .core.kernel_drive import kernel_step, lloyd, point_view
+from .core.kernel_drive import kernel_step, lloyd, nearest_point, point_view
 from .policy import Move, Policy
 
 __all__ = ["KernelExchangeConfig", "KernelD2ocPolicy", "block_from_msg", "block_to_msg"]
@@ -256,7 +255,7 @@ class KernelD2ocPolicy(Policy):
         """The drive points as the MLPs see them (``kernel_drive.point_view``) and the partition of
         the cells under them."""
         g = self._g
-        labels = self._labels if self._labels is not None else cKDTree(self._points).query(g.centres)[1]
+        labels = self._labels if self._labels is not None else nearest_point(self._points, g.centres)
         cnt = np.bincount(labels, minlength=len(self._points))
         view = point_view(self._points, km, st.omega, self._last_read_s, g, cfg, self._sigma_v_rel,
                           area_m2=np.maximum(cnt, 0.25) * g.cell_area_m2)

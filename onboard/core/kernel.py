@@ -310,18 +310,21 @@ _NO_MOM = np.zeros((7, 0))
 
 
 def _loops():
-    """The compiled fold (``kernel_loops``), imported on first use (numba costs ~0.4 s to import)."""
+    """The compiled loops (``kernel_loops``: the fold, the drive's nearest point), imported on first
+    use (numba costs ~0.4 s to import)."""
     from . import kernel_loops
     return kernel_loops
 
 
 def warm() -> None:
-    """Compile (or load from numba's cache) the fold now, not inside the first frame."""
+    """Compile (or load from numba's cache) the fold and the drive's nearest-point search now,
+    not inside the first frame."""
     st = KernelStats(np.zeros(4), np.zeros(4), np.zeros(4), np.zeros((7, 4)))
     ox = oy = np.zeros(1, np.int64)
     for mom, with_mom in ((st.mom, True), (_NO_MOM, False)):
         _loops().fold_into(np.ones((1, 2)), np.ones(1), ox, oy, 0.0, 0.0, 1.0, 1.0, 2, 2, 1.0, 1.0,
                            st.omega, st.s1, st.s2, mom, with_mom)
+    _loops().nearest_index(np.zeros((1, 2)), np.zeros((1, 2)))
 
 
 @dataclass(frozen=True)

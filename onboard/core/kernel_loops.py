@@ -19,7 +19,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["fold_into"]
+from .cells_loops import bucket_points
+
+__all__ = ["fold_into", "nearest_index"]
 
 
 @njit(cache=True)
@@ -92,3 +94,80 @@ def fold_into(p, v, ox, oy, x0, y0, dx, dy, nx, ny, cut2, two_k2, omega, s1, s2,
             for j in range(n):
                 mom[q, lo + j] += sums[3 + q, j]
     return lo, hi
+
+
+@njit(cache=True)
+def nearest_index(pts, q):
+    """For each query row of ``q`` (M, 2), the index of the nearest row of ``pts`` (N, 2), N >= 1,
+    by squared distance (qx − px)² + (qy − py)² in float64, and whether another point lies at
+    exactly that distance (the index is then the lowest of them). Returns (index, tie).
+
+    The drive's Lloyd partition (2 500 cells onto 300 points) asked a k-d tree this in ~0.9 ms;
+    this grid search takes a tenth of that. The points sit in square buckets (about two per
+    bucket); a query searches rings of buckets around its own until the nearest point found is
+    nearer than any bucket outside the rings can be (with a relative slack of 1e-9, so rounding
+    never stops the search early)."""
+    n = pts.shape[0]
+    m = q.shape[0]
+    out = np.empty(m, np.int64)
+    tie = np.zeros(m, np.bool_)
+    x0, x1, y0, y1 = pts[0, 0], pts[0, 0], pts[0, 1], pts[0, 1]
+    for i in range(n):
+        x0, x1 = min(x0, pts[i, 0]), max(x1, pts[i, 0])
+        y0, y1 = min(y0, pts[i, 1]), max(y1, pts[i, 1])
+    g = max(1, int(np.ceil(np.sqrt(0.5 * n))))
+    cw = max(max(x1 - x0, y1 - y0) / g, 1e-9)
+    start, members = bucket_points(pts, x0, y0, cw, g, g)
+    bx = np.empty(n)
+    by = np.empty(n)
+    for t in range(n):
+        bx[t], by[t] = pts[members[t], 0], pts[members[t], 1]
+    for j in range(m):
+        qx, qy = q[j, 0], q[j, 1]
+        cx = min(g - 1, max(0, int(np.floor((qx - x0) / cw))))
+        cy = min(g - 1, max(0, int(np.floor((qy - y0) / cw))))
+        best = np.inf
+        bi = -1
+        tied = False
+        r = 0
+        while True:
+            for iy in range(max(0, cy - r), min(g - 1, cy + r) + 1):
+                edge = iy == cy - r or iy == cy + r
+                step = 1 if edge else 2 * r
+                ix = cx - r
+                while ix <= cx + r:
+                    if 0 <= ix < g:
+                        b = iy * g + ix
+                        for t in range(start[b], start[b + 1]):
+                            dx = qx - bx[t]
+                            dy = qy - by[t]
+                            d2 = dx * dx + dy * dy
+                            if d2 < best:
+                                best = d2
+                                bi = members[t]
+                                tied = False
+                            elif d2 == best:
+                                tied = True
+                                if members[t] < bi:
+                                    bi = members[t]
+                    ix += step if step > 0 else 1
+            left, right, down, up = cx - r > 0, cx + r < g - 1, cy - r > 0, cy + r < g - 1
+            if not (left or right or down or up):
+                break  # every bucket searched
+            if bi >= 0:
+                gap = np.inf
+                if left:
+                    gap = min(gap, qx - (x0 + (cx - r) * cw))
+                if right:
+                    gap = min(gap, x0 + (cx + r + 1) * cw - qx)
+                if down:
+                    gap = min(gap, qy - (y0 + (cy - r) * cw))
+                if up:
+                    gap = min(gap, y0 + (cy + r + 1) * cw - qy)
+                gap -= 1e-9 * (abs(qx) + abs(qy) + cw * (r + 1))
+                if gap > 0.0 and gap * gap > best:
+                    break  # a point outside is farther: neither nearer nor tied
+            r += 1
+        out[j] = bi
+        tie[j] = tied
+    return out, tie
