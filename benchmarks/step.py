@@ -206,6 +206,9 @@ def main(argv: list[str] | None = None) -> int:
               "   (those steps also publish and make the Lloyd move)")
     if "kernel:join" in med and "kernel:no_merge" in med:
         print(f"  kernel: (step + its join) / step           {(med['kernel:no_merge'] + med['kernel:join']) / med['kernel:no_merge']:6.2f}x")
+    t_imp = time.perf_counter()
+    import ot  # noqa: F401  (POT, the metrics' solver: its import is once per process, not metrics)
+    print(f"  POT's import (once per process; not in the shares below) {time.perf_counter() - t_imp:8.2f} s")
     for label, (m_s, w_s) in zip(("cold (floor and prior solved)", "warm (as in a sweep)"),
                                  _final_metrics_share(a.steps)):
         print(f"  2 m final metrics / mission wall, {label:30s} {m_s / w_s:6.1%}   ({m_s:.2f} of {w_s:.2f} s)")
