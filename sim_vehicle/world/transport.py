@@ -19,7 +19,8 @@ from a few restricted problems:
 The pricing tolerance is ``PRICE_TOL_REL`` of the largest arc cost, so the value's gap to the
 optimum is at most that (with unit total mass): 1e-11 of ~40 000 m², far below the 1e-9 relative
 agreement with the dense solve the tests hold it to. If the loop ever stalls, the dense simplex
-finishes from the current potentials: never a heuristic value.
+finishes from the current potentials (also if the solver left a violated arc of its own set):
+never a heuristic value.
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ COL_ARCS = 2
 ADD_PER_ROW = 4
 """Most negative arcs a violating point adds per pricing round."""
 MAX_ROUNDS = 40
-"""Pricing rounds before the dense simplex finishes the job."""
+"""Pricing rounds before the dense simplex finishes the job (3-10 were needed on missions)."""
 PRICE_TOL_REL = 1e-11
 """Reduced costs above -PRICE_TOL_REL * max cost count as non-negative."""
 _MAX_ITER = 20_000_000
@@ -138,12 +139,12 @@ def _restricted(a_w, b_w, cost, u, v):
         take = np.take_along_axis(sub, cols, axis=1) < -tol
         ar, ac = np.repeat(rows, ka)[take.ravel()], cols[take]
         new = ~mask[ar, ac]
-        if not new.any():  # only arcs already in the set: the solver's own tolerance
-            return float(val), u, v
+        if not new.any():  # violated arcs the solver already had: not a certificate, go dense
+            break
         mask[ar[new], ac[new]] = True
         r = np.concatenate([r, ar[new].astype(np.uint64)])
         c = np.concatenate([c, ac[new].astype(np.uint64)])
-    log.warning("transport: %d pricing rounds without a certificate; finishing densely", MAX_ROUNDS)
+    log.warning("transport %dx%d: no certificate after %d pricing rounds; finishing densely", n, m, rnd + 1)
     return _dense(a_w, b_w, cost, (u, v))
 
 

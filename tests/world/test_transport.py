@@ -151,3 +151,25 @@ def test_same_optimum_as_the_dense_simplex(seed, n, m, spread, lattice):
         got = transport_cost(a, aw, b, bw)
     want = _dense(a, aw, b, bw)
     assert got == pytest.approx(want, rel=1e-9, abs=1e-12 * spread * spread)
+
+
+def test_a_solver_answer_that_fails_its_own_pricing_is_not_taken(caplog):
+    """If the sparse solver returned potentials that violate arcs of its own set, the loop must not
+    take its value: the dense simplex finishes (here the solver is made to lie: wrong value, and
+    potentials shifted so some arcs price negative)."""
+    from ot.lp import emd_wrap
+    real = emd_wrap.emd_c_sparse
+
+    def lying(*a):
+        fs, ft, fv, val, u, v, code = real(*a)
+        return fs, ft, fv, val + 1.0, u + 0.5 * np.ptp(u), v, code
+
+    rng = np.random.default_rng(6)
+    g = _grid(60, 2.0)
+    gm = _plume_masses(g, [(50, 70)], [9.0])
+    pts = rng.normal((70, 50), 12, (300, 2))
+    w = _unit(rng.random(300))
+    with mock.patch.object(emd_wrap, "emd_c_sparse", lying), caplog.at_level(logging.WARNING):
+        got = transport_cost(pts, w, g, gm)
+    assert "finishing densely" in caplog.text
+    assert got == pytest.approx(_dense(pts, w, g, gm), rel=1e-9)
