@@ -17,8 +17,9 @@ from a few restricted problems:
    so by LP duality the restricted optimum is the full optimum (the certificate).
 
 The pricing tolerance is ``PRICE_TOL_REL`` of the largest arc cost, so the value's gap to the
-optimum is at most that (with unit total mass): 1e-11 of ~40 000 m², far below the 1e-9 relative
-agreement with the dense solve the tests hold it to. If the loop ever stalls, the dense simplex
+optimum is at most that (with unit total mass): 1e-11 of the largest squared distance, about the
+precision of the network simplex itself (POT's dense solution leaves reduced costs of -4e-7 m² on
+a 200 m domain; the tests hold the two to 1e-9 relative, missions' W2s agree to 1e-14-1e-10 m). If the loop ever stalls, the dense simplex
 finishes from the current potentials (also if the solver left a violated arc of its own set):
 never a heuristic value.
 """
