@@ -22,13 +22,34 @@ def clip_velocity(v: np.ndarray, max_xy_m_s: float, max_up_m_s: float, max_dn_m_
     return out
 
 
+_GAINS = (POS_GAIN_XY_1_S, POS_GAIN_XY_1_S, POS_GAIN_Z_1_S)
+_BIG = float(np.finfo(np.float64).max)
+
+
+def _finite(x: float) -> float:
+    """``np.nan_to_num`` of one value: NaN as 0, ±inf as ±the largest float."""
+    if x != x:
+        return 0.0
+    if x == math.inf:
+        return _BIG
+    if x == -math.inf:
+        return -_BIG
+    return x
+
+
 def track(target_pos: np.ndarray, ff_vel: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """Per-axis velocity command: P on the position target (NaN = none) plus feed-forward
-    velocity (NaN = none); an axis with neither gets zero velocity."""
-    gains = np.array([POS_GAIN_XY_1_S, POS_GAIN_XY_1_S, POS_GAIN_Z_1_S])
-    p_term = np.where(np.isnan(target_pos), 0.0, gains * (np.nan_to_num(target_pos) - pos))
-    v_term = np.where(np.isnan(ff_vel), 0.0, np.nan_to_num(ff_vel))
-    return p_term + v_term
+    velocity (NaN = none); an axis with neither gets zero velocity. (Per axis in plain Python:
+    the physics loop calls it for every vehicle and tick, and the numpy version spent ~5 µs in
+    ``nan_to_num`` alone; the same float64 operations, so the same bits: tested.)"""
+    out = [0.0, 0.0, 0.0]
+    for i in range(3):
+        t = float(target_pos[i])
+        f = float(ff_vel[i])
+        p_term = 0.0 if t != t else _GAINS[i] * (_finite(t) - float(pos[i]))
+        v_term = 0.0 if f != f else _finite(f)
+        out[i] = p_term + v_term
+    return np.array(out)
 
 
 @dataclass
