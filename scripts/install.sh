@@ -11,6 +11,6 @@ fi
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -c constraints.txt -e ".[test]"
-echo "compiling Stage C's loops and the kernel map's fold (numba, once per install, ~45 s)..."
-.venv/bin/python -c "from onboard.core import kernel, stage_c; stage_c.warm(); kernel.warm()"
+echo "compiling Stage C's loops, the kernel map's loops and the quadrotor's (numba, once per install, ~60 s)..."
+.venv/bin/python -c "from onboard.core import kernel, stage_c; from sim_vehicle.world import quadrotor_loops; stage_c.warm(); kernel.warm(); quadrotor_loops.warm()"
 echo "installed into $(pwd)/.venv"

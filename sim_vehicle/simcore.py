@@ -66,6 +66,8 @@ class SimCore:
     """N vehicles sharing one field and one clock."""
 
     def __init__(self, cfg: SimConfig, field: Field, vehicle_cfgs: list[VehicleConfig]):
+        from sim_vehicle.world import quadrotor_loops
+        quadrotor_loops.warm()  # load the compiled physics now (~0.4 s), not in the first tick
         self.cfg = cfg
         self.field = field
         self.dt_s = 1.0 / cfg.physics_rate_hz

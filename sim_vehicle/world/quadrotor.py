@@ -101,32 +101,18 @@ def step_quad(state: QuadState, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_
     max_tilt = np.deg2rad(params.max_tilt_deg)
     max_rate = np.deg2rad(params.max_tilt_rate_deg_s)
     max_acc = GRAVITY_M_S2 * np.tan(max_tilt)
-    pos, vel = state.pos_m.copy(), state.vel_m_s.copy()
-    tilt, vint = state.tilt_rad.copy(), state.vel_int_m_s.copy()
+    pos, vel = (np.array(a, dtype=np.float64, order="C") for a in (state.pos_m, state.vel_m_s))
+    tilt, vint = (np.array(a, dtype=np.float64, order="C") for a in (state.tilt_rad, state.vel_int_m_s))
     n_sub = max(1, int(np.ceil(dt_s / params.substep_s - 1e-9)))
     h = dt_s / n_sub
-    for _ in range(n_sub):
-        err = cmd_h - vel[:, :2]
-        a_des = params.vel_kp_1_s * err + params.vel_ki_1_s2 * vint
-        a_des = _clip_norm(a_des, max_acc)
-        # anti-windup: integrate only while not saturated in tilt
-        sat = np.linalg.norm(a_des, axis=1) >= max_acc * 0.999
-        vint = vint + np.where(sat[:, None], 0.0, err * h)
-        tilt_des = np.arctan(a_des / GRAVITY_M_S2)
-        tilt_des = _clip_norm(tilt_des, max_tilt)
-        dtilt = _clip_norm(tilt_des - tilt, max_rate * h)
-        tilt = _clip_norm(tilt + dtilt, max_tilt)
-        acc = GRAVITY_M_S2 * np.tan(tilt) - params.drag_1_s * (vel[:, :2] - wind)
-        v_new = vel[:, :2] + acc * h
-        v_new = np.where(fly[:, None], v_new, 0.0)
-        pos[:, :2] += 0.5 * (vel[:, :2] + v_new) * h
-        vel[:, :2] = v_new
-        vz = vel[:, 2] + (cmd_z - vel[:, 2]) * (h / params.climb_tau_s)
-        vz = np.clip(vz, -params.max_descent_m_s, params.max_climb_m_s)
-        z = pos[:, 2] + vz * h
-        grounded = z <= 0.0
-        pos[:, 2] = np.where(grounded, 0.0, z)
-        vel[:, 2] = np.where(grounded & (vz < 0), 0.0, vz)
-    tilt = np.where(fly[:, None], tilt, 0.0)
-    vint = np.where(fly[:, None], vint, 0.0)
+    # per substep and vehicle: the PI velocity loop asks for an acceleration (clipped to
+    # max_acc; the integrator holds while saturated), realized by a tilt limited in magnitude and
+    # rate; drag on the air-relative velocity; first-order climb; the ground at z = 0 (compiled:
+    # quadrotor_loops.integrate, the numpy form it replaced to the bit)
+    from .quadrotor_loops import integrate
+    integrate(pos, vel, tilt, vint, np.ascontiguousarray(cmd_h), np.ascontiguousarray(cmd_z),
+              np.ascontiguousarray(wind), np.ascontiguousarray(fly), n_sub, float(h),
+              float(params.vel_kp_1_s), float(params.vel_ki_1_s2), float(params.drag_1_s),
+              float(params.climb_tau_s), float(max_acc), float(max_tilt), float(max_rate),
+              float(params.max_climb_m_s), float(params.max_descent_m_s), GRAVITY_M_S2)
     return QuadState(pos, vel, tilt, vint)
