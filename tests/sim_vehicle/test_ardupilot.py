@@ -22,9 +22,12 @@ def test_ardupilot_guided_flight(sim_factory):
         # arming before the EKF uses GPS is refused with a PreArm text
         ack = c.command(1, 400, 1)
         assert ack.result == mavlink.MAV_RESULT_FAILED
-        # a new link gets only heartbeats (and the gas payload) until it asks for streams
+        # a new link gets only heartbeats (and the gas payload) until it asks for streams; events
+        # may come too: texts, acks, and the one GPS_GLOBAL_ORIGIN when the EKF sets its origin
+        # (3 s of sim time, 0.6 s of wall time here: a loaded machine reaches it inside the drain)
         kinds = {m.get_type() for m in c.drain(0.3)}
-        assert kinds <= {"HEARTBEAT", "GAS_FOOTPRINT", "STATUSTEXT", "COMMAND_ACK"}
+        assert kinds <= {"HEARTBEAT", "GAS_FOOTPRINT", "STATUSTEXT", "COMMAND_ACK", "GPS_GLOBAL_ORIGIN"}
+        assert "HEARTBEAT" in kinds or "GAS_FOOTPRINT" in kinds
         assert c.wait_text("ArduPilot Ready")
         assert c.wait_text("using GPS")
         assert any(t.startswith("PreArm:") for t in c.texts())
