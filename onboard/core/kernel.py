@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 from .errors import ConfigError
 
 __all__ = ["KernelConfig", "KernelGrid", "KernelStats", "KernelMap", "grid_for", "empty_stats",
-           "fold", "fold_window", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
+           "fold", "fold_window", "usable_readings", "estimate", "ll_intercept", "prior_budget_scale", "prior_density",
            "MOMENTS", "detected", "wide_prior", "fine_config", "fine_grid", "fine_parent", "fine_children",
            "fine_region", "refined_map"]
 
@@ -281,13 +281,9 @@ def fold(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndar
     return fold_window(st, g, cfg, positions_m, values_rel)[0]
 
 
-def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
-                values_rel: np.ndarray) -> tuple[int, slice]:
-    """:func:`fold`, also returning the slice of cells it may have changed (every cell outside it
-    is untouched; empty when no reading was used). Each reading spreads over the stencil cells
-    within ``cutoff_sigmas`` kernel widths with weight exp(−d² / 2σ²): Ω, Σwr, Σwr² (and the
-    position moments ``mom``) per cell. The loop is compiled (``kernel_loops.fold_into``) and
-    gives what the numpy code before it gave, to the bit."""
+def usable_readings(g: KernelGrid, positions_m: np.ndarray, values_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The readings a fold uses, as (positions (K, 2), values (K,)) float64: finite values at
+    positions inside the domain (edges included)."""
     p = np.asarray(positions_m, float).reshape(-1, 2)
     v = np.asarray(values_rel, float).ravel()
     x0, x1, y0, y1 = g.domain_m
@@ -295,8 +291,20 @@ def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: 
     ok = np.isfinite(v) & (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
     if not ok.all():
         p, v = p[ok], v[ok]
+    return p, v
+
+
+def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
+                values_rel: np.ndarray) -> tuple[int, slice]:
+    """:func:`fold`, also returning the slice of cells it may have changed (every cell outside it
+    is untouched; empty when no reading was used). Each reading spreads over the stencil cells
+    within ``cutoff_sigmas`` kernel widths with weight exp(−d² / 2σ²): Ω, Σwr, Σwr² (and the
+    position moments ``mom``) per cell. The loop is compiled (``kernel_loops.fold_into``) and
+    gives what the numpy code before it gave, to the bit."""
+    p, v = usable_readings(g, positions_m, values_rel)
     if len(v) == 0:
         return 0, slice(0, 0)
+    x0, _, y0, _ = g.domain_m
     ox, oy = _stencil(g, cfg)
     with_mom = st.mom is not None
     lo, hi = _loops().fold_into(

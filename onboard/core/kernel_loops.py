@@ -150,7 +150,7 @@ def nearest_index(pts, q):
                                 tied = True
                                 if members[t] < bi:
                                     bi = members[t]
-                    ix += step if step > 0 else 1
+                    ix += step
             left, right, down, up = cx - r > 0, cx + r < g - 1, cy - r > 0, cy + r < g - 1
             if not (left or right or down or up):
                 break  # every bucket searched

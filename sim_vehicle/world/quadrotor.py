@@ -10,6 +10,7 @@ command, limited in both directions; the ground is z = 0. The function :func:`st
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -73,13 +74,44 @@ def initial_state(pos_m: np.ndarray) -> QuadState:
     return QuadState(p.copy(), np.zeros((n, 3)), np.zeros((n, 2)), np.zeros((n, 2)))
 
 
-def _clip_norm(v: np.ndarray, limit: float | np.ndarray) -> np.ndarray:
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """Each row of ``v`` scaled down to norm ``limit`` where it is longer."""
     n = np.linalg.norm(v, axis=-1, keepdims=True)
-    lim = np.asarray(limit, dtype=float)
-    if lim.ndim == 1:
-        lim = lim[:, None]
-    scale = np.where(n > lim, lim / np.maximum(n, 1e-12), 1.0)
+    scale = np.where(n > limit, limit / np.maximum(n, 1e-12), 1.0)
     return v * scale
+
+
+class _Inputs(NamedTuple):
+    """What one call of :func:`step_quad` feeds its substep loop."""
+    cmd_h: np.ndarray
+    cmd_z: np.ndarray
+    wind: np.ndarray
+    fly: np.ndarray
+    max_tilt: float
+    max_rate: float
+    max_acc: float
+    n_sub: int
+    h: float
+
+
+def _inputs(n: int, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_s: float,
+            wind_m_s: np.ndarray | None, airborne: np.ndarray | None) -> _Inputs:
+    """Validate ``dt_s``; limit the commands (non-finite ones as zero); the wind and airborne
+    masks per vehicle; the tilt and acceleration limits; the substeps (contiguous float64)."""
+    if dt_s < 0 or not np.isfinite(dt_s):
+        raise ValueError(f"dt_s must be finite and non-negative, got {dt_s}")
+    cmd = np.asarray(cmd_vel_m_s, dtype=float).reshape(n, 3)
+    cmd = np.where(np.isfinite(cmd), cmd, 0.0)
+    cmd_h = _clip_norm(cmd[:, :2], params.max_speed_m_s)
+    cmd_z = np.clip(cmd[:, 2], -params.max_descent_m_s, params.max_climb_m_s)
+    wind = np.zeros((n, 2)) if wind_m_s is None else np.broadcast_to(
+        np.asarray(wind_m_s, dtype=float), (n, 2))
+    fly = np.ones(n, bool) if airborne is None else np.asarray(airborne, bool)
+    max_tilt = np.deg2rad(params.max_tilt_deg)
+    n_sub = max(1, int(np.ceil(dt_s / params.substep_s - 1e-9)))
+    return _Inputs(np.ascontiguousarray(cmd_h), np.ascontiguousarray(cmd_z), np.ascontiguousarray(wind),
+                   np.ascontiguousarray(fly), float(max_tilt), float(np.deg2rad(params.max_tilt_rate_deg_s)),
+                   float(GRAVITY_M_S2 * np.tan(max_tilt)), n_sub, dt_s / n_sub)
 
 
 def step_quad(state: QuadState, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_s: float,
@@ -88,31 +120,18 @@ def step_quad(state: QuadState, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_
 
     ``airborne`` (N,) bool, when given, freezes the horizontal motion of vehicles on the ground.
     Non-finite commands are treated as zero (a physics model must never produce NaN).
+
+    Per substep and vehicle: the PI velocity loop asks for an acceleration (clipped to the tilt's;
+    the integrator holds while saturated), realized by a tilt limited in magnitude and rate; drag
+    on the air-relative velocity; first-order climb; the ground at z = 0. The loop is compiled
+    (``quadrotor_loops.integrate``) and gives what the numpy loop before it gave, to the bit.
     """
-    if dt_s < 0 or not np.isfinite(dt_s):
-        raise ValueError(f"dt_s must be finite and non-negative, got {dt_s}")
-    cmd = np.asarray(cmd_vel_m_s, dtype=float).reshape(state.n, 3)
-    cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-    cmd_h = _clip_norm(cmd[:, :2], params.max_speed_m_s)
-    cmd_z = np.clip(cmd[:, 2], -params.max_descent_m_s, params.max_climb_m_s)
-    wind = np.zeros((state.n, 2)) if wind_m_s is None else np.broadcast_to(
-        np.asarray(wind_m_s, dtype=float), (state.n, 2))
-    fly = np.ones(state.n, bool) if airborne is None else np.asarray(airborne, bool)
-    max_tilt = np.deg2rad(params.max_tilt_deg)
-    max_rate = np.deg2rad(params.max_tilt_rate_deg_s)
-    max_acc = GRAVITY_M_S2 * np.tan(max_tilt)
+    x = _inputs(state.n, cmd_vel_m_s, params, dt_s, wind_m_s, airborne)
     pos, vel = (np.array(a, dtype=np.float64, order="C") for a in (state.pos_m, state.vel_m_s))
     tilt, vint = (np.array(a, dtype=np.float64, order="C") for a in (state.tilt_rad, state.vel_int_m_s))
-    n_sub = max(1, int(np.ceil(dt_s / params.substep_s - 1e-9)))
-    h = dt_s / n_sub
-    # per substep and vehicle: the PI velocity loop asks for an acceleration (clipped to
-    # max_acc; the integrator holds while saturated), realized by a tilt limited in magnitude and
-    # rate; drag on the air-relative velocity; first-order climb; the ground at z = 0 (compiled:
-    # quadrotor_loops.integrate, the numpy form it replaced to the bit)
     from .quadrotor_loops import integrate
-    integrate(pos, vel, tilt, vint, np.ascontiguousarray(cmd_h), np.ascontiguousarray(cmd_z),
-              np.ascontiguousarray(wind), np.ascontiguousarray(fly), n_sub, float(h),
+    integrate(pos, vel, tilt, vint, x.cmd_h, x.cmd_z, x.wind, x.fly, x.n_sub, float(x.h),
               float(params.vel_kp_1_s), float(params.vel_ki_1_s2), float(params.drag_1_s),
-              float(params.climb_tau_s), float(max_acc), float(max_tilt), float(max_rate),
+              float(params.climb_tau_s), x.max_acc, x.max_tilt, x.max_rate,
               float(params.max_climb_m_s), float(params.max_descent_m_s), GRAVITY_M_S2)
     return QuadState(pos, vel, tilt, vint)

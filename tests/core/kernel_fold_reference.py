@@ -1,23 +1,20 @@
 """The kernel map's fold as it was before it was compiled (session 14, verbatim), so that
-``tests/core/test_kernel_loops.py`` can hold ``onboard.core.kernel_loops`` to it, to the bit."""
+``tests/core/test_kernel_loops.py`` can hold ``onboard.core.kernel_loops`` to it, to the bit. The
+readings it folds come from ``kernel.usable_readings``, which the compiled path uses too (that
+part was not compiled)."""
 from __future__ import annotations
 
 import numpy as np
 
-from onboard.core.kernel import KernelConfig, KernelGrid, KernelStats, _stencil
+from onboard.core.kernel import KernelConfig, KernelGrid, KernelStats, _stencil, usable_readings
 
 
 def fold_window(st: KernelStats, g: KernelGrid, cfg: KernelConfig, positions_m: np.ndarray,
                 values_rel: np.ndarray) -> tuple[int, slice]:
     """:func:`fold`, also returning the slice of cells it may have changed (every cell outside it
     is untouched; empty when no reading was used)."""
-    p = np.asarray(positions_m, float).reshape(-1, 2)
-    v = np.asarray(values_rel, float).ravel()
-    x0, x1, y0, y1 = g.domain_m
-    # a NaN fails every comparison and an infinity the domain's: the range test also drops them
-    ok = np.isfinite(v) & (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
-    if not ok.all():
-        p, v = p[ok], v[ok]
+    p, v = usable_readings(g, positions_m, values_rel)
+    x0, _, y0, _ = g.domain_m
     if len(v) == 0:
         return 0, slice(0, 0)
     ox, oy = _stencil(g, cfg)

@@ -1,46 +1,22 @@
-"""The quadrotor's numpy step as it was before its substep loop was compiled (session 16), kept
-verbatim as the reference ``tests/world/test_quadrotor_loops.py`` holds ``step_quad`` to, bit for
-bit. Not used by the stack."""
+"""The quadrotor's numpy substep loop as it was before it was compiled (session 16), verbatim, so
+that ``tests/world/test_quadrotor_loops.py`` can hold ``step_quad`` to it, bit for bit. Its inputs
+come from ``quadrotor._inputs``, which ``step_quad`` uses too (that part was not compiled). Not
+used by the stack."""
 from __future__ import annotations
 
 import numpy as np
 
-from sim_vehicle.world.quadrotor import GRAVITY_M_S2, QuadParams, QuadState
-
-
-def _clip_norm(v: np.ndarray, limit: float | np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    lim = np.asarray(limit, dtype=float)
-    if lim.ndim == 1:
-        lim = lim[:, None]
-    scale = np.where(n > lim, lim / np.maximum(n, 1e-12), 1.0)
-    return v * scale
+from sim_vehicle.world.quadrotor import GRAVITY_M_S2, QuadParams, QuadState, _clip_norm, _inputs
 
 
 def reference_step_quad(state: QuadState, cmd_vel_m_s: np.ndarray, params: QuadParams, dt_s: float,
-              wind_m_s: np.ndarray | None = None, airborne: np.ndarray | None = None) -> QuadState:
-    """Advance N vehicles by ``dt_s`` under velocity commands (N, 3) east/north/up.
-
-    ``airborne`` (N,) bool, when given, freezes the horizontal motion of vehicles on the ground.
-    Non-finite commands are treated as zero (a physics model must never produce NaN).
-    """
-    if dt_s < 0 or not np.isfinite(dt_s):
-        raise ValueError(f"dt_s must be finite and non-negative, got {dt_s}")
-    cmd = np.asarray(cmd_vel_m_s, dtype=float).reshape(state.n, 3)
-    cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-    cmd_h = _clip_norm(cmd[:, :2], params.max_speed_m_s)
-    cmd_z = np.clip(cmd[:, 2], -params.max_descent_m_s, params.max_climb_m_s)
-    wind = np.zeros((state.n, 2)) if wind_m_s is None else np.broadcast_to(
-        np.asarray(wind_m_s, dtype=float), (state.n, 2))
-    fly = np.ones(state.n, bool) if airborne is None else np.asarray(airborne, bool)
-    max_tilt = np.deg2rad(params.max_tilt_deg)
-    max_rate = np.deg2rad(params.max_tilt_rate_deg_s)
-    max_acc = GRAVITY_M_S2 * np.tan(max_tilt)
+                        wind_m_s: np.ndarray | None = None, airborne: np.ndarray | None = None) -> QuadState:
+    x = _inputs(state.n, cmd_vel_m_s, params, dt_s, wind_m_s, airborne)
+    cmd_h, cmd_z, wind, fly, h = x.cmd_h, x.cmd_z, x.wind, x.fly, x.h
+    max_tilt, max_rate, max_acc = x.max_tilt, x.max_rate, x.max_acc
     pos, vel = state.pos_m.copy(), state.vel_m_s.copy()
     tilt, vint = state.tilt_rad.copy(), state.vel_int_m_s.copy()
-    n_sub = max(1, int(np.ceil(dt_s / params.substep_s - 1e-9)))
-    h = dt_s / n_sub
-    for _ in range(n_sub):
+    for _ in range(x.n_sub):
         err = cmd_h - vel[:, :2]
         a_des = params.vel_kp_1_s * err + params.vel_ki_1_s2 * vint
         a_des = _clip_norm(a_des, max_acc)
